@@ -1,0 +1,37 @@
+# jaxvl: every target sets up its own virtual environment when it is missing.
+PY ?= python3
+VENV := .venv
+VPY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed
+EXTRAS ?= dev,llm,gui
+
+.PHONY: setup demo solve test lint bench bench-full clean
+
+$(STAMP): pyproject.toml
+	test -x $(VPY) || $(PY) -m venv $(VENV)
+	$(VPY) -m pip install -q --upgrade pip
+	$(VPY) -m pip install -q -e ".[$(EXTRAS)]"
+	touch $(STAMP)
+
+setup: $(STAMP)
+
+# The main job: solve a small sample task on the CPU and write results + pictures.
+demo: $(STAMP)
+	$(VPY) -m jaxvl demo --out runs/demo
+
+test: $(STAMP)
+	JAX_PLATFORMS=cpu $(VPY) -m pytest tests -q -x --durations=15
+
+lint: $(STAMP)
+	$(VPY) -m ruff check src tests benchmarks dataset
+
+bench: $(STAMP)
+	$(VPY) -m pip install -q -e ".[bench]"
+	$(VPY) benchmarks/run_all.py --quick
+
+bench-full: $(STAMP)
+	$(VPY) -m pip install -q -e ".[bench]"
+	$(VPY) benchmarks/run_all.py --full
+
+clean:
+	rm -rf $(VENV) runs .pytest_cache

@@ -1,0 +1,3 @@
+from jaxvl.cli.main import main
+
+raise SystemExit(main())

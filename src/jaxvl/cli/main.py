@@ -1,0 +1,43 @@
+"""The `jaxvl` command line. Each subcommand lives in its own module of this package
+and exposes `register(subparsers)`; modules whose optional dependencies are missing
+still register, and say what to install when run."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+# (module, purpose); each module defines register(subparsers).
+_COMMANDS = ["demo", "solve", "compile", "render", "annotate", "tasks"]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="jaxvl", description=__doc__.split("\n")[0])
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name in _COMMANDS:
+        try:
+            mod = importlib.import_module(f"jaxvl.cli.{name}")
+        except ModuleNotFoundError as e:
+            if e.name == f"jaxvl.cli.{name}":
+                continue  # subcommand not written yet
+            raise
+        mod.register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 0
+    try:
+        return int(args.func(args) or 0)
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,71 @@
+"""Signed distance functions of rigid primitives, written for one point.
+
+Conventions: a body frame is centred at the body's position; world point p maps to
+the body frame as R^T (p - pos). Capsules and cylinders have their axis along the
+body's y. Distances are negative inside. Batch with `jax.vmap` at the call site.
+Every norm is a safe norm, so gradients are finite everywhere (at the centre of a
+sphere the gradient is 0 instead of NaN).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+
+def safe_norm(v: jax.Array, axis: int = -1, eps: float = 1e-12) -> jax.Array:
+    """Euclidean norm with a finite gradient at 0 (double-where trick)."""
+    sq = jnp.sum(v * v, axis=axis)
+    safe = jnp.where(sq > eps, sq, 1.0)
+    return jnp.where(sq > eps, jnp.sqrt(safe), 0.0)
+
+
+def euler_to_matrix(rpy: jax.Array) -> jax.Array:
+    """XYZ Euler angles (roll about x, pitch about y, yaw about z) -> R = Rz @ Ry @ Rx."""
+    cx, cy, cz = jnp.cos(rpy[0]), jnp.cos(rpy[1]), jnp.cos(rpy[2])
+    sx, sy, sz = jnp.sin(rpy[0]), jnp.sin(rpy[1]), jnp.sin(rpy[2])
+    one, zero = jnp.ones_like(cx), jnp.zeros_like(cx)
+    rx = jnp.stack([one, zero, zero, zero, cx, -sx, zero, sx, cx]).reshape(3, 3)
+    ry = jnp.stack([cy, zero, sy, zero, one, zero, -sy, zero, cy]).reshape(3, 3)
+    rz = jnp.stack([cz, -sz, zero, sz, cz, zero, zero, zero, one]).reshape(3, 3)
+    return rz @ ry @ rx
+
+
+def sdf_box(p: jax.Array, half: jax.Array) -> jax.Array:
+    """SDF of an origin-centred box. p: (3,); half: (3,) half extents > 0. Returns ()."""
+    q = jnp.abs(p) - half
+    return safe_norm(jnp.maximum(q, 0.0)) + jnp.minimum(jnp.max(q), 0.0)
+
+
+def sdf_sphere(p: jax.Array, r: jax.Array) -> jax.Array:
+    """SDF of an origin-centred sphere of radius r."""
+    return safe_norm(p) - r
+
+
+def sdf_capsule(p: jax.Array, r: jax.Array, h: jax.Array) -> jax.Array:
+    """SDF of a capsule: segment from (0,-h,0) to (0,h,0), radius r."""
+    q = p.at[1].set(p[1] - jnp.clip(p[1], -h, h))
+    return safe_norm(q) - r
+
+
+def sdf_cylinder(p: jax.Array, r: jax.Array, h: jax.Array) -> jax.Array:
+    """SDF of a capped cylinder along y: radius r, half height h.
+
+    The original code passed (h, r) swapped into this formula; here r is the radius
+    and h the half height, as the names say.
+    """
+    d = jnp.stack([safe_norm(p[jnp.array([0, 2])]) - r, jnp.abs(p[1]) - h])
+    return jnp.minimum(jnp.max(d), 0.0) + safe_norm(jnp.maximum(d, 0.0))
+
+
+def to_body_frame(p: jax.Array, pos: jax.Array, rot: jax.Array) -> jax.Array:
+    """World point p (3,) -> body frame of a body at pos (3,) with rotation rot (3,3)."""
+    return rot.T @ (p - pos)
+
+
+def sdf_in_frame(sdf_fn, p: jax.Array, pos: jax.Array, rot: jax.Array, *args) -> jax.Array:
+    """Evaluate a body-frame SDF at world point p."""
+    return sdf_fn(to_body_frame(p, pos, rot), *args)
+
+
+SDF_KINDS = {"box": sdf_box, "sphere": sdf_sphere, "capsule": sdf_capsule, "cylinder": sdf_cylinder}

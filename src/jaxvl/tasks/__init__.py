@@ -1,0 +1,1 @@
+"""jaxvl.tasks."""
