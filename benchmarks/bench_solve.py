@@ -1,0 +1,152 @@
+"""Solve-quality table in the layout of the paper's Table 1, and the sampler's speed.
+
+    python benchmarks/bench_solve.py --quick        # one task per category, reduced iterations
+    python benchmarks/bench_solve.py --full         # every task and method, 500 iterations
+    python benchmarks/bench_solve.py --full --shard 2/4   # a quarter of the full run
+
+Every (task, method) run writes its own results directory under
+benchmarks/results/solve/<task>/<method>/ (atomic files, resumable: a run killed midway
+continues where it stopped), so shards run on different machines merge by copying the
+directories together; `--table-only` rebuilds the table from whatever results exist.
+The table (success rate / mean IoU per category and method) goes to
+benchmarks/results/solve_table.{json,md}, with the machine, scale and config recorded.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from collections import defaultdict
+from pathlib import Path
+
+import jax
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "src"))
+
+from jaxvl.eval.run import machine_info, run_task  # noqa: E402
+from jaxvl.solve.io import atomic_write_json, _atomic_bytes  # noqa: E402
+from jaxvl.solve.stage import SolveConfig  # noqa: E402
+from jaxvl.tasks import load_task  # noqa: E402
+
+RESULTS = ROOT / "benchmarks" / "results"
+TASKS = ROOT / "dataset" / "tasks"
+CATEGORIES = ("Deform", "Move", "Wind", "Fold", "Cut")
+SINGLE_METHODS = ("ours", "no-sample", "no-optimize", "cpdeform")
+MULTI_METHODS = ("ours", "single", "final-only", "no-sample")
+
+
+def all_tasks() -> list:
+    return [load_task(d) for d in sorted(TASKS.iterdir()) if (d / "task.json").exists()]
+
+
+def pick_quick(tasks) -> list:
+    """One single-stage task per category: the one with the fewest particles (cheapest)."""
+    out = []
+    for c in CATEGORIES:
+        cand = [t for t in tasks if t.category.lower() == c.lower() and len(t.stages) == 1]
+        if cand:
+            out.append(min(cand, key=lambda t: (t.keyframes[0].n, t.name)))
+    return out
+
+
+def build_table(rows: list[dict]) -> tuple[dict, str]:
+    agg = defaultdict(lambda: defaultdict(list))
+    for r in rows:
+        agg[r["method"]][r["category"]].append(r)
+    cats = [c for c in CATEGORIES if any(c.lower() == r["category"].lower() for r in rows)]
+    if any(r["stages"] > 1 for r in rows):
+        cats.append("Multi-stage")
+    methods = [m for m in SINGLE_METHODS + MULTI_METHODS if m in agg]
+    methods = list(dict.fromkeys(methods))
+    table = {}
+    lines = ["| method | " + " | ".join(cats) + " | overall |", "|---" * (len(cats) + 2) + "|"]
+    for m in methods:
+        cells, allr = [], []
+        for c in cats:
+            rs = [r for r in rows if r["method"] == m and (
+                (c == "Multi-stage" and r["stages"] > 1) or
+                (r["stages"] == 1 and r["category"].lower() == c.lower()))]
+            allr += rs
+            if rs:
+                sr = float(np.mean([r["success"] for r in rs]))
+                iou = float(np.mean([r["iou"] for r in rs]))
+                cells.append(f"{sr:.2f} / {iou:.3f} ({len(rs)})")
+                table.setdefault(m, {})[c] = {"success": sr, "iou": iou, "n": len(rs)}
+            else:
+                cells.append("-")
+        if allr:
+            table.setdefault(m, {})["overall"] = {
+                "success": float(np.mean([r["success"] for r in allr])),
+                "iou": float(np.mean([r["iou"] for r in allr])), "n": len(allr)}
+            cells.append(f"{table[m]['overall']['success']:.2f} / {table[m]['overall']['iou']:.3f}")
+        else:
+            cells.append("-")
+        lines.append(f"| {m} | " + " | ".join(cells) + " |")
+    return table, "\n".join(lines)
+
+
+def collect(tasks, methods) -> list[dict]:
+    by_name = {t.name: t for t in tasks}
+    rows = []
+    for d in sorted((RESULTS / "solve").glob("*/*/summary.json")):
+        s = json.loads(d.read_text())
+        t = by_name.get(s["task"])
+        if t is None or s["method"] not in methods:
+            continue
+        rows.append({"task": s["task"], "category": t.category, "method": s["method"],
+                     "stages": len(t.stages), "success": bool(s["final"]["success"]),
+                     "iou": float(s["final"]["iou"]),
+                     "iters": s["config"]["solve"]["iters"],
+                     "seconds": s["final"]["seconds"]})
+    return rows
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    mode = ap.add_mutually_exclusive_group()
+    mode.add_argument("--quick", action="store_true")
+    mode.add_argument("--full", action="store_true")
+    ap.add_argument("--iters", type=int, default=None)
+    ap.add_argument("--shard", default="1/1", help="i/n: run every n-th (task, method) from i")
+    ap.add_argument("--table-only", action="store_true")
+    args = ap.parse_args(argv)
+    full = args.full
+    iters = args.iters or (500 if full else 60)
+    tasks = all_tasks()
+    todo = tasks if full else pick_quick(tasks)
+    jobs = []
+    for t in todo:
+        for m in (SINGLE_METHODS if len(t.stages) == 1 else MULTI_METHODS):
+            jobs.append((t, m))
+    i, n = (int(v) for v in args.shard.split("/"))
+    jobs = jobs[i - 1 :: n]
+    t0 = time.perf_counter()
+    if not args.table_only:
+        for t, m in jobs:
+            out = RESULTS / "solve" / t.name / m
+            print(f"== {t.name} ({t.category}, {len(t.stages)} stage(s)) method={m} iters={iters}",
+                  flush=True)
+            run_task(t, m, out, SolveConfig(iters=iters, progress=False))
+    methods = set(SINGLE_METHODS + MULTI_METHODS)
+    names = {t.name for t in todo}
+    rows = [r for r in collect(tasks, methods) if r["task"] in names and r["iters"] == iters]
+    table, md = build_table(rows)
+    info = {"machine": machine_info(), "mode": "full" if full else "quick", "iters": iters,
+            "tasks": sorted(names), "rows": rows, "table": table,
+            "seconds": time.perf_counter() - t0, "jax_devices": str(jax.devices())}
+    tag = "full" if full else "quick"
+    atomic_write_json(RESULTS / f"solve_table_{tag}.json", info)
+    header = (f"Solve quality ({tag}: {len(names)} tasks, {iters} Adam iterations per stage, "
+              f"task-set CPU scale) on {info['machine']['device']} "
+              f"({info['machine']['cpu_count']} cores); cells: success rate / mean final IoU (runs)\n\n")
+    _atomic_bytes(RESULTS / f"solve_table_{tag}.md", (header + md + "\n").encode())
+    print(header + md)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

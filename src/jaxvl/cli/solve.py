@@ -1,0 +1,84 @@
+"""`jaxvl solve TASK`: solve a task with a method, print a summary table, write results."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+REPO_DATASET = Path(__file__).resolve().parents[3] / "dataset" / "tasks"
+
+
+def resolve_task_path(name: str) -> Path:
+    """A task directory from a path or a task name in the repository's dataset."""
+    p = Path(name)
+    if (p / "task.json").exists():
+        return p
+    q = REPO_DATASET / name
+    if (q / "task.json").exists():
+        return q
+    known = sorted(d.name for d in REPO_DATASET.glob("*") if (d / "task.json").exists()) \
+        if REPO_DATASET.exists() else []
+    hint = f"; tasks in {REPO_DATASET}: {', '.join(known[:40])}" if known else ""
+    raise SystemExit(f"jaxvl: no task at {name!r} (a directory with task.json){hint}")
+
+
+def format_summary(summary: dict) -> str:
+    rows = [("stage", "tool", "IoU start", "IoU end", "success", "broken", "pieces", "loss", "s")]
+    for s in summary["stages"]:
+        m = s["metrics"]
+        rows.append((
+            str(s["stage"]), "+".join(s["tool"]), f"{m['initial_iou']:.3f}", f"{m['iou']:.3f}",
+            "yes" if m["success"] else "no",
+            "-" if m["broken"] is None else ("yes" if m["broken"] else "no"),
+            "-" if m["pieces"] is None else str(m["pieces"]),
+            " ".join(f"{v:.4g}" for v in s["best_loss"]), f"{s['seconds']:.0f}",
+        ))
+    w = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
+    lines = ["  ".join(c.ljust(w[i]) for i, c in enumerate(r)) for r in rows]
+    lines.insert(1, "  ".join("-" * x for x in w))
+    f = summary["final"]
+    lines.append(f"task {summary['task']} ({summary['method']}): final IoU {f['iou']:.3f}, "
+                 f"success {'yes' if f['success'] else 'no'}, {f['seconds']:.0f} s")
+    return "\n".join(lines)
+
+
+def run(args) -> int:
+    from jaxvl.eval.run import run_task
+    from jaxvl.solve.stage import SolveConfig
+    from jaxvl.tasks import load_task
+
+    task = load_task(resolve_task_path(args.task))
+    out = Path(args.out) if args.out else Path("runs") / task.name / args.method
+    scfg = SolveConfig(iters=args.iters, n_samples=args.samples, seed=args.seed,
+                       teleport=args.teleport, progress=not args.quiet)
+    stages = None if args.stage is None else [args.stage]
+    summary = run_task(task, args.method, out, scfg, stages=stages)
+    print(format_summary(summary))
+    print(f"results in {out}")
+    if not args.no_picture:
+        try:
+            from jaxvl.viz import render_result
+
+            pic = render_result(out, out / "final_vs_goal.png")
+            print(f"picture: {pic}")
+        except ImportError as e:  # viz is optional for solving
+            print(f"(no picture: {e})", file=sys.stderr)
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    from jaxvl.eval.run import TASK_METHODS
+
+    p = sub.add_parser("solve", help="solve a task (key frames + programs) and report metrics")
+    p.add_argument("task", help="task directory, or a task name in dataset/tasks")
+    p.add_argument("--stage", type=int, default=None, help="solve only this stage (0-based)")
+    p.add_argument("--method", default="ours", choices=TASK_METHODS)
+    p.add_argument("--iters", type=int, default=300, help="Adam iterations per stage")
+    p.add_argument("--samples", type=int, default=1000, help="tool-pose candidates")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--teleport", action="store_true", help="skip the approach path")
+    p.add_argument("--out", default=None, help="results directory (default runs/TASK/METHOD)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--no-picture", action="store_true", help="do not render final vs goal")
+    p.set_defaults(func=run)

@@ -1,0 +1,198 @@
+"""Running a method on a task: stage after stage, metrics, results on disk, resume.
+
+Results layout (every file written atomically):
+
+    OUT/summary.json           task, method, config, machine, per-stage + final metrics
+    OUT/stage_K/result.json    the stage's metrics, losses, timing, tool poses
+    OUT/stage_K/solution.npz   best actions, per-term loss curves, final positions
+    OUT/stage_K/checkpoint_R.npz  the optimiser's checkpoint while it runs
+
+A finished stage (its result.json present and made with the same config) is not
+solved again; an unfinished one resumes from its checkpoint. So a run killed at
+any point continues where it stopped when the same command is run again.
+
+Task-level methods beside the stage-level ones of `jaxvl.solve`: "single" (one
+optimisation with the final key frame as the only goal, no intermediate key frames,
+over the summed horizon with the first stage's tool) and "final-only" (every stage
+is sampled as the program says but optimised towards the final key frame).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import platform
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from jaxvl.eval.metrics import stage_metrics
+from jaxvl.sim import SimConfig
+from jaxvl.solve.io import atomic_write_json, atomic_write_npz, read_json, read_npz
+from jaxvl.solve.stage import METHODS, SolveConfig, emd_objective, solve_stage
+
+TASK_METHODS = METHODS + ("single", "final-only")
+
+
+def machine_info() -> dict:
+    dev = jax.devices()[0]
+    return {
+        "platform": dev.platform,
+        "device": getattr(dev, "device_kind", str(dev)),
+        "cpu_count": __import__("os").cpu_count(),
+        "python": platform.python_version(),
+        "jax": jax.__version__,
+        "machine": platform.machine(),
+    }
+
+
+def sim_config_of(task, override: dict | None = None) -> SimConfig:
+    fields = {f.name for f in dataclasses.fields(SimConfig)}
+    kw = {k: (tuple(v) if isinstance(v, list) else v) for k, v in (task.sim or {}).items()
+          if k in fields}
+    kw.update(override or {})
+    return SimConfig(**kw)
+
+
+def _config_hash(d: dict) -> str:
+    return hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+def _compile(stage, scene, goal_scene):
+    from jaxvl.dsl import compile_program  # dsl sits above eval's inputs; import at use
+
+    return compile_program(stage.program, scene, goal_scene).stages
+
+
+def run_task(task, method: str = "ours", out: Path | None = None, scfg: SolveConfig | None = None,
+             stages: list[int] | None = None, sim_override: dict | None = None,
+             iters: int | None = None) -> dict:
+    """Solve a task with a method, evaluate every stage, write results under `out`.
+
+    Args:
+        task: a `jaxvl.tasks.Task`.
+        method: one of TASK_METHODS.
+        out: results directory (None: keep in memory only).
+        scfg: solver settings; `method`/`iters` override its fields.
+        stages: which stages to run (default all, in order; a later stage starts from the
+            earlier one's result, so asking for stage K alone starts it from key frame K).
+        sim_override: SimConfig fields to change (e.g. a smaller grid).
+    Returns:
+        The summary dict (also written to out/summary.json).
+    """
+    if method not in TASK_METHODS:
+        raise ValueError(f"method {method!r} is unknown; expected one of {list(TASK_METHODS)}")
+    scfg = scfg or SolveConfig()
+    stage_method = {"single": "ours", "final-only": "ours"}.get(method, method)
+    scfg = dataclasses.replace(scfg, method=stage_method, **({"iters": iters} if iters else {}))
+    cfg = sim_config_of(task, sim_override)
+    n_stages = len(task.stages)
+    todo = list(range(n_stages)) if stages is None else list(stages)
+    for k in todo:
+        if not 0 <= k < n_stages:
+            raise ValueError(f"task {task.name!r} has stages 0..{n_stages - 1}; asked for {k}")
+    config = {"method": method, "solve": dataclasses.asdict(scfg), "sim": dataclasses.asdict(cfg),
+              "stages": todo}
+    chash = _config_hash(config)
+    out = None if out is None else Path(out)
+    summary = {"task": task.name, "category": task.category, "method": method, "config": config,
+               "config_hash": chash, "machine": machine_info(), "stages": []}
+
+    from jaxvl.scene import Scene  # noqa: F401  (documents the type of key frames)
+
+    frames = task.keyframes
+    object_ids = frames[0].object_ids()
+    mat = frames[0].materials()
+    x_cur = frames[todo[0]].positions()
+    prev_q = None
+    t_start = time.perf_counter()
+
+    if method == "single":
+        todo_eff = [todo[0]]
+    else:
+        todo_eff = todo
+    for k in todo_eff:
+        st = task.stages[k]
+        final_k = todo[-1] + 1 if method == "single" else k + 1
+        goal_frame = frames[final_k]
+        sdir = None if out is None else out / f"stage_{k:02d}"
+        if sdir is not None and (sdir / "result.json").exists():
+            prev = read_json(sdir / "result.json")
+            if prev.get("config_hash") == chash:
+                sol = read_npz(sdir / "solution.npz")
+                x_cur, prev_q = sol["x_final"], sol["tool_q_final"]
+                summary["stages"].append(prev)
+                continue
+        scene = frames[k].with_positions(x_cur)
+        compiled = _compile(st, scene, goal_frame)
+        horizon = sum(task.stages[j].horizon for j in todo) if method == "single" else st.horizon
+        goal_x = goal_frame.positions()
+        if method == "final-only":
+            goal_x = frames[-1].positions()
+        x_stage0 = x_cur
+        sols = []
+        for j, cs in enumerate(compiled):
+            if method in ("single", "final-only"):
+                cs = dataclasses.replace(cs, objective=emd_objective(goal_x)) \
+                    if dataclasses.is_dataclass(cs) else _with_objective(cs, emd_objective(goal_x))
+            sol = solve_stage(
+                cfg, mat, x_cur, cs, goal_x, horizon, scfg, prev_tool_q=prev_q,
+                checkpoint_dir=sdir if j == 0 else (None if sdir is None else sdir / f"sub{j}"),
+                label=f"{task.name} stage {k}" + (f".{j}" if len(compiled) > 1 else ""),
+            )
+            x_cur, prev_q = sol.x_final, sol.tool_q_final
+            sols.append(sol)
+        m = stage_metrics(x_stage0, x_cur, goal_frame.positions(), object_ids, st
+                          if method != "single" else task.stages[todo[-1]], n_grid=cfg.n_grid)
+        result = {
+            "stage": k, "config_hash": chash, "metrics": m.as_dict(),
+            "tool": [s.tool for s in sols], "tool_q0": [s.tool_q0 for s in sols],
+            "best_loss": [s.best_loss for s in sols], "skipped": sum(s.skipped for s in sols),
+            "seconds": sum(s.seconds for s in sols),
+            "approach_ok": all(s.approach_ok for s in sols),
+            "approach": [[w for w in s.approach] for s in sols],
+            "sample": [s.sample_info for s in sols],
+            "instruction": st.instruction,
+        }
+        if sdir is not None:
+            atomic_write_npz(
+                sdir / "solution.npz",
+                x_final=x_cur, tool_q_final=prev_q,
+                **{f"actions_{j}": s.actions for j, s in enumerate(sols)},
+                **{f"losses_{j}": s.losses for j, s in enumerate(sols)},
+                **{f"term_{j}_{n}": v for j, s in enumerate(sols) for n, v in s.terms.items()},
+                colors=frames[0].colors(), object_ids=object_ids, x_goal=goal_frame.positions(),
+            )
+            atomic_write_json(sdir / "result.json", result)
+        summary["stages"].append(json.loads(json.dumps(result, default=_np_default)))
+
+    last = summary["stages"][-1]["metrics"] if summary["stages"] else {}
+    summary["final"] = {
+        "iou": last.get("iou"),
+        "success": bool(all(s["metrics"]["success"] for s in summary["stages"])),
+        "seconds": time.perf_counter() - t_start,
+    }
+    if out is not None:
+        atomic_write_npz(out / "final_state.npz", x=x_cur, colors=frames[0].colors(),
+                         object_ids=object_ids, x_goal=frames[(todo[-1] + 1)].positions())
+        atomic_write_json(out / "summary.json", summary)
+    return summary
+
+
+def _with_objective(cs, objective):
+    import copy
+
+    new = copy.copy(cs)
+    new.objective = objective
+    return new
+
+
+def _np_default(o):
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, (np.floating, np.integer, np.bool_)):
+        return o.item()
+    raise TypeError(type(o))

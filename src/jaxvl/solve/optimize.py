@@ -1,0 +1,221 @@
+"""Trajectory optimisation: optax Adam over a stage's actions.
+
+The decision variable is the (horizon, action_dim) action sequence in [-1, 1]
+(zero initialised, as in DiffVL). One jit-compiled function computes the loss, its
+per-term breakdown and the gradient through the whole differentiable rollout and
+applies an Adam update; actions are projected back into [-1, 1] after every update.
+
+Robustness: an iteration whose loss or gradient is not finite is skipped (the
+parameters and the optimiser state stay as they were) and counted, and it can
+never become the best result. The best-loss actions are kept, not the last ones.
+A checkpoint (actions, optimiser state, history, best) is written atomically every
+`checkpoint_every` iterations; `optimize_actions` resumes from it when it exists and
+was written for the same problem shape and learning rate.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+import time
+import warnings
+from pathlib import Path
+from typing import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from jaxvl.solve.io import atomic_write_npz, read_npz
+
+LossFn = Callable[[jax.Array], tuple[jax.Array, dict[str, jax.Array]]]
+
+
+@dataclasses.dataclass(frozen=True)
+class OptimConfig:
+    """Settings of one stage's optimisation (the original: Adam, lr 0.02, 300-500 iters)."""
+
+    iters: int = 300
+    lr: float = 0.02
+    checkpoint_every: int = 25
+    log_every: int = 10
+    progress: bool = True
+
+
+@dataclasses.dataclass
+class OptimResult:
+    """Outcome of `optimize_actions`.
+
+    Attributes:
+        actions: (horizon, action_dim) best actions found (lowest finite loss).
+        best_loss: their loss.
+        best_iter: the iteration at which they were evaluated.
+        losses: (iters,) loss at each iteration (NaN where skipped).
+        terms: name -> (iters,) per-term losses.
+        skipped: number of iterations skipped for a non-finite loss or gradient.
+        seconds: wall time of the iterations run in this call (compile included).
+    """
+
+    actions: np.ndarray
+    best_loss: float
+    best_iter: int
+    losses: np.ndarray
+    terms: dict[str, np.ndarray]
+    skipped: int
+    seconds: float
+
+
+def _tree_where(pred, new, old):
+    return jax.tree.map(lambda a, b: jnp.where(pred, a, b), new, old)
+
+
+def make_update_fn(loss_fn: LossFn, lr: float):
+    """A jit-compiled (actions, opt_state) -> (actions', opt_state', loss, terms, ok)."""
+    opt = optax.adam(lr)
+    grad_fn = jax.value_and_grad(loss_fn, has_aux=True)
+
+    @jax.jit
+    def update(actions, opt_state):
+        (loss, terms), g = grad_fn(actions)
+        ok = jnp.isfinite(loss) & jnp.all(jnp.isfinite(g))
+        g = jnp.where(ok, g, 0.0)
+        updates, new_state = opt.update(g, opt_state, actions)
+        new_actions = jnp.clip(optax.apply_updates(actions, updates), -1.0, 1.0)
+        return (
+            jnp.where(ok, new_actions, actions),
+            _tree_where(ok, new_state, opt_state),
+            loss,
+            terms,
+            ok,
+        )
+
+    return opt, update
+
+
+class _Progress:
+    """A one-line progress bar with the loss and its terms (stderr)."""
+
+    def __init__(self, total: int, enabled: bool, log_every: int, label: str):
+        self.total, self.enabled, self.log_every, self.label = total, enabled, log_every, label
+        self.tty = sys.stderr.isatty()
+        self.t0 = time.perf_counter()
+
+    def show(self, it: int, loss: float, best: float, terms: dict[str, float]):
+        if not self.enabled or (it % self.log_every and it != self.total - 1):
+            return
+        width = 20
+        done = int(width * (it + 1) / self.total)
+        bar = "#" * done + "." * (width - done)
+        tt = " ".join(f"{k}={v:.3g}" for k, v in terms.items())
+        el = time.perf_counter() - self.t0
+        line = f"{self.label} [{bar}] {it + 1}/{self.total} loss={loss:.4g} best={best:.4g} {tt} ({el:.0f}s)"
+        if self.tty:
+            sys.stderr.write("\r" + line[:200])
+            if it == self.total - 1:
+                sys.stderr.write("\n")
+        else:
+            sys.stderr.write(line + "\n")
+        sys.stderr.flush()
+
+
+def optimize_actions(
+    loss_fn: LossFn,
+    horizon: int,
+    action_dim: int,
+    cfg: OptimConfig = OptimConfig(),
+    *,
+    init: np.ndarray | None = None,
+    checkpoint: Path | None = None,
+    label: str = "optimise",
+) -> OptimResult:
+    """Minimise loss_fn over a (horizon, action_dim) action sequence in [-1, 1].
+
+    Args:
+        loss_fn: actions -> (loss, terms); pure and differentiable (a rollout + objective).
+        horizon, action_dim: shape of the actions.
+        cfg: optimiser settings.
+        init: initial actions (default zeros, as the original).
+        checkpoint: a .npz path; written every cfg.checkpoint_every iterations and read
+            back on start to resume a killed run.
+        label: the progress bar's label.
+    """
+    shape = (horizon, action_dim)
+    actions = jnp.zeros(shape, jnp.float32) if init is None else jnp.asarray(init, jnp.float32)
+    if actions.shape != shape:
+        raise ValueError(f"initial actions have shape {actions.shape}, expected {shape}")
+    opt, update = make_update_fn(loss_fn, cfg.lr)
+    opt_state = opt.init(actions)
+    leaves, treedef = jax.tree.flatten(opt_state)
+
+    losses = np.full(cfg.iters, np.nan, np.float64)
+    terms: dict[str, np.ndarray] = {}
+    best_loss, best_iter, best_actions, skipped, start = np.inf, -1, np.asarray(actions), 0, 0
+
+    if checkpoint is not None and Path(checkpoint).exists():
+        ck = read_npz(Path(checkpoint))
+        if tuple(ck["actions"].shape) == shape and float(ck["lr"]) == cfg.lr:
+            actions = jnp.asarray(ck["actions"])
+            opt_state = jax.tree.unflatten(
+                treedef, [jnp.asarray(ck[f"opt_{i}"]) for i in range(len(leaves))]
+            )
+            start = int(ck["iteration"])
+            n_old = min(start, cfg.iters)
+            losses[:n_old] = ck["losses"][:n_old]
+            for k in ck.files:
+                if k.startswith("term_"):
+                    terms[k[5:]] = np.full(cfg.iters, np.nan)
+                    terms[k[5:]][:n_old] = ck[k][:n_old]
+            best_loss, best_iter = float(ck["best_loss"]), int(ck["best_iter"])
+            best_actions, skipped = ck["best_actions"], int(ck["skipped"])
+        else:
+            warnings.warn(f"checkpoint {checkpoint} is for another problem; starting afresh")
+
+    def save(it_next: int):
+        if checkpoint is None:
+            return
+        atomic_write_npz(
+            Path(checkpoint),
+            actions=np.asarray(actions), iteration=it_next, lr=cfg.lr, losses=losses,
+            best_loss=best_loss, best_iter=best_iter, best_actions=best_actions,
+            skipped=skipped,
+            **{f"opt_{i}": np.asarray(v) for i, v in enumerate(jax.tree.leaves(opt_state))},
+            **{f"term_{k}": v for k, v in terms.items()},
+        )
+
+    bar = _Progress(cfg.iters, cfg.progress, cfg.log_every, label)
+    t0 = time.perf_counter()
+    for it in range(start, cfg.iters):
+        evaluated = np.asarray(actions)
+        actions, opt_state, loss, tvals, ok = update(actions, opt_state)
+        loss = float(loss)
+        tvals = {k: float(v) for k, v in tvals.items()}
+        for k, v in tvals.items():
+            terms.setdefault(k, np.full(cfg.iters, np.nan))[it] = v
+        if bool(ok):
+            losses[it] = loss
+            if loss < best_loss:
+                best_loss, best_iter, best_actions = loss, it, evaluated
+        else:
+            skipped += 1
+            warnings.warn(f"{label}: iteration {it} skipped: non-finite loss or gradient")
+        bar.show(it, loss, best_loss, tvals)
+        if (it + 1) % cfg.checkpoint_every == 0 or it == cfg.iters - 1:
+            save(it + 1)
+    # The last update's actions were never evaluated; evaluate them once.
+    if start < cfg.iters:
+        # Reuse the compiled update (its loss is evaluated at its input); discard the step.
+        _, _, final_loss, _, final_ok = update(actions, opt_state)
+        final_loss = float(final_loss) if bool(final_ok) else np.inf
+        if np.isfinite(final_loss) and final_loss < best_loss:
+            best_loss, best_iter, best_actions = final_loss, cfg.iters, np.asarray(actions)
+            save(cfg.iters)
+    return OptimResult(
+        actions=np.asarray(best_actions, np.float32),
+        best_loss=float(best_loss),
+        best_iter=int(best_iter),
+        losses=losses,
+        terms=terms,
+        skipped=skipped,
+        seconds=time.perf_counter() - t0,
+    )

@@ -1,0 +1,251 @@
+"""Tool-pose sampling, in place of DiffVL's RRT-based sampler.
+
+A stage's `sample(tool, constraints...)` becomes a `SampleSpec`. Here the constraints
+narrow a box over the tool's pose vector q (position, XYZ Euler angles, and the
+gripper's gap), K candidates are drawn uniformly from the box, and all K are scored
+in one jit-compiled `vmap`:
+
+  score(q) = soft(q) + 1e3 * [collision]  + 1e2 * collision depth
+
+where the hard part is "collision-free": the minimum signed distance from every
+tool body to every particle must exceed `clearance`, and the soft part is the
+spec's own conditions (`score_fn`, e.g. a `touch` written inside `sample`) plus the
+distance from the tool to the particles the constraints name. The best candidate is
+kept; optionally it is refined by a few gradient steps on the soft score (only while
+it stays collision-free).
+
+Pose layout (see `jaxvl.sim.tools`): q[0:3] is the tool centre, q[3:6] its XYZ Euler
+angles, and for two-body tools q[6] is the opening (the distance between the bodies'
+centres along the tool's local x).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxvl.sim import ToolSpec, tool_body_poses, tool_sdf
+
+# Domain margins: the simulator clamps particles to [3dx, 1-3dx]; keep tools inside too.
+_LO, _HI = 0.06, 0.94
+COLLISION_PENALTY = 1e3
+
+
+@dataclasses.dataclass
+class PoseBox:
+    """Per-coordinate bounds of the tool pose vector; lo == hi fixes a coordinate."""
+
+    lo: np.ndarray
+    hi: np.ndarray
+
+    def fix(self, i: int, v: float):
+        self.lo[i] = self.hi[i] = v
+
+    def set_range(self, i: int, a: float, b: float):
+        self.lo[i], self.hi[i] = min(a, b), max(a, b)
+
+
+@dataclasses.dataclass
+class SampleResult:
+    """The chosen pose and how it was found."""
+
+    q: np.ndarray
+    score: float
+    collision_free: bool
+    min_sdf: float
+    n_candidates: int
+    n_feasible: int
+
+
+def _extent(x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    lo, hi = x.min(0), x.max(0)
+    return lo, hi, 0.5 * (lo + hi)
+
+
+def tool_half_extent(spec: ToolSpec) -> np.ndarray:
+    """(3,) half size of the tool's bodies in their rest frame (a bound, not exact)."""
+    half = np.zeros(3)
+    for b in spec.bodies:
+        size = np.asarray(b.size, np.float64)
+        if b.kind == "box":
+            h = size[:3]
+        elif b.kind == "sphere":
+            h = np.full(3, size[0])
+        else:  # capsule / cylinder along body y: (r, h)
+            h = np.array([size[0], size[1] + (size[0] if b.kind == "capsule" else 0.0), size[0]])
+        half = np.maximum(half, h)
+    return half
+
+
+def _is_gripper_like(spec: ToolSpec) -> bool:
+    return spec.pose_dim >= 7 and len(spec.bodies) == 2
+
+
+def pose_box(spec: ToolSpec, constraints, x0: np.ndarray) -> PoseBox:
+    """Bounds of the tool pose implied by the sample spec's constraints.
+
+    With no constraint, the tool's centre ranges over the particles' bounding box
+    widened by 0.1 (above the floor, below 0.9), rotation is the tool's rest rotation,
+    and the gap (two-body tools) ranges from closed to wide open.
+    """
+    d = spec.pose_dim
+    q0 = np.asarray(spec.default_pose, np.float64)
+    box = PoseBox(q0.copy(), q0.copy())
+    th = tool_half_extent(spec)
+    lo, hi, _ = _extent(x0) if len(x0) else (np.full(3, 0.3), np.full(3, 0.7), None)
+    for i in (0, 2):
+        box.set_range(i, max(lo[i] - 0.1, _LO), min(hi[i] + 0.1, _HI))
+    box.set_range(1, max(th[1] + 0.01, _LO), min(hi[1] + 0.15, 0.9))
+    if _is_gripper_like(spec):
+        box.set_range(6, 0.02, 0.3)
+
+    for c in constraints:
+        kind = c.kind
+        m = None if c.mask is None else np.asarray(c.mask, bool)
+        if m is not None and not m.any():
+            raise ValueError(f"sample constraint {kind!r} refers to an empty set of particles")
+        px = x0[m] if m is not None else x0
+        clo, chi, ccen = _extent(px)
+        size = chi - clo
+        if kind == "grasp":
+            # Centre on the part, fingers open around it along the tool's local x.
+            for i in (0, 2):
+                box.set_range(i, ccen[i] - 0.15 * size[i], ccen[i] + 0.15 * size[i])
+            box.set_range(1, max(clo[1] + 0.25 * size[1], th[1] * 0.5 + 0.01), ccen[1] + 0.25 * size[1])
+            if _is_gripper_like(spec):
+                finger = 2 * tool_half_extent(spec)[0]
+                box.set_range(6, max(size[0], size[2]) + finger + 0.01, max(size[0], size[2]) + finger + 0.06)
+                if size[2] < size[0] * 0.8:  # thinner along z: close the fingers along z
+                    box.fix(5, 0.0)
+                    box.fix(4, np.pi / 2)
+                    box.set_range(6, size[2] + finger + 0.01, size[2] + finger + 0.06)
+        elif kind == "above":
+            for i in (0, 2):
+                box.set_range(i, ccen[i] - 0.3 * size[i], ccen[i] + 0.3 * size[i])
+            box.set_range(1, chi[1] + th[1] + 0.005, chi[1] + th[1] + 0.04)
+        elif kind == "set_center":
+            axes = (0, 1, 2) if c.axis is None else (int(c.axis),)
+            for i in axes:
+                box.fix(i, float(ccen[i]))
+        elif kind in ("set_x", "set_y", "set_z"):
+            box.fix("xyz".index(kind[-1]), float(c.value))
+        elif kind in ("fix_roll", "fix_pitch", "fix_yaw"):
+            box.fix(3 + ("fix_roll", "fix_pitch", "fix_yaw").index(kind), float(c.value or 0.0))
+        elif kind == "vertical":
+            box.fix(3, 0.0)
+            box.fix(5, 0.0)
+        elif kind == "horizontal":
+            box.fix(3, 0.0)
+            box.fix(5, np.pi / 2)
+        elif kind in ("touch", "near"):
+            for i in (0, 2):
+                box.set_range(i, clo[i] - 0.05, chi[i] + 0.05)
+        else:
+            raise ValueError(
+                f"sample constraint {kind!r} is unknown to the sampler; known: grasp, above, "
+                "set_center, set_x/y/z, fix_roll/pitch/yaw, vertical, horizontal, touch"
+            )
+    for i in range(3):
+        box.lo[i], box.hi[i] = np.clip(box.lo[i], _LO, _HI), np.clip(box.hi[i], _LO, _HI)
+    box.lo, box.hi = np.minimum(box.lo, box.hi), np.maximum(box.lo, box.hi)
+    assert box.lo.shape == (d,)
+    return box
+
+
+def make_score_fn(spec: ToolSpec, sample_spec, x0: jax.Array, clearance: float):
+    """q -> (score, min_sdf) for one candidate pose; vmap it over candidates."""
+    masks = [np.asarray(c.mask, bool) for c in sample_spec.constraints if c.mask is not None]
+    target = np.any(np.stack(masks), 0) if masks else None
+    target = None if target is None else jnp.asarray(target)
+
+    def score(q):
+        d = tool_sdf(spec, q, x0)  # (B, n)
+        min_sdf = jnp.min(d)
+        collide = min_sdf < clearance
+        s = COLLISION_PENALTY * collide + 1e2 * jnp.maximum(clearance - min_sdf, 0.0)
+        if target is not None:
+            near = jnp.min(jnp.where(target[None, :], d, jnp.inf), axis=1)  # per body
+            s = s + jnp.sum(jnp.maximum(near - clearance, 0.0))
+        if sample_spec.score_fn is not None:
+            s = s + sample_spec.score_fn(x0, q)
+        return s, min_sdf
+
+    return score
+
+
+def sample_pose(
+    spec: ToolSpec,
+    sample_spec,
+    x0: np.ndarray,
+    key: jax.Array,
+    n: int = 1000,
+    clearance: float = 0.005,
+    refine_steps: int = 0,
+    refine_lr: float = 0.005,
+) -> SampleResult:
+    """Draw n candidate poses inside the constraints' box, score all in one vmap, keep the best."""
+    x0 = np.asarray(x0, np.float32)
+    box = pose_box(spec, sample_spec.constraints, x0)
+    lo, hi = jnp.asarray(box.lo, jnp.float32), jnp.asarray(box.hi, jnp.float32)
+    u = jax.random.uniform(key, (n, spec.pose_dim), jnp.float32)
+    cand = lo + (hi - lo) * u
+    score = make_score_fn(spec, sample_spec, jnp.asarray(x0), clearance)
+    scores, min_sdf = jax.jit(jax.vmap(score))(cand)
+    scores = np.asarray(scores)
+    i = int(np.nanargmin(scores))
+    q, best, best_sdf = np.asarray(cand[i]), float(scores[i]), float(min_sdf[i])
+    if refine_steps:
+        grad = jax.jit(jax.grad(lambda q: score(q)[0]))
+        for _ in range(refine_steps):
+            q_new = np.clip(q - refine_lr * np.asarray(grad(jnp.asarray(q))), box.lo, box.hi)
+            s_new, sdf_new = score(jnp.asarray(q_new, jnp.float32))
+            if float(s_new) < best and float(sdf_new) >= clearance:
+                q, best, best_sdf = q_new.astype(np.float32), float(s_new), float(sdf_new)
+    return SampleResult(
+        q=q.astype(np.float32),
+        score=best,
+        collision_free=best_sdf >= clearance,
+        min_sdf=best_sdf,
+        n_candidates=n,
+        n_feasible=int(np.sum(np.asarray(min_sdf) >= clearance)),
+    )
+
+
+def approach_path(
+    spec: ToolSpec,
+    q_from: np.ndarray | None,
+    q_to: np.ndarray,
+    x: np.ndarray,
+    clearance: float = 0.005,
+    n_check: int = 32,
+) -> tuple[list[np.ndarray], bool]:
+    """A collision-free approach: lift, move over, descend; checked against the particles.
+
+    Returns the waypoints (including both ends) and whether every checked pose along
+    the path is collision-free. With no previous pose, the tool starts straight above
+    its target at a safe height.
+    """
+    x = jnp.asarray(x, jnp.float32)
+    safe_y = float(min(np.max(np.asarray(x)[:, 1]) + tool_half_extent(spec)[1] + 0.03, 0.92))
+    q_to = np.asarray(q_to, np.float32)
+    q_from = q_to.copy() if q_from is None else np.asarray(q_from, np.float32)
+    if q_from.shape != q_to.shape:  # a different tool: start above the target
+        q_from = q_to.copy()
+    up_from, up_to = q_from.copy(), q_to.copy()
+    up_from[1] = max(safe_y, q_from[1])
+    up_to[1] = max(safe_y, q_to[1])
+    up_from[3:] = q_to[3:]  # rotate while lifted
+    waypoints = [q_from, up_from, up_to, q_to]
+    t = np.linspace(0.0, 1.0, n_check, dtype=np.float32)[:, None]
+    poses = np.concatenate([a[None] * (1 - t) + b[None] * t for a, b in zip(waypoints[1:-1], waypoints[2:])])
+    # The lift out of the previous pose starts in contact by design (it was manipulating);
+    # only the travel and the descent are checked.
+    d = jax.vmap(lambda q: jnp.min(tool_sdf(spec, q, x)))(jnp.asarray(poses))
+    ok = bool(np.all(np.asarray(d)[1:] >= clearance))
+    return waypoints, ok
+
+
+__all__ = ["PoseBox", "SampleResult", "approach_path", "pose_box", "sample_pose", "tool_body_poses"]

@@ -1,0 +1,245 @@
+"""Solving one stage and a whole task, with the baselines and ablations.
+
+A stage runs from a start state (the previous stage's best final state, velocities
+zeroed, or the first key frame) towards the next key frame:
+
+1. compile the stage's program against the start positions (object masks and parts
+   are chosen on those positions) and the goal key frame;
+2. pick the tool's initial pose (`method` decides how: the spec's constrained sampler,
+   a random pose, or CPDeform's transport-potential contact point);
+3. optimise the actions with Adam through the differentiable rollout;
+4. roll the best actions out once more to get the final state.
+
+Methods (`METHODS`): "ours" (sampled pose + the program's objective); "no-sample"
+(the paper's "- Sample": a uniformly random collision-free pose of the stage's tool,
+the program's full objective); "no-optimize" (the paper's "- Optimize": the sampled
+pose, but an EMD-only objective against the goal); "cpdeform" (OT-potential contact
+point + Adam on the EMD, re-placing the tool while the OT loss improves).
+The "- Sample" ablation keeps the stage's tool rather than drawing a random one: a
+program's `touch` and tool-angle terms are written for its tool, and a random tool
+makes the comparison one of tool choice rather than of pose sampling.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+from typing import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxvl import geom
+from jaxvl.sim import (
+    Materials,
+    SimConfig,
+    SimState,
+    ToolSpec,
+    get_tool,
+    init_state,
+    rollout,
+    tool_sdf,
+)
+from jaxvl.solve.optimize import OptimConfig, optimize_actions
+from jaxvl.solve.sampling import PoseBox, approach_path, pose_box, sample_pose
+
+METHODS = ("ours", "no-sample", "no-optimize", "cpdeform")
+EMD_WEIGHT = 10.0  # the original's weight of `similar`
+
+
+@dataclasses.dataclass(frozen=True)
+class SolveConfig:
+    """How to solve a stage (defaults follow the original where it has one)."""
+
+    method: str = "ours"
+    iters: int = 300
+    lr: float = 0.02
+    n_samples: int = 1000
+    refine_steps: int = 0
+    teleport: bool = False
+    cpdeform_rounds: int = 3
+    seed: int = 0
+    progress: bool = True
+
+    def __post_init__(self):
+        if self.method not in METHODS:
+            raise ValueError(f"method {self.method!r} is unknown; expected one of {list(METHODS)}")
+        if self.iters < 1:
+            raise ValueError(f"iters must be >= 1, got {self.iters}")
+
+
+@dataclasses.dataclass
+class StageSolution:
+    """What one stage's solve produced (host arrays)."""
+
+    tool: str
+    tool_q0: np.ndarray
+    actions: np.ndarray
+    best_loss: float
+    losses: np.ndarray
+    terms: dict[str, np.ndarray]
+    skipped: int
+    x_final: np.ndarray
+    tool_q_final: np.ndarray
+    approach: list[np.ndarray]
+    approach_ok: bool
+    seconds: float
+    sample_info: dict
+
+
+def emd_objective(goal_x: np.ndarray, blur: float = 0.01) -> Callable:
+    """The EMD-only objective: similar(all, goal(all)) at the final frame."""
+    g = jnp.asarray(goal_x, jnp.float32)
+
+    def objective(traj):
+        d = geom.sinkhorn_divergence(traj.x[-1], g, blur=blur)
+        loss = EMD_WEIGHT * d
+        return loss, {"emd": loss}
+
+    return objective
+
+
+def random_pose(spec: ToolSpec, x0: np.ndarray, key, n: int = 1000, clearance: float = 0.005):
+    """A uniformly random collision-free pose in the tool's default box (the '- Sample' ablation)."""
+    box = pose_box(spec, (), x0)
+    lo, hi = jnp.asarray(box.lo, jnp.float32), jnp.asarray(box.hi, jnp.float32)
+    # Rotation uniform too: the ablation removes the constraints, angles included.
+    lo = lo.at[3:6].set(-np.pi / 2)
+    hi = hi.at[3:6].set(np.pi / 2)
+    cand = lo + (hi - lo) * jax.random.uniform(key, (n, spec.pose_dim), jnp.float32)
+    xj = jnp.asarray(x0)
+    d = jax.jit(jax.vmap(lambda q: jnp.min(tool_sdf(spec, q, xj))))(cand)
+    d = np.asarray(d)
+    ok = np.flatnonzero(d >= clearance)
+    i = int(ok[0]) if len(ok) else int(np.argmax(d))
+    return np.asarray(cand[i]), {"n_feasible": int(len(ok)), "min_sdf": float(d[i])}
+
+
+def cpdeform_pose(spec: ToolSpec, x0: np.ndarray, goal_x: np.ndarray, grid: int = 20,
+                  clearance: float = 0.015, blur: float = 0.001):
+    """CPDeform's contact point: the highest-potential region of the transport to the goal.
+
+    The dual potential F of the current particles against the goal; the highest-F
+    particle, its 500 nearest neighbours, the top 200 of those by F: their mean is the
+    point of interest. Tool positions on a grid^3 lattice within +-0.1 of it that are
+    collision-free (min SDF > clearance) are scored by mean(F / sdf); the best is kept.
+    """
+    f, _ = geom.sinkhorn_potentials(jnp.asarray(x0), jnp.asarray(goal_x), blur=blur)
+    f = np.asarray(f)
+    top = int(np.argmax(f))
+    dist = np.linalg.norm(x0 - x0[top], axis=1)
+    nn = np.argsort(dist)[: min(500, len(x0))]
+    keep = nn[np.argsort(-f[nn])[: min(200, len(nn))]]
+    poi = x0[keep].mean(0)
+    g = np.linspace(-0.1, 0.1, grid, dtype=np.float32)
+    offs = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)
+    q0 = np.asarray(spec.default_pose, np.float32)
+    cand = np.tile(q0, (len(offs), 1))
+    cand[:, :3] = np.clip(poi + offs, 0.06, 0.94)
+    xj, fj = jnp.asarray(x0), jnp.asarray(f)
+
+    def score(q):
+        d = jnp.min(tool_sdf(spec, q, xj), axis=0)  # (n,) nearest body per particle
+        return jnp.min(d), jnp.mean(fj / jnp.maximum(d, 1e-3))
+
+    min_d, s = jax.jit(jax.vmap(score))(jnp.asarray(cand))
+    min_d, s = np.asarray(min_d), np.asarray(s)
+    s = np.where(min_d > clearance, s, -np.inf)
+    i = int(np.argmax(s)) if np.isfinite(s).any() else int(np.argmax(min_d))
+    return cand[i], {"poi": poi, "n_feasible": int(np.isfinite(s).sum()), "min_sdf": float(min_d[i])}
+
+
+def _rollout_loss(cfg: SimConfig, spec: ToolSpec, mat: Materials, state0: SimState, objective):
+    def loss_fn(actions):
+        _, traj = rollout(cfg, spec, mat, state0, actions)
+        return objective(traj)
+
+    return loss_fn
+
+
+def solve_stage(
+    cfg: SimConfig,
+    mat: Materials,
+    x_start: np.ndarray,
+    compiled_stage,
+    goal_x: np.ndarray,
+    horizon: int,
+    scfg: SolveConfig = SolveConfig(),
+    *,
+    prev_tool_q: np.ndarray | None = None,
+    checkpoint_dir: Path | None = None,
+    label: str = "stage",
+) -> StageSolution:
+    """Solve one compiled stage from x_start towards goal_x (both (n, 3))."""
+    spec = get_tool(compiled_stage.tool)
+    x_start = np.asarray(x_start, np.float32)
+    key = jax.random.PRNGKey(scfg.seed)
+    info: dict = {}
+    if scfg.method in ("ours", "no-optimize"):
+        res = sample_pose(spec, compiled_stage.sample, x_start, key, n=scfg.n_samples,
+                          refine_steps=scfg.refine_steps)
+        q0 = res.q
+        info = dataclasses.asdict(res)
+    elif scfg.method == "no-sample":
+        q0, info = random_pose(spec, x_start, key, n=scfg.n_samples)
+    else:
+        q0, info = cpdeform_pose(spec, x_start, goal_x)
+    objective = compiled_stage.objective if scfg.method in ("ours", "no-sample") \
+        else emd_objective(goal_x)
+
+    if scfg.teleport:
+        approach, approach_ok = [np.asarray(q0)], True
+    else:
+        approach, approach_ok = approach_path(spec, prev_tool_q, q0, x_start)
+
+    ocfg = OptimConfig(iters=scfg.iters, lr=scfg.lr, progress=scfg.progress)
+    rounds = scfg.cpdeform_rounds if scfg.method == "cpdeform" else 1
+    x_cur, q_cur = x_start, np.asarray(q0, np.float32)
+    all_losses, all_terms, seconds, skipped = [], {}, 0.0, 0
+    actions_all, best_total = [], 0.0
+    per_round = max(1, scfg.iters // rounds)
+    prev_emd = np.inf
+    for r in range(rounds):
+        state0 = init_state(jnp.asarray(x_cur), spec, jnp.asarray(q_cur))
+        loss_fn = _rollout_loss(cfg, spec, mat, state0, objective)
+        ck = None if checkpoint_dir is None else Path(checkpoint_dir) / f"checkpoint_{r}.npz"
+        o = optimize_actions(
+            loss_fn, horizon, spec.action_dim,
+            dataclasses.replace(ocfg, iters=per_round if rounds > 1 else scfg.iters),
+            checkpoint=ck, label=f"{label}" + (f" round {r}" if rounds > 1 else ""),
+        )
+        all_losses.append(o.losses)
+        for k, v in o.terms.items():
+            all_terms.setdefault(k, []).append(v)
+        seconds += o.seconds
+        skipped += o.skipped
+        final, _ = jax.jit(lambda a, s=state0: rollout(cfg, spec, mat, s, a))(jnp.asarray(o.actions))
+        actions_all.append(o.actions)
+        best_total = o.best_loss
+        x_cur, q_cur = np.asarray(final.x), np.asarray(final.tool_q)
+        if rounds > 1:
+            emd = float(geom.sinkhorn_divergence(jnp.asarray(x_cur), jnp.asarray(goal_x)))
+            if emd >= prev_emd or r == rounds - 1:
+                break
+            prev_emd = emd
+            q_cur, _ = cpdeform_pose(spec, x_cur, goal_x)
+    return StageSolution(
+        tool=compiled_stage.tool,
+        tool_q0=np.asarray(q0, np.float32),
+        actions=np.concatenate(actions_all, 0),
+        best_loss=float(best_total),
+        losses=np.concatenate(all_losses),
+        terms={k: np.concatenate(v) for k, v in all_terms.items()},
+        skipped=skipped,
+        x_final=x_cur,
+        tool_q_final=q_cur,
+        approach=[np.asarray(a) for a in approach],
+        approach_ok=bool(approach_ok),
+        seconds=seconds,
+        sample_info={k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in info.items()},
+    )
+
+
+__all__ = ["METHODS", "PoseBox", "SolveConfig", "StageSolution", "cpdeform_pose", "emd_objective",
+           "random_pose", "solve_stage"]
