@@ -1,1 +1,40 @@
-"""jaxvl.solve."""
+"""Solving stages: tool-pose sampling, Adam trajectory optimisation, baselines."""
+
+from jaxvl.solve.optimize import OptimConfig, OptimResult, make_update_fn, optimize_actions
+from jaxvl.solve.sampling import (
+    PoseBox,
+    SampleResult,
+    approach_path,
+    params_to_pose,
+    pose_box,
+    sample_pose,
+)
+from jaxvl.solve.stage import (
+    METHODS,
+    SolveConfig,
+    StageSolution,
+    cpdeform_pose,
+    emd_objective,
+    random_pose,
+    solve_stage,
+)
+
+__all__ = [
+    "METHODS",
+    "OptimConfig",
+    "OptimResult",
+    "PoseBox",
+    "SampleResult",
+    "SolveConfig",
+    "StageSolution",
+    "approach_path",
+    "cpdeform_pose",
+    "emd_objective",
+    "make_update_fn",
+    "optimize_actions",
+    "params_to_pose",
+    "pose_box",
+    "random_pose",
+    "sample_pose",
+    "solve_stage",
+]

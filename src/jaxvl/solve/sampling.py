@@ -14,9 +14,12 @@ distance from the tool to the particles the constraints name. The best candidate
 kept; optionally it is refined by a few gradient steps on the soft score (only while
 it stays collision-free).
 
-Pose layout (see `jaxvl.sim.tools`): q[0:3] is the tool centre, q[3:6] its XYZ Euler
-angles, and for two-body tools q[6] is the opening (the distance between the bodies'
-centres along the tool's local x).
+Sampling works on a small parameter vector p, the same for every tool: p[0:3] the
+tool centre, p[3:6] its XYZ Euler angles, and for two-body tools p[6] the opening
+(the distance between the bodies' centres along the tool's local x). `params_to_pose`
+maps p to the tool's own pose vector q (see `jaxvl.sim.tools`): equal for a rigid
+tool and the gripper; for the double pushers (two independent 6-DoF bodies) both
+bodies get p's rotation and sit at -/+ p[6]/2 along its local x, facing each other.
 """
 
 from __future__ import annotations
@@ -27,7 +30,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxvl.sim import ToolSpec, tool_body_poses, tool_sdf
+from jaxvl.sim import ToolSpec, tool_sdf
 
 # Domain margins: the simulator clamps particles to [3dx, 1-3dx]; keep tools inside too.
 _LO, _HI = 0.06, 0.94
@@ -81,7 +84,30 @@ def tool_half_extent(spec: ToolSpec) -> np.ndarray:
 
 
 def _is_gripper_like(spec: ToolSpec) -> bool:
-    return spec.pose_dim >= 7 and len(spec.bodies) == 2
+    return spec.layout in ("gripper", "pair")
+
+
+def param_dim(spec: ToolSpec) -> int:
+    return 7 if _is_gripper_like(spec) else 6
+
+
+def default_params(spec: ToolSpec) -> np.ndarray:
+    q = np.asarray(spec.default_pose, np.float64)
+    if spec.layout != "pair":
+        return q.copy()
+    centre = 0.5 * (q[0:3] + q[6:9])
+    return np.concatenate([centre, q[3:6], [np.linalg.norm(q[6:9] - q[0:3])]])
+
+
+def params_to_pose(spec: ToolSpec, p: jax.Array) -> jax.Array:
+    """Sampling parameters (param_dim,) -> the tool's pose vector (pose_dim,)."""
+    if spec.layout != "pair":
+        return p
+    from jaxvl.geom import euler_to_matrix
+
+    R = euler_to_matrix(p[3:6])
+    off = R[:, 0] * (0.5 * p[6])
+    return jnp.concatenate([p[0:3] - off, p[3:6], p[0:3] + off, p[3:6]])
 
 
 def pose_box(spec: ToolSpec, constraints, x0: np.ndarray) -> PoseBox:
@@ -91,8 +117,8 @@ def pose_box(spec: ToolSpec, constraints, x0: np.ndarray) -> PoseBox:
     widened by 0.1 (above the floor, below 0.9), rotation is the tool's rest rotation,
     and the gap (two-body tools) ranges from closed to wide open.
     """
-    d = spec.pose_dim
-    q0 = np.asarray(spec.default_pose, np.float64)
+    d = param_dim(spec)
+    q0 = default_params(spec)
     box = PoseBox(q0.copy(), q0.copy())
     th = tool_half_extent(spec)
     lo, hi, _ = _extent(x0) if len(x0) else (np.full(3, 0.3), np.full(3, 0.7), None)
@@ -100,7 +126,7 @@ def pose_box(spec: ToolSpec, constraints, x0: np.ndarray) -> PoseBox:
         box.set_range(i, max(lo[i] - 0.1, _LO), min(hi[i] + 0.1, _HI))
     box.set_range(1, max(th[1] + 0.01, _LO), min(hi[1] + 0.15, 0.9))
     if _is_gripper_like(spec):
-        box.set_range(6, 0.02, 0.3)
+        box.set_range(6, 0.02 if spec.layout == "gripper" else 0.1, 0.3 if spec.layout == "gripper" else 0.6)
 
     for c in constraints:
         kind = c.kind
@@ -116,7 +142,7 @@ def pose_box(spec: ToolSpec, constraints, x0: np.ndarray) -> PoseBox:
                 box.set_range(i, ccen[i] - 0.15 * size[i], ccen[i] + 0.15 * size[i])
             box.set_range(1, max(clo[1] + 0.25 * size[1], th[1] * 0.5 + 0.01), ccen[1] + 0.25 * size[1])
             if _is_gripper_like(spec):
-                finger = 2 * tool_half_extent(spec)[0]
+                finger = 2 * np.asarray(spec.bodies[0].size)[0]
                 box.set_range(6, max(size[0], size[2]) + finger + 0.01, max(size[0], size[2]) + finger + 0.06)
                 if size[2] < size[0] * 0.8:  # thinner along z: close the fingers along z
                     box.fix(5, 0.0)
@@ -161,7 +187,8 @@ def make_score_fn(spec: ToolSpec, sample_spec, x0: jax.Array, clearance: float):
     target = np.any(np.stack(masks), 0) if masks else None
     target = None if target is None else jnp.asarray(target)
 
-    def score(q):
+    def score(p):
+        q = params_to_pose(spec, p)
         d = tool_sdf(spec, q, x0)  # (B, n)
         min_sdf = jnp.min(d)
         collide = min_sdf < clearance
@@ -190,7 +217,7 @@ def sample_pose(
     x0 = np.asarray(x0, np.float32)
     box = pose_box(spec, sample_spec.constraints, x0)
     lo, hi = jnp.asarray(box.lo, jnp.float32), jnp.asarray(box.hi, jnp.float32)
-    u = jax.random.uniform(key, (n, spec.pose_dim), jnp.float32)
+    u = jax.random.uniform(key, (n, param_dim(spec)), jnp.float32)
     cand = lo + (hi - lo) * u
     score = make_score_fn(spec, sample_spec, jnp.asarray(x0), clearance)
     scores, min_sdf = jax.jit(jax.vmap(score))(cand)
@@ -205,7 +232,7 @@ def sample_pose(
             if float(s_new) < best and float(sdf_new) >= clearance:
                 q, best, best_sdf = q_new.astype(np.float32), float(s_new), float(sdf_new)
     return SampleResult(
-        q=q.astype(np.float32),
+        q=np.asarray(params_to_pose(spec, jnp.asarray(q, jnp.float32))),
         score=best,
         collision_free=best_sdf >= clearance,
         min_sdf=best_sdf,
@@ -234,10 +261,13 @@ def approach_path(
     q_from = q_to.copy() if q_from is None else np.asarray(q_from, np.float32)
     if q_from.shape != q_to.shape:  # a different tool: start above the target
         q_from = q_to.copy()
+    ys = [1, 7] if spec.layout == "pair" else [1]
     up_from, up_to = q_from.copy(), q_to.copy()
-    up_from[1] = max(safe_y, q_from[1])
-    up_to[1] = max(safe_y, q_to[1])
-    up_from[3:] = q_to[3:]  # rotate while lifted
+    for i in ys:
+        up_from[i] = max(safe_y, q_from[i])
+        up_to[i] = max(safe_y, q_to[i])
+    if spec.layout != "pair":
+        up_from[3:] = q_to[3:]  # rotate (and open) while lifted
     waypoints = [q_from, up_from, up_to, q_to]
     t = np.linspace(0.0, 1.0, n_check, dtype=np.float32)[:, None]
     poses = np.concatenate([a[None] * (1 - t) + b[None] * t for a, b in zip(waypoints[1:-1], waypoints[2:])])
@@ -248,4 +278,5 @@ def approach_path(
     return waypoints, ok
 
 
-__all__ = ["PoseBox", "SampleResult", "approach_path", "pose_box", "sample_pose", "tool_body_poses"]
+__all__ = ["PoseBox", "SampleResult", "approach_path", "default_params", "param_dim",
+           "params_to_pose", "pose_box", "sample_pose"]

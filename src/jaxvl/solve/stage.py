@@ -42,7 +42,14 @@ from jaxvl.sim import (
     tool_sdf,
 )
 from jaxvl.solve.optimize import OptimConfig, optimize_actions
-from jaxvl.solve.sampling import PoseBox, approach_path, pose_box, sample_pose
+from jaxvl.solve.sampling import (
+    approach_path,
+    default_params,
+    param_dim,
+    params_to_pose,
+    pose_box,
+    sample_pose,
+)
 
 METHODS = ("ours", "no-sample", "no-optimize", "cpdeform")
 EMD_WEIGHT = 10.0  # the original's weight of `similar`
@@ -107,7 +114,8 @@ def random_pose(spec: ToolSpec, x0: np.ndarray, key, n: int = 1000, clearance: f
     # Rotation uniform too: the ablation removes the constraints, angles included.
     lo = lo.at[3:6].set(-np.pi / 2)
     hi = hi.at[3:6].set(np.pi / 2)
-    cand = lo + (hi - lo) * jax.random.uniform(key, (n, spec.pose_dim), jnp.float32)
+    cand = lo + (hi - lo) * jax.random.uniform(key, (n, param_dim(spec)), jnp.float32)
+    cand = jax.vmap(lambda p: params_to_pose(spec, p))(cand)
     xj = jnp.asarray(x0)
     d = jax.jit(jax.vmap(lambda q: jnp.min(tool_sdf(spec, q, xj))))(cand)
     d = np.asarray(d)
@@ -134,9 +142,10 @@ def cpdeform_pose(spec: ToolSpec, x0: np.ndarray, goal_x: np.ndarray, grid: int 
     poi = x0[keep].mean(0)
     g = np.linspace(-0.1, 0.1, grid, dtype=np.float32)
     offs = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)
-    q0 = np.asarray(spec.default_pose, np.float32)
-    cand = np.tile(q0, (len(offs), 1))
+    p0 = default_params(spec).astype(np.float32)
+    cand = np.tile(p0, (len(offs), 1))
     cand[:, :3] = np.clip(poi + offs, 0.06, 0.94)
+    cand = np.asarray(jax.vmap(lambda p: params_to_pose(spec, p))(jnp.asarray(cand)))
     xj, fj = jnp.asarray(x0), jnp.asarray(f)
 
     def score(q):
@@ -241,5 +250,5 @@ def solve_stage(
     )
 
 
-__all__ = ["METHODS", "PoseBox", "SolveConfig", "StageSolution", "cpdeform_pose", "emd_objective",
+__all__ = ["METHODS", "SolveConfig", "StageSolution", "cpdeform_pose", "emd_objective",
            "random_pose", "solve_stage"]
