@@ -162,7 +162,7 @@ def optimize_actions(
             start = int(ck["iteration"])
             n_old = min(start, cfg.iters)
             losses[:n_old] = ck["losses"][:n_old]
-            for k in ck.files:
+            for k in ck:
                 if k.startswith("term_"):
                     terms[k[5:]] = np.full(cfg.iters, np.nan)
                     terms[k[5:]][:n_old] = ck[k][:n_old]

@@ -1,0 +1,80 @@
+"""The Adam trajectory optimiser: convergence, projection, NaN skipping, best-kept, resume."""
+
+import warnings
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxvl.solve.io import atomic_write_json, read_json, read_npz
+from jaxvl.solve.optimize import OptimConfig, optimize_actions
+
+TARGET = jnp.asarray(np.linspace(-0.5, 0.5, 12).reshape(4, 3), jnp.float32)
+
+
+def quad(a):
+    d = jnp.sum((a - TARGET) ** 2)
+    return d, {"d": d}
+
+
+def test_converges_on_a_quadratic():
+    r = optimize_actions(quad, 4, 3, OptimConfig(iters=300, lr=0.05, progress=False))
+    # Adam with lr 0.05 reaches the interior optimum to well below 1e-6 in 300 steps.
+    assert r.best_loss < 1e-6
+    np.testing.assert_allclose(r.actions, np.asarray(TARGET), atol=2e-3)
+    assert r.losses.shape == (300,) and r.terms["d"].shape == (300,)
+    assert r.skipped == 0
+
+
+def test_actions_stay_in_the_box():
+    far = 3.0 * TARGET + 2.0  # optimum outside [-1, 1]: the projection must hold
+
+    def lf(a):
+        d = jnp.sum((a - far) ** 2)
+        return d, {}
+
+    r = optimize_actions(lf, 4, 3, OptimConfig(iters=100, lr=0.1, progress=False))
+    assert np.all(np.abs(r.actions) <= 1.0)
+    # Clipped coordinates sit exactly on the bound; interior ones (far in (-1, 1)) are
+    # still settling after 100 Adam steps of lr 0.1, to within a few 1e-4.
+    np.testing.assert_allclose(r.actions, np.clip(np.asarray(far), -1, 1), atol=2e-3)
+
+
+def test_non_finite_iterations_are_skipped_and_never_best():
+    def lf(a):
+        d = jnp.sum((a - TARGET) ** 2)
+        # NaN once the first action passes -0.3 on its way to -0.5: those steps are skipped.
+        bad = a[0, 0] < -0.3
+        return jnp.where(bad, jnp.nan, d), {"d": d}
+
+    with warnings.catch_warnings(record=True) as w:
+        warnings.simplefilter("always")
+        r = optimize_actions(lf, 4, 3, OptimConfig(iters=40, lr=0.05, progress=False))
+    assert r.skipped > 0 and any("skipped" in str(x.message) for x in w)
+    assert np.isfinite(r.best_loss)
+    assert r.actions[0, 0] >= -0.3  # the best actions are ones with a finite loss
+
+
+def test_checkpoint_resume_matches_uninterrupted(tmp_path):
+    cfg = OptimConfig(iters=60, lr=0.05, checkpoint_every=10, progress=False)
+    full = optimize_actions(quad, 4, 3, cfg)
+    ck = tmp_path / "ck.npz"
+    optimize_actions(quad, 4, 3, OptimConfig(iters=30, lr=0.05, checkpoint_every=10,
+                                             progress=False), checkpoint=ck)
+    assert int(read_npz(ck)["iteration"]) == 30
+    resumed = optimize_actions(quad, 4, 3, cfg, checkpoint=ck)
+    # Same arithmetic in the same order: identical up to float32 rounding.
+    np.testing.assert_allclose(resumed.actions, full.actions, atol=1e-6)
+    np.testing.assert_allclose(resumed.losses, full.losses, rtol=1e-5)
+
+
+def test_wrong_initial_shape_is_a_clear_error():
+    with pytest.raises(ValueError, match="shape"):
+        optimize_actions(quad, 4, 3, OptimConfig(iters=1, progress=False), init=np.zeros((3, 3)))
+
+
+def test_atomic_json_roundtrip_and_nan(tmp_path):
+    p = tmp_path / "a" / "r.json"
+    atomic_write_json(p, {"x": np.float32(1.5), "bad": float("nan"), "arr": np.arange(3)})
+    assert read_json(p) == {"x": 1.5, "bad": None, "arr": [0, 1, 2]}
+    assert [q.name for q in p.parent.iterdir()] == ["r.json"]  # no temp file left behind
