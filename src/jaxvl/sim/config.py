@@ -1,0 +1,107 @@
+"""Static simulator settings.
+
+A `SimConfig` is hashable and never traced: every field is a Python scalar or tuple, and
+changing one recompiles. Units are those of the unit cube [0, 1]^3 (lengths), seconds
+(time) and a density of 1 (mass = volume).
+
+The defaults are DiffVL's: a 64^3 grid with dx = 1/64, dt = 1e-4 s, 20 substeps per env
+step (one env step spans 2e-3 s), gravity (0, -30, 0), a 3-cell wall band and particles
+clamped to [3 dx, (n_grid - 3) dx].
+
+Quirk kept from PlasticineLab / DiffVL: the particle volume and mass are both (dx / 2)^2, a
+2-D formula used in 3-D. It only scales the particle mass and the stress contribution by the
+same factor, so the dynamics (which depend on stress / density) are those of density 1; it is
+kept so that forces, momenta and the mass grid match the original's numbers.
+"""
+
+from __future__ import annotations
+
+from flax import struct
+
+
+@struct.dataclass
+class SimConfig:
+    """Static MLS-MPM settings; hashable, never traced. Changing one recompiles.
+
+    Attributes:
+        n_grid: grid nodes per axis; dx = 1 / n_grid.
+        dt: substep length in seconds.
+        substeps: substeps per env step (one env step lasts dt * substeps seconds).
+        gravity: (3,) acceleration in unit-cube lengths / s^2.
+        bound: wall band width in cells; grid velocity into a wall is zeroed in the band
+            and particles are clamped to [bound dx, (n_grid - bound) dx].
+        floor_friction: Coulomb coefficient of the floor (y = 0 wall band).
+        softness: contact softness s; a node at SDF distance d feels a body with weight
+            min(exp(-s d), 1).
+        dtype: "float32" (default) or "float64" (needs jax x64 enabled).
+        checkpoint: rematerialise each env step in the backward pass of `rollout`
+            (memory grows with the env steps, not with the substeps).
+        checkpoint_substeps: inside a rematerialised env step, also rematerialise each
+            substep (one extra forward pass, but only one substep's intermediates are alive
+            at a time in the backward pass; see benchmarks/bench_sim.py for the trade-off).
+    """
+
+    n_grid: int = struct.field(pytree_node=False, default=64)
+    dt: float = struct.field(pytree_node=False, default=1e-4)
+    substeps: int = struct.field(pytree_node=False, default=20)
+    gravity: tuple = struct.field(pytree_node=False, default=(0.0, -30.0, 0.0))
+    bound: int = struct.field(pytree_node=False, default=3)
+    floor_friction: float = struct.field(pytree_node=False, default=0.9)
+    softness: float = struct.field(pytree_node=False, default=666.0)
+    dtype: str = struct.field(pytree_node=False, default="float32")
+    checkpoint: bool = struct.field(pytree_node=False, default=True)
+    checkpoint_substeps: bool = struct.field(pytree_node=False, default=True)
+
+    def __post_init__(self):
+        if self.n_grid < 2 * self.bound + 4:
+            raise ValueError(f"SimConfig.n_grid={self.n_grid} is too small for bound={self.bound}")
+        if not self.dt > 0:
+            raise ValueError(f"SimConfig.dt must be > 0, got {self.dt}")
+        if self.substeps < 1:
+            raise ValueError(f"SimConfig.substeps must be >= 1, got {self.substeps}")
+        if len(self.gravity) != 3:
+            raise ValueError(f"SimConfig.gravity must have 3 components, got {self.gravity}")
+        if self.dtype not in ("float32", "float64"):
+            raise ValueError(f"SimConfig.dtype must be 'float32' or 'float64', got {self.dtype!r}")
+
+    @classmethod
+    def reduced(cls, **changes) -> SimConfig:
+        """The CPU-scale config: 32^3 grid, dt 2e-4, 10 substeps.
+
+        One env step spans the same 2e-3 s as the default, and the elastic CFL number
+        c dt / dx (c the P-wave speed) is the same as DiffVL's, since dt / dx is unchanged.
+        Stable for every preset in `MATERIALS` (tests/test_sim_physics.py drops a dough and
+        an iron block); speed is recorded in benchmarks/results/sim.json.
+        """
+        base = {"n_grid": 32, "dt": 2e-4, "substeps": 10}
+        base.update(changes)
+        return cls(**base)
+
+    @property
+    def dx(self) -> float:
+        return 1.0 / self.n_grid
+
+    @property
+    def p_vol(self) -> float:
+        """Particle volume (dx / 2)^2 (the PlasticineLab quirk, see the module docstring)."""
+        return (0.5 * self.dx) ** 2
+
+    @property
+    def p_mass(self) -> float:
+        """Particle mass, equal to the volume (density 1)."""
+        return self.p_vol
+
+    @property
+    def env_dt(self) -> float:
+        """Duration of one env step in seconds."""
+        return self.dt * self.substeps
+
+    @property
+    def lower(self) -> float:
+        """Lowest particle coordinate (the floor height for particles): bound * dx."""
+        return self.bound * self.dx
+
+    @property
+    def upper(self) -> float:
+        """Highest particle coordinate: (n_grid - bound) * dx."""
+        return (self.n_grid - self.bound) * self.dx

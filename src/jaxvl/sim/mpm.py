@@ -1,0 +1,286 @@
+"""MLS-MPM substep, env step and rollout.
+
+Symbols: x (n, 3) particle positions, v (n, 3) velocities, F (n, 3, 3) deformation
+gradients, C (n, 3, 3) APIC affine matrices, dx = 1 / n_grid the cell size, dt the substep.
+Grid node I = (i, j, k) sits at I dx. Quadratic B-splines: a particle with grid coordinate
+X = x / dx touches the 3^3 nodes from base = floor(X - 0.5); with fx = X - base in
+[0.5, 1.5) its weights per axis are 0.5 (1.5 - fx)^2, 0.75 - (fx - 1)^2, 0.5 (fx - 0.5)^2.
+
+One substep (the equations of PlasticineLab / DiffVL):
+1. F <- (I + dt C) F; SVD F = U diag(s) V^T; von Mises return mapping on log(max(s, 0.05));
+   fixed-corotated Kirchhoff stress tau = 2 mu (F - U V^T) F^T + lambda J (J - 1) I.
+2. P2G: node momentum += w (m v + A (x_I - x_p)), mass += w m, with the MLS affine term
+   A = -dt p_vol 4 / dx^2 tau + m C.
+3. Grid: v = momentum / mass + dt g; tool contact (`contact.py`); wall bands (zero outward
+   velocity, the floor with Coulomb friction); empty nodes (mass <= 1e-10) get v = 0.
+4. G2P: v_p = sum w v_I; C_p = 4 / dx^2 sum w v_I (x_I - x_p)^T; x += dt v_p; x clamped to
+   [bound dx, (n_grid - bound) dx].
+
+Performance (see PERF_NOTES.md): the 27 stencil contributions go into the grid with one
+flattened `segment_sum` over n * 27 indices; the affine products against the 27 offsets are
+GEMMs against the constant (27, 3) offset table; the SVD is the vectorised Jacobi of
+`svd.py`; the grid update is one fused elementwise pass.
+
+Tool motion: an env step moves the tool pose from q to apply_action(q, a), linearly over
+its substeps; contact in substep k uses the pose at k / S and the body velocity from the
+pose change between k / S and (k + 1) / S.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxvl.geom import safe_norm
+from jaxvl.sim.config import SimConfig
+from jaxvl.sim.contact import collide_tool
+from jaxvl.sim.materials import Materials
+from jaxvl.sim.state import (
+    ERROR_CFL,
+    ERROR_NAN,
+    ERROR_OUT_OF_DOMAIN,
+    SimState,
+    Trajectory,
+)
+from jaxvl.sim.svd import svd3
+from jaxvl.sim.tools import ToolSpec, apply_action
+
+_MASS_EPS = 1e-10  # nodes lighter than this are empty (the original's threshold)
+_SIG_MIN = 0.05  # singular values are clipped here before the log (the original's value)
+
+# (27, 3) stencil offsets, i-major: row o = (i, j, k) with o = 9 i + 3 j + k.
+OFFSETS = np.stack(np.meshgrid(np.arange(3), np.arange(3), np.arange(3), indexing="ij"), -1)
+OFFSETS = OFFSETS.reshape(27, 3)
+
+
+def _dtype(cfg: SimConfig):
+    return jnp.dtype(cfg.dtype)
+
+
+def stencil(cfg: SimConfig, x: jax.Array):
+    """Stencil of each particle.
+
+    Returns:
+        idx: (n, 27) int32 flat node indices ((i n_grid + j) n_grid + k).
+        w: (n, 27) B-spline weights.
+        fx: (n, 3) offset of the particle from its base node, in cells, in [0.5, 1.5).
+    """
+    n = cfg.n_grid
+    X = x * n
+    base = jnp.clip(jnp.floor(X - 0.5).astype(jnp.int32), 0, n - 3)
+    fx = X - base.astype(x.dtype)
+    w = jnp.stack([0.5 * (1.5 - fx) ** 2, 0.75 - (fx - 1.0) ** 2, 0.5 * (fx - 0.5) ** 2], axis=1)
+    # w: (n, 3 which, 3 axis) -> (n, 27) products w[i, 0] w[j, 1] w[k, 2]
+    wijk = w[:, :, None, None, 0] * w[:, None, :, None, 1] * w[:, None, None, :, 2]
+    flat_off = jnp.asarray((OFFSETS[:, 0] * n + OFFSETS[:, 1]) * n + OFFSETS[:, 2], jnp.int32)
+    base_flat = (base[:, 0] * n + base[:, 1]) * n + base[:, 2]
+    idx = base_flat[:, None] + flat_off[None, :]
+    return idx, wijk.reshape(-1, 27), fx
+
+
+def stress_update(cfg: SimConfig, mu, lam, yield_stress, F, C):
+    """F <- (I + dt C) F, return mapping, stress. Returns (F_new (n,3,3), tau (n,3,3))."""
+    dtype = F.dtype
+    F = F + cfg.dt * (C @ F)
+    U, s, V = svd3(F)
+    sc = jnp.maximum(s, _SIG_MIN)
+    eps = jnp.log(sc)
+    eps_hat = eps - jnp.mean(eps, axis=-1, keepdims=True)
+    norm = safe_norm(eps_hat)
+    dgamma = norm - yield_stress / (2.0 * mu)
+    yielded = dgamma > 0.0
+    ratio = jnp.where(yielded, dgamma / jnp.where(yielded, norm, 1.0), 0.0)
+    s_new = jnp.exp(eps - ratio[:, None] * eps_hat)
+    Vt = jnp.swapaxes(V, -1, -2)
+    F_plastic = (U * s_new[:, None, :]) @ Vt
+    F = jnp.where(yielded[:, None, None], F_plastic, F)
+    J = jnp.linalg.det(F)
+    R = U @ Vt
+    eye = jnp.eye(3, dtype=dtype)
+    tau = (2.0 * mu)[:, None, None] * ((F - R) @ jnp.swapaxes(F, -1, -2)) + (lam * J * (J - 1.0))[
+        :, None, None
+    ] * eye[None]
+    return F, tau
+
+
+def p2g(cfg: SimConfig, idx, w, fx, v, affine):
+    """Scatter particle momentum and mass to the grid with one flattened segment_sum.
+
+    Returns grid (n_grid^3, 4): momentum (3) and mass (1) per node.
+    """
+    dtype = v.dtype
+    n_p = v.shape[0]
+    dx, m = cfg.dx, cfg.p_mass
+    off = jnp.asarray(OFFSETS, dtype) * dx  # (27, 3) node offsets in world units
+    # affine @ ((o - fx) dx) = affine @ o dx - affine @ fx dx; the first term is one GEMM.
+    a_o = (affine.reshape(n_p * 3, 3) @ off.T).reshape(n_p, 3, 27)
+    lin = m * v - jnp.einsum("nab,nb->na", affine, fx * dx)  # (n, 3)
+    mom = w[:, None, :] * (lin[:, :, None] + a_o)  # (n, 3, 27)
+    mass = (w * m)[:, None, :]  # (n, 1, 27)
+    vals = jnp.concatenate([mom, mass], axis=1)  # (n, 4, 27)
+    vals = jnp.swapaxes(vals, 1, 2).reshape(n_p * 27, 4)
+    return jax.ops.segment_sum(vals, idx.reshape(-1), num_segments=cfg.n_grid**3)
+
+
+def _node_index_masks(cfg: SimConfig):
+    n = cfg.n_grid
+    i = np.arange(n)
+    I = np.stack(np.meshgrid(i, i, i, indexing="ij"), -1).reshape(-1, 3)
+    return I, I < cfg.bound, I > n - cfg.bound
+
+
+def grid_update(cfg: SimConfig, spec: ToolSpec | None, grid, q0, q1):
+    """Grid velocities from momentum / mass, gravity, tool contact and walls.
+
+    grid: (n_grid^3, 4) from `p2g`; q0, q1: tool pose at the substep's start and end.
+    Returns (n_grid^3, 3) node velocities.
+    """
+    dtype = grid.dtype
+    mom, mass = grid[:, :3], grid[:, 3]
+    has = mass > _MASS_EPS
+    v = jnp.where(has[:, None], mom / jnp.where(has, mass, 1.0)[:, None], 0.0)
+    v = v + cfg.dt * jnp.asarray(cfg.gravity, dtype)[None, :]
+    I, low, high = _node_index_masks(cfg)
+    if spec is not None and spec.n_bodies > 0:
+        p = jnp.asarray(I, dtype) * cfg.dx
+        v = collide_tool(spec, q0, q1, cfg.softness, cfg.dt, p, v)
+    tiny = jnp.asarray(1e-20, dtype)
+    for d in range(3):
+        lo = jnp.asarray(low[:, d])
+        hi = jnp.asarray(high[:, d])
+        into_low = lo & (v[:, d] < 0.0)
+        if d == 1 and cfg.floor_friction > 0.0:
+            # Floor: drop the normal part, scale the tangential part by Coulomb friction.
+            lin = v[:, 1]
+            vt = v.at[:, 1].set(0.0)
+            lit = safe_norm(vt)
+            ok = lit > tiny
+            k = jnp.maximum(1.0 + cfg.floor_friction * lin / jnp.where(ok, lit, 1.0), 0.0)
+            floor_v = jnp.where(ok[:, None], vt * k[:, None], 0.0)
+            v = jnp.where(into_low[:, None], floor_v, v)
+        else:
+            v = v.at[:, d].set(jnp.where(into_low, 0.0, v[:, d]))
+        v = v.at[:, d].set(jnp.where(hi & (v[:, d] > 0.0), 0.0, v[:, d]))
+    return jnp.where(has[:, None], v, 0.0)
+
+
+def g2p(cfg: SimConfig, idx, w, fx, grid_v):
+    """Gather node velocities back. Returns v (n, 3) and C (n, 3, 3)."""
+    dtype = grid_v.dtype
+    n_p = idx.shape[0]
+    g = grid_v[idx]  # (n, 27, 3)
+    wg = w[:, :, None] * g
+    v = jnp.sum(wg, axis=1)
+    off = jnp.asarray(OFFSETS, dtype)
+    s = (jnp.swapaxes(wg, 1, 2).reshape(n_p * 3, 27) @ off).reshape(n_p, 3, 3)
+    C = (4.0 * cfg.n_grid) * (s - v[:, :, None] * fx[:, None, :])
+    return v, C
+
+
+def substep(cfg: SimConfig, spec: ToolSpec | None, mat: Materials, carry, q01):
+    """One MLS-MPM substep. carry = (x, v, F, C, error); q01 = (q0, q1) tool poses."""
+    x, v, F, C, error = carry
+    q0, q1 = q01
+    dtype = x.dtype
+    mu, lam = mat.lame()
+    idx, w, fx = stencil(cfg, x)
+    F, tau = stress_update(cfg, mu, lam, mat.yield_stress, F, C)
+    affine = (-cfg.dt * cfg.p_vol * 4.0 * cfg.n_grid**2) * tau + cfg.p_mass * C
+    grid = p2g(cfg, idx, w, fx, v, affine)
+    grid_v = grid_update(cfg, spec, grid, q0, q1)
+    v, C = g2p(cfg, idx, w, fx, grid_v)
+    x_free = x + cfg.dt * v
+    lo, hi = cfg.lower, cfg.upper
+    x = jnp.clip(x_free, lo, hi)
+    # Error flags (cheap reductions; the flags never feed back into the physics).
+    finite = jnp.all(jnp.isfinite(x_free)) & jnp.all(jnp.isfinite(v)) & jnp.all(jnp.isfinite(F))
+    hard = jnp.any(jnp.abs(x_free - x) > 0.5 * cfg.dx)
+    vmax2 = jnp.max(jnp.sum(v * v, axis=-1))
+    cfl = vmax2 * (cfg.dt / cfg.dx) ** 2 > 1.0
+    flags = (jnp.where(finite, 0, ERROR_NAN) | jnp.where(hard, ERROR_OUT_OF_DOMAIN, 0)) | jnp.where(
+        cfl, ERROR_CFL, 0
+    )
+    error = error | flags.astype(jnp.uint8)
+    del dtype
+    return (x, v, F, C, error), None
+
+
+def _check_inputs(cfg: SimConfig, spec: ToolSpec, mat: Materials, state: SimState, action):
+    if state.x.shape[-1] != 3 or state.x.ndim != 2:
+        raise ValueError(f"state.x must have shape (n, 3), got {state.x.shape}")
+    n = state.x.shape[0]
+    if mat.E.shape != (n,):
+        raise ValueError(f"materials have shape {mat.E.shape}, expected ({n},) for {n} particles")
+    if action.shape != (spec.action_dim,):
+        raise ValueError(
+            f"tool {spec.name!r} takes actions of shape ({spec.action_dim},), got {action.shape}"
+        )
+    if state.x.dtype != _dtype(cfg):
+        raise ValueError(
+            f"state dtype {state.x.dtype} differs from SimConfig.dtype {cfg.dtype!r}; "
+            f"build the state with init_state(..., dtype={cfg.dtype!r})"
+        )
+
+
+def step(cfg: SimConfig, spec: ToolSpec, mat: Materials, state: SimState, action) -> SimState:
+    """One env step = cfg.substeps substeps, the tool moving from q to apply_action(q, a).
+
+    Args:
+        cfg: static config.
+        spec: the tool.
+        mat: per-particle materials (n,).
+        state: current state.
+        action: (action_dim,) in [-1, 1].
+
+    Returns:
+        The state after the env step (error flags OR-ed).
+    """
+    action = jnp.asarray(action, state.x.dtype)
+    _check_inputs(cfg, spec, mat, state, action)
+    dtype = state.x.dtype
+    q_start = state.tool_q
+    q_end = apply_action(spec, q_start, action)
+    S = cfg.substeps
+    frac = jnp.arange(S + 1, dtype=dtype) / S
+    qs = q_start[None, :] + frac[:, None] * (q_end - q_start)[None, :]
+    sub = functools.partial(substep, cfg, spec, mat)
+    if cfg.checkpoint_substeps:
+        sub = jax.checkpoint(sub)
+    nan_in = ~(jnp.all(jnp.isfinite(state.x)) & jnp.all(jnp.isfinite(action)))
+    err = state.error | jnp.where(nan_in, ERROR_NAN, 0).astype(jnp.uint8)
+    carry = (state.x, state.v, state.F, state.C, err)
+    (x, v, F, C, err), _ = jax.lax.scan(sub, carry, (qs[:-1], qs[1:]))
+    return SimState(x=x, v=v, F=F, C=C, tool_q=q_end, error=err)
+
+
+def rollout(cfg: SimConfig, spec: ToolSpec, mat: Materials, state: SimState, actions):
+    """T env steps under lax.scan, each env step rematerialised when cfg.checkpoint.
+
+    Args:
+        actions: (T, action_dim).
+
+    Returns:
+        (final SimState, Trajectory with frames 0..T; frame 0 is `state`).
+    """
+    actions = jnp.asarray(actions, state.x.dtype)
+    if actions.ndim != 2 or actions.shape[1] != spec.action_dim:
+        raise ValueError(
+            f"rollout: tool {spec.name!r} needs actions of shape (T, {spec.action_dim}), "
+            f"got {actions.shape}"
+        )
+
+    def body(st, a):
+        st = step(cfg, spec, mat, st, a)
+        return st, (st.x, st.tool_q)
+
+    if cfg.checkpoint:
+        body = jax.checkpoint(body)
+    final, (xs, qs) = jax.lax.scan(body, state, actions)
+    traj = Trajectory(
+        x=jnp.concatenate([state.x[None], xs], axis=0),
+        tool_q=jnp.concatenate([state.tool_q[None], qs], axis=0),
+    )
+    return final, traj
