@@ -218,7 +218,7 @@ def sample_pose(
     box = pose_box(spec, sample_spec.constraints, x0)
     lo, hi = jnp.asarray(box.lo, jnp.float32), jnp.asarray(box.hi, jnp.float32)
     u = jax.random.uniform(key, (n, param_dim(spec)), jnp.float32)
-    cand = lo + (hi - lo) * u
+    cand = lo[None, :] + (hi - lo)[None, :] * u
     score = make_score_fn(spec, sample_spec, jnp.asarray(x0), clearance)
     scores, min_sdf = jax.jit(jax.vmap(score))(cand)
     scores = np.asarray(scores)

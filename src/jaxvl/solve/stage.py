@@ -114,7 +114,7 @@ def random_pose(spec: ToolSpec, x0: np.ndarray, key, n: int = 1000, clearance: f
     # Rotation uniform too: the ablation removes the constraints, angles included.
     lo = lo.at[3:6].set(-np.pi / 2)
     hi = hi.at[3:6].set(np.pi / 2)
-    cand = lo + (hi - lo) * jax.random.uniform(key, (n, param_dim(spec)), jnp.float32)
+    cand = lo[None, :] + (hi - lo)[None, :] * jax.random.uniform(key, (n, param_dim(spec)), jnp.float32)
     cand = jax.vmap(lambda p: params_to_pose(spec, p))(cand)
     xj = jnp.asarray(x0)
     d = jax.jit(jax.vmap(lambda q: jnp.min(tool_sdf(spec, q, xj))))(cand)
