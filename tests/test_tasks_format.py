@@ -1,0 +1,292 @@
+"""The task file format: exact round trip, atomic writes, and corrupted files."""
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+
+from jaxvl import scene as S
+from jaxvl.scene import Scene
+from jaxvl.sim.config import SimConfig
+from jaxvl.tasks import (
+    FORMAT_VERSION,
+    Stage,
+    Task,
+    TaskFormatError,
+    list_tasks,
+    load_task,
+    save_task,
+    sim_dict,
+    tasks_equal,
+)
+
+LOW = 5e4  # tiny objects: ~100 particles each
+
+
+def _task() -> Task:
+    a = S.box("dough", (0.5, 0.15, 0.5), (0.16, 0.08, 0.16), density=LOW)
+    b = S.sphere("ball", (0.25, 0.15, 0.3), 0.05, color="blue", density=LOW)
+    b = S.set_material(b, "dough", yield_stress=2.0)
+    k0 = Scene([a, b])
+    k1 = S.move(k0, (0.0, 0.0, 0.05), name="ball").replace(
+        tool="gripper", tool_q=np.array([0.25, 0.2, 0.3, 0, 0, 0, 0.1], np.float32)
+    )
+    k2 = S.move(k1, (0.05, 0.0, 0.0), name="dough").replace(
+        tool="knife", tool_q=np.array([0.5, 0.4, 0.5, 0, 0, 0.3], np.float32)
+    )
+    stages = [
+        Stage(
+            "Grasp the ball and move it back.",
+            "stage(sample('gripper'), optimize())",
+            "gripper",
+            20,
+            0.6,
+            check_no_break=True,
+        ),
+        Stage(
+            "Push the dough right.",
+            "stage(sample('knife'), optimize())",
+            "knife",
+            30,
+            0.5,
+            check_split=2,
+        ),
+    ]
+    return Task("toy", "move", [k0, k1, k2], stages, sim_dict(SimConfig.reduced()), "a toy")
+
+
+def test_round_trip_is_exact(tmp_path):
+    task = _task()
+    path = save_task(task, tmp_path / "toy")
+    back = load_task(path)
+    assert tasks_equal(task, back) == []
+    for ka, kb in zip(task.keyframes, back.keyframes):
+        np.testing.assert_array_equal(ka.positions(), kb.positions())  # bit exact
+        assert [o.yield_stress for o in ka.objects] == [o.yield_stress for o in kb.objects]
+    assert back.stages == task.stages and back.sim == task.sim
+    assert back.sim_config() == SimConfig.reduced()
+    # deterministic bytes: saving again gives identical files
+    path2 = save_task(back, tmp_path / "again")
+    for f in sorted(p.name for p in path.iterdir()):
+        assert (path / f).read_bytes() == (path2 / f).read_bytes(), f
+    assert list_tasks(tmp_path) == [path2, path]
+
+
+def test_save_is_atomic_and_validates(tmp_path):
+    task = _task()
+    path = save_task(task, tmp_path / "toy")
+    before = {p.name: p.read_bytes() for p in path.iterdir()}
+    bad = _task()
+    bad.stages[0].horizon = 0
+    with pytest.raises(TaskFormatError, match="horizon"):
+        save_task(bad, path)
+    assert {p.name: p.read_bytes() for p in path.iterdir()} == before  # untouched
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["toy"]  # no temp dirs left
+    # replacing an existing task works
+    task.stages[0].threshold = 0.7
+    save_task(task, path)
+    assert load_task(path).stages[0].threshold == 0.7
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["toy"]
+
+
+# ---------------------------------------------------------------- corruptions
+
+
+def _edit_json(fn, as_text=False):
+    def apply(path):
+        meta = json.loads((path / "task.json").read_text())
+        out = fn(meta)
+        text = out if as_text else json.dumps(meta)
+        (path / "task.json").write_text(text)
+
+    return apply
+
+
+def _edit_npz(name, fn):
+    def apply(path):
+        with np.load(path / name) as z:
+            arrays = {k: z[k] for k in z.files}
+        fn(arrays)
+        with open(path / name, "wb") as f:
+            np.savez_compressed(f, **arrays)
+
+    return apply
+
+
+def _write(name, data):
+    def apply(path):
+        (path / name).write_bytes(data)
+
+    return apply
+
+
+def _truncate(name, keep):
+    def apply(path):
+        data = (path / name).read_bytes()
+        (path / name).write_bytes(data[:keep] if keep >= 0 else data[: len(data) // 2])
+
+    return apply
+
+
+def _delete(name):
+    return lambda path: (path / name).unlink()
+
+
+def _set(key, value):
+    return _edit_json(lambda m: m.__setitem__(key, value))
+
+
+def _drop(key):
+    return _edit_json(lambda m: m.pop(key))
+
+
+def _stage(key, value):
+    return _edit_json(lambda m: m["stages"][0].__setitem__(key, value))
+
+
+def _obj(key, value):
+    return _edit_json(lambda m: m["objects"][1].__setitem__(key, value))
+
+
+def _arr(name, key, fn):
+    return _edit_npz(name, lambda a: a.__setitem__(key, fn(a[key])))
+
+
+def _nan(x):
+    x = x.copy()
+    x[3, 1] = np.nan
+    return x
+
+
+def _inf(x):
+    x = x.copy()
+    x[0, 0] = np.inf
+    return x
+
+
+def _outside(x):
+    x = x.copy()
+    x[5, 1] = 0.01
+    return x
+
+
+F0, F1, F2 = "keyframe_000.npz", "keyframe_001.npz", "keyframe_002.npz"
+J = "task.json"
+
+CORRUPTIONS = {
+    # name: (corruption, file named in the error, field named in the error)
+    "json garbage": (_write(J, b"\x00\xff{not json"), J, "file"),
+    "json truncated": (_truncate(J, 40), J, "file"),
+    "json list": (_write(J, b"[1, 2]"), J, "file"),
+    "json missing": (_delete(J), J, "file"),
+    "json NaN literal": (
+        _edit_json(
+            lambda m: json.dumps(m).replace('"threshold": 0.6', '"threshold": NaN'),
+            as_text=True,
+        ),
+        J,
+        "file",
+    ),
+    "unknown version": (_set("format_version", 99), J, "format_version"),
+    "version as string": (_set("format_version", "1"), J, "format_version"),
+    "missing version": (_drop("format_version"), J, "format_version"),
+    "missing name": (_drop("name"), J, "name"),
+    "missing stages": (_drop("stages"), J, "stages"),
+    "missing objects": (_drop("objects"), J, "objects"),
+    "missing sim": (_drop("sim"), J, "sim"),
+    "extra field": (_set("colour_scheme", 1), J, "colour_scheme"),
+    "bad category": (_set("category", "juggle"), J, "category"),
+    "sim unknown field": (_edit_json(lambda m: m["sim"].__setitem__("warp", 2)), J, "sim.warp"),
+    "sim wrong type": (_edit_json(lambda m: m["sim"].__setitem__("n_grid", "32")), J, "sim.n_grid"),
+    "sim invalid": (_edit_json(lambda m: m["sim"].__setitem__("dt", -1.0)), J, "sim"),
+    "stage missing program": (
+        _edit_json(lambda m: m["stages"][0].pop("program")),
+        J,
+        "stages[0].program",
+    ),
+    "stage horizon float": (_stage("horizon", 20.5), J, "stages[0].horizon"),
+    "stage horizon bool": (_stage("horizon", True), J, "stages[0].horizon"),
+    "stage threshold range": (_stage("threshold", 1.5), J, "stages[0].threshold"),
+    "stage unknown tool": (_stage("tool", "spatula"), J, "stages[0].tool"),
+    "stage split 1": (_stage("check_split", 1), J, "stages[0].check_split"),
+    "stage extra": (_stage("reward", 1), J, "stages[0].reward"),
+    "object bad colour": (_obj("color", "mauve"), J, "objects[1].color"),
+    "object bad material": (_obj("material", "jelly"), J, "objects[1].material"),
+    "object nu range": (_obj("nu", 0.7), J, "objects[1].nu"),
+    "duplicate names": (_obj("name", "dough"), J, "objects[1].name"),
+    "too few keyframes": (_edit_json(lambda m: m["keyframes"].pop()), J, "keyframes"),
+    "keyframe path": (
+        _edit_json(lambda m: m["keyframes"].__setitem__(0, "../x.npz")),
+        J,
+        "keyframes[0]",
+    ),
+    "extra frame file": (_write("keyframe_003.npz", b"PK"), "keyframe_003.npz", "file"),
+    "missing frame": (_delete(F1), F1, "file"),
+    "npz truncated": (_truncate(F1, -1), F1, "file"),
+    "npz garbage": (_write(F2, b"\x89garbage" * 50), F2, "file"),
+    "npz empty": (_write(F0, b""), F0, "file"),
+    "npz missing key": (_edit_npz(F1, lambda a: a.pop("E")), F1, "E"),
+    "npz extra key": (
+        _edit_npz(F1, lambda a: a.__setitem__("velocity", a["positions"])),
+        F1,
+        "velocity",
+    ),
+    "positions NaN": (_arr(F1, "positions", _nan), F1, "positions"),
+    "positions inf": (_arr(F0, "positions", _inf), F0, "positions"),
+    "positions float64": (_arr(F1, "positions", lambda x: x.astype(np.float64)), F1, "positions"),
+    "positions 2d": (_arr(F1, "positions", lambda x: x[:, :2].copy()), F1, "positions"),
+    "outside domain": (_arr(F2, "positions", _outside), F2, "positions"),
+    "ids int64": (_arr(F1, "object_ids", lambda x: x.astype(np.int64)), F1, "object_ids"),
+    "ids out of range": (_arr(F1, "object_ids", lambda x: x + 1), F1, "object_ids"),
+    "ids unsorted": (_arr(F1, "object_ids", lambda x: x[::-1].copy()), F1, "object_ids"),
+    "yield wrong value": (_arr(F1, "yield_stress", lambda x: x * 0 + 7), F1, "yield_stress"),
+    "E NaN": (_arr(F1, "E", lambda x: x * np.nan), F1, "E"),
+    "nu shape": (_arr(F1, "nu", lambda x: x[:-1].copy()), F1, "nu"),
+    "colors wrong": (_arr(F1, "colors", lambda x: 255 - x), F1, "colors"),
+    "colors int64": (_arr(F1, "colors", lambda x: x.astype(np.int64)), F1, "colors"),
+    "tool unknown": (_arr(F1, "tool", lambda t: np.array("spatula")), F1, "tool"),
+    "tool bytes": (_arr(F1, "tool", lambda t: np.array(b"gripper")), F1, "tool"),
+    "tool_q shape": (_arr(F1, "tool_q", lambda q: q[:3].copy()), F1, "tool_q"),
+    "tool_q NaN": (_arr(F2, "tool_q", lambda q: q * np.nan), F2, "tool_q"),
+    "frames disagree": (
+        _edit_npz(
+            F2,
+            lambda a: a.update(
+                {k: (v[1:] if k != "tool" and k != "tool_q" else v) for k, v in a.items()}
+            ),
+        ),
+        F2,
+        "object_ids",
+    ),
+}
+
+
+@pytest.fixture(scope="module")
+def saved(tmp_path_factory):
+    return save_task(_task(), tmp_path_factory.mktemp("tasks") / "toy")
+
+
+@pytest.mark.parametrize("case", sorted(CORRUPTIONS))
+def test_corruption_raises_task_format_error(case, saved, tmp_path):
+    corrupt, file, field = CORRUPTIONS[case]
+    path = tmp_path / "toy"
+    shutil.copytree(saved, path)
+    corrupt(path)
+    with pytest.raises(TaskFormatError) as info:  # and no other exception type
+        load_task(path)
+    err = info.value
+    assert err.file.endswith(file), (case, str(err))
+    assert err.field == field, (case, str(err))
+    assert file in str(err) and field in str(err)
+
+
+def test_intact_copy_loads(saved, tmp_path):
+    shutil.copytree(saved, tmp_path / "toy")
+    assert load_task(tmp_path / "toy").name == "toy"
+    assert FORMAT_VERSION == 1
+
+
+def test_not_a_directory(tmp_path):
+    with pytest.raises(TaskFormatError, match="not a task directory"):
+        load_task(tmp_path / "nope")
