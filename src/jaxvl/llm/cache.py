@@ -1,0 +1,83 @@
+"""A response cache on disk: one JSON file per request.
+
+A request is identified by the SHA-256 of a canonical JSON encoding (sorted keys, no
+whitespace) of everything that determines what is asked: the model, the prompt version
+and the prompt file's hash, the scene description, the instruction, the sampling settings
+and the history of earlier attempts (each answer and the error it got). The same inputs
+give the same key on any machine, so a repeated run replays every answer from disk, makes
+no network call and takes the same path through the repair loop.
+
+Files are `<root>/<key[:2]>/<key>.json` holding `{"key_data": ..., "response": ...}`;
+the key data is stored to make a cache file readable and checkable. Writes go to a
+temporary file in the same directory followed by `os.replace`, so a reader never sees a
+half-written file and concurrent writers of one key leave one whole file.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import tempfile
+from pathlib import Path
+from typing import Any
+
+CACHE_FORMAT = 1
+
+
+def default_cache_dir() -> Path:
+    """`$JAXVL_CACHE_DIR/llm`, else `$XDG_CACHE_HOME/jaxvl/llm`, else `~/.cache/jaxvl/llm`."""
+    if os.environ.get("JAXVL_CACHE_DIR"):
+        return Path(os.environ["JAXVL_CACHE_DIR"]) / "llm"
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "jaxvl" / "llm"
+
+
+def request_key(key_data: dict[str, Any]) -> str:
+    """SHA-256 hex digest of the canonical JSON of `key_data` (JSON-serialisable)."""
+    canonical = json.dumps(key_data, sort_keys=True, separators=(",", ":"), ensure_ascii=False)
+    return hashlib.sha256(canonical.encode("utf-8")).hexdigest()
+
+
+class ResponseCache:
+    """Answers of the API stored on disk under `root`, keyed by `request_key`."""
+
+    def __init__(self, root: str | os.PathLike | None = None):
+        self.root = Path(root) if root is not None else default_cache_dir()
+
+    def path(self, key: str) -> Path:
+        """The file that holds (or would hold) the response for `key`."""
+        return self.root / key[:2] / f"{key}.json"
+
+    def get(self, key: str) -> dict[str, Any] | None:
+        """The stored response for `key`, or None when absent or unreadable.
+
+        A corrupt file (possible only if written by something else) counts as a miss, so
+        the request is made again and the file replaced.
+        """
+        path = self.path(key)
+        try:
+            record = json.loads(path.read_text(encoding="utf-8"))
+        except (FileNotFoundError, json.JSONDecodeError, UnicodeDecodeError):
+            return None
+        if not isinstance(record, dict) or record.get("format") != CACHE_FORMAT:
+            return None
+        response = record.get("response")
+        return response if isinstance(response, dict) else None
+
+    def put(self, key: str, key_data: dict[str, Any], response: dict[str, Any]) -> Path:
+        """Store `response` for `key` atomically; returns the file written."""
+        path = self.path(key)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        record = {"format": CACHE_FORMAT, "key": key, "key_data": key_data, "response": response}
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{key[:8]}.", suffix=".tmp")
+        try:
+            with os.fdopen(fd, "w", encoding="utf-8") as f:
+                json.dump(record, f, indent=1, sort_keys=True, ensure_ascii=False)
+                f.flush()
+                os.fsync(f.fileno())
+            os.replace(tmp, path)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
+        return path
