@@ -62,9 +62,16 @@ def _config_hash(d: dict) -> str:
 
 
 def _compile(stage, scene, goal_scene):
-    from jaxvl.dsl import compile_program  # dsl sits above eval's inputs; import at use
+    from jaxvl.dsl import compile_program
 
-    return compile_program(stage.program, scene, goal_scene).stages
+    return compile_program(stage.program, scene, goal_scene)
+
+
+def _recompile(program, j, scene, goal_scene):
+    """Sub-stage j of a program, compiled from where the previous sub-stage ended."""
+    from jaxvl.dsl.compiler import compile_stage
+
+    return compile_stage(program.checked, j, scene, goal_scene)
 
 
 def run_task(task, method: str = "ours", out: Path | None = None, scfg: SolveConfig | None = None,
@@ -101,8 +108,6 @@ def run_task(task, method: str = "ours", out: Path | None = None, scfg: SolveCon
     summary = {"task": task.name, "category": task.category, "method": method, "config": config,
                "config_hash": chash, "machine": machine_info(), "stages": []}
 
-    from jaxvl.scene import Scene  # noqa: F401  (documents the type of key frames)
-
     frames = task.keyframes
     object_ids = frames[0].object_ids()
     mat = frames[0].materials()
@@ -127,7 +132,8 @@ def run_task(task, method: str = "ours", out: Path | None = None, scfg: SolveCon
                 summary["stages"].append(prev)
                 continue
         scene = frames[k].with_positions(x_cur)
-        compiled = _compile(st, scene, goal_frame)
+        program = _compile(st, scene, goal_frame)
+        compiled = list(program.stages)
         horizon = sum(task.stages[j].horizon for j in todo) if method == "single" else st.horizon
         goal_x = goal_frame.positions()
         if method == "final-only":
@@ -135,9 +141,10 @@ def run_task(task, method: str = "ours", out: Path | None = None, scfg: SolveCon
         x_stage0 = x_cur
         sols = []
         for j, cs in enumerate(compiled):
+            if j > 0:
+                cs = _recompile(program, j, frames[k].with_positions(x_cur), goal_frame)
             if method in ("single", "final-only"):
-                cs = dataclasses.replace(cs, objective=emd_objective(goal_x)) \
-                    if dataclasses.is_dataclass(cs) else _with_objective(cs, emd_objective(goal_x))
+                cs = dataclasses.replace(cs, objective=emd_objective(goal_x))
             sol = solve_stage(
                 cfg, mat, x_cur, cs, goal_x, horizon, scfg, prev_tool_q=prev_q,
                 checkpoint_dir=sdir if j == 0 else (None if sdir is None else sdir / f"sub{j}"),
@@ -180,14 +187,6 @@ def run_task(task, method: str = "ours", out: Path | None = None, scfg: SolveCon
                          object_ids=object_ids, x_goal=frames[(todo[-1] + 1)].positions())
         atomic_write_json(out / "summary.json", summary)
     return summary
-
-
-def _with_objective(cs, objective):
-    import copy
-
-    new = copy.copy(cs)
-    new.objective = objective
-    return new
 
 
 def _np_default(o):

@@ -1,0 +1,75 @@
+"""One stage end to end on a tiny scene: sample, optimise through the rollout, improve."""
+
+import dataclasses
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxvl.eval.metrics import scene_iou
+from jaxvl.sim import SimConfig, materials_from_names
+from jaxvl.solve.stage import SolveConfig, emd_objective, solve_stage
+
+CFG = SimConfig(n_grid=16, dt=4e-4, substeps=5)
+
+
+@dataclasses.dataclass
+class Constraint:
+    kind: str
+    mask: np.ndarray | None = None
+    value: float | None = None
+    axis: int | None = None
+
+
+@dataclasses.dataclass
+class Sample:
+    tool: str
+    constraints: tuple
+    score_fn: object = None
+
+
+@dataclasses.dataclass
+class Stage:  # the fields of jaxvl.dsl's CompiledStage that the solver reads
+    tool: str
+    sample: Sample
+    objective: object
+
+
+def block(centre, half=0.06, n=5):
+    g = np.linspace(-half, half, n, dtype=np.float32)
+    return np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3) + np.asarray(
+        centre, np.float32)
+
+
+X0 = block((0.45, 0.26, 0.5))
+GOAL = block((0.6, 0.26, 0.5))
+MAT = materials_from_names(["dough"] * len(X0))
+
+
+def stage_towards_goal():
+    # Sample the pusher left of the block at its height: x below the block, y, z at its centre.
+    cons = (Constraint("set_center", np.ones(len(X0), bool), axis=1),
+            Constraint("set_center", np.ones(len(X0), bool), axis=2),
+            Constraint("set_x", value=0.33))
+    return Stage("pusher", Sample("pusher", cons), emd_objective(GOAL))
+
+
+@pytest.mark.parametrize("method", ["ours", "cpdeform"])
+def test_stage_solve_moves_towards_the_goal(method):
+    # Gravity is off so the block hangs where it is: the test is about pushing, not falling.
+    cfg = dataclasses.replace(CFG, gravity=(0.0, 0.0, 0.0))
+    sol = solve_stage(cfg, MAT, X0, stage_towards_goal(), GOAL, horizon=6,
+                      scfg=SolveConfig(method=method, iters=12, lr=0.2, n_samples=64,
+                                       progress=False, cpdeform_rounds=1))
+    assert sol.actions.shape == (6, 6) and np.all(np.abs(sol.actions) <= 1)
+    assert np.isfinite(sol.best_loss) and sol.skipped == 0
+    first = sol.losses[0]
+    assert sol.best_loss < first  # Adam improved on the zero-action trajectory
+    # The block's centre moved right, towards the goal.
+    assert sol.x_final[:, 0].mean() > X0[:, 0].mean() + 0.005
+    assert scene_iou(sol.x_final, GOAL, 16) >= scene_iou(X0, GOAL, 16)
+
+
+def test_unknown_method_is_a_clear_error():
+    with pytest.raises(ValueError, match="method 'rrt' is unknown"):
+        SolveConfig(method="rrt")
