@@ -66,7 +66,9 @@ class FakeAPI:
         self.requests.append(json.loads(request.content))
         if not self.script:
             raise AssertionError(f"unexpected request #{len(self.requests)}")
-        item = self.script[0] if (self.repeat_last and len(self.script) == 1) else self.script.pop(0)
+        item = (
+            self.script[0] if (self.repeat_last and len(self.script) == 1) else self.script.pop(0)
+        )
         if isinstance(item, type) and issubclass(item, Exception):
             raise item("simulated transport failure", request=request)
         status, name = (200, item) if isinstance(item, str) else item
@@ -89,9 +91,15 @@ class FakeAPI:
 @pytest.fixture(autouse=True)
 def _offline(monkeypatch, tmp_path):
     """No real credentials, model or cache leak into a test; the SDK's backoff is tiny."""
-    for var in ("ANTHROPIC_API_KEY", "ANTHROPIC_AUTH_TOKEN", "ANTHROPIC_PROFILE",
-                "ANTHROPIC_IDENTITY_TOKEN", "ANTHROPIC_IDENTITY_TOKEN_FILE",
-                "ANTHROPIC_BASE_URL", "JAXVL_MODEL"):
+    for var in (
+        "ANTHROPIC_API_KEY",
+        "ANTHROPIC_AUTH_TOKEN",
+        "ANTHROPIC_PROFILE",
+        "ANTHROPIC_IDENTITY_TOKEN",
+        "ANTHROPIC_IDENTITY_TOKEN_FILE",
+        "ANTHROPIC_BASE_URL",
+        "JAXVL_MODEL",
+    ):
         monkeypatch.delenv(var, raising=False)
     monkeypatch.setenv("ANTHROPIC_CONFIG_DIR", str(tmp_path / "anthropic-config"))
     monkeypatch.setenv("JAXVL_CACHE_DIR", str(tmp_path / "default-cache"))
@@ -108,10 +116,38 @@ def test_prompt_file_is_versioned_and_complete():
     t = load_prompt()
     assert t.version == PROMPT_VERSION
     functions = [
-        "get", "goal", "others", "others_goals", "leftpart", "frontend", "pcd", "com", "min",
-        "max", "l2", "lt", "gt", "similar", "touch", "away", "fix_place", "fix_shape",
-        "no_break", "roll", "pitch", "yaw", "vertical", "horizontal", "and", "keep",
-        "require", "grasp", "above", "sample", "optimize", "stage",
+        "get",
+        "goal",
+        "others",
+        "others_goals",
+        "leftpart",
+        "frontend",
+        "pcd",
+        "com",
+        "min",
+        "max",
+        "l2",
+        "lt",
+        "gt",
+        "similar",
+        "touch",
+        "away",
+        "fix_place",
+        "fix_shape",
+        "no_break",
+        "roll",
+        "pitch",
+        "yaw",
+        "vertical",
+        "horizontal",
+        "and",
+        "keep",
+        "require",
+        "grasp",
+        "above",
+        "sample",
+        "optimize",
+        "stage",
     ]
     for f in functions:
         assert f"- {f}(" in t.system or f", {f}(" in t.system, f"prompt does not define {f}"
@@ -138,8 +174,10 @@ def test_prompt_file_errors_name_the_problem():
         parse_prompt_file("=== system ===\nx")
     with pytest.raises(PromptFileError, match="missing section"):
         parse_prompt_file("prompt-version: v\n=== system ===\nx")
-    bad = "prompt-version: v\n=== system ===\nx\n=== user ===\n$scene\n=== repair ===\n" \
-          "$program $error\n=== no_program ===\n$problem"
+    bad = (
+        "prompt-version: v\n=== system ===\nx\n=== user ===\n$scene\n=== repair ===\n"
+        "$program $error\n=== no_program ===\n$problem"
+    )
     with pytest.raises(PromptFileError, match="placeholders"):
         parse_prompt_file(bad)
 
@@ -176,8 +214,13 @@ def test_extract_program_none_without_program():
 
 def test_good_program_first_try(tmp_path):
     api = FakeAPI("good_rope")
-    t = translate("grasp the front of the rope and deform it", None, client=api.client(),
-                  cache_dir=tmp_path, description="Objects (1):\n1. 'rope': a blue rope")
+    t = translate(
+        "grasp the front of the rope and deform it",
+        None,
+        client=api.client(),
+        cache_dir=tmp_path,
+        description="Objects (1):\n1. 'rope': a blue rope",
+    )
     assert t.program == extract_program(answer_text("good_rope"))
     assert len(api.requests) == 1 and t.n_attempts == 1 and t.attempts[0].ok
     req = api.requests[0]
@@ -217,8 +260,9 @@ def test_validator_is_injectable(tmp_path):
         return "checked"
 
     api = FakeAPI("bad_function_rope", "good_rope")
-    t = translate("deform the rope", None, client=api.client(), cache_dir=tmp_path,
-                  validate=validate)
+    t = translate(
+        "deform the rope", None, client=api.client(), cache_dir=tmp_path, validate=validate
+    )
     assert len(seen) == 2 and t.checked == "checked"
     repair = api.user_turns(1)[-1]
     assert "did you mean 'require'" in repair and "   5 |         requre(" in repair
@@ -227,8 +271,7 @@ def test_validator_is_injectable(tmp_path):
 def test_never_parses_raises_with_every_attempt(tmp_path):
     api = FakeAPI("bad_syntax_rope", repeat_last=True)
     with pytest.raises(TranslationError) as info:
-        translate("deform the rope", None, client=api.client(), cache_dir=tmp_path,
-                  max_attempts=3)
+        translate("deform the rope", None, client=api.client(), cache_dir=tmp_path, max_attempts=3)
     e = info.value
     assert e.reason == "max_attempts" and len(e.attempts) == 3 and len(api.requests) == 3
     for a in e.attempts:
@@ -252,8 +295,14 @@ def test_time_limit_stops_the_loop(tmp_path, monkeypatch):
     monkeypatch.setattr(tr, "time", FakeTime)
     api = FakeAPI("bad_syntax_rope", repeat_last=True)
     with pytest.raises(TranslationError) as info:
-        translate("deform the rope", None, client=api.client(), cache_dir=tmp_path,
-                  max_attempts=10, time_limit_s=120)
+        translate(
+            "deform the rope",
+            None,
+            client=api.client(),
+            cache_dir=tmp_path,
+            max_attempts=10,
+            time_limit_s=120,
+        )
     assert info.value.reason == "time_limit" and 1 <= len(info.value.attempts) < 10
     assert "time limit" in str(info.value)
 
@@ -274,16 +323,16 @@ def test_refusal_and_empty_are_failed_attempts_then_resampled(tmp_path):
 def test_all_refusals_raise_translation_error(tmp_path):
     api = FakeAPI("refusal", repeat_last=True)
     with pytest.raises(TranslationError) as info:
-        translate("deform the rope", None, client=api.client(), cache_dir=tmp_path,
-                  max_attempts=2)
+        translate("deform the rope", None, client=api.client(), cache_dir=tmp_path, max_attempts=2)
     assert [a.error_kind for a in info.value.attempts] == ["refusal", "refusal"]
 
 
 # --- transport faults ----------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("status,name", [(429, "error_429"), (500, "error_500"),
-                                         (529, "error_529")])
+@pytest.mark.parametrize(
+    "status,name", [(429, "error_429"), (500, "error_500"), (529, "error_529")]
+)
 def test_retryable_status_then_success(tmp_path, status, name):
     api = FakeAPI((status, name), "good_rope")
     t = translate("deform the rope", None, client=api.client(max_retries=2), cache_dir=tmp_path)
@@ -343,8 +392,9 @@ def test_model_is_configuration(tmp_path, monkeypatch):
     monkeypatch.setenv("JAXVL_MODEL", "claude-haiku-5-5")
     t = translate("deform the rope", None, client=api.client(), cache_dir=tmp_path)
     assert api.requests[0]["model"] == "claude-haiku-5-5" == t.model
-    translate("deform the rope", None, client=api.client(), cache_dir=tmp_path,
-              model="claude-opus-5-5")
+    translate(
+        "deform the rope", None, client=api.client(), cache_dir=tmp_path, model="claude-opus-5-5"
+    )
     assert api.requests[1]["model"] == "claude-opus-5-5"  # the argument beats the variable
 
 
@@ -355,8 +405,14 @@ def test_core_imports_without_the_sdk():
         "from jaxvl.llm import make_client\n"
         "try:\n    make_client()\nexcept ImportError as e:\n    print(e)\n"
     )
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                         timeout=60, env={**os.environ, "JAX_PLATFORMS": "cpu"})
+    out = subprocess.run(
+        [sys.executable, "-c", code],
+        check=False,
+        capture_output=True,
+        text=True,
+        timeout=60,
+        env={**os.environ, "JAX_PLATFORMS": "cpu"},
+    )
     assert out.returncode == 0, out.stderr
     assert "'llm' extra" in out.stdout and "pip install" in out.stdout
 
@@ -373,24 +429,38 @@ def test_cache_replays_offline_and_deterministically(tmp_path):
     again = translate("deform the rope", None, client=offline.client(), cache_dir=tmp_path)
     assert offline.requests == [] and again.from_cache
     assert again.program == first.program
-    assert [(a.answer, a.error) for a in again.attempts] == \
-        [(a.answer, a.error) for a in first.attempts]
+    assert [(a.answer, a.error) for a in again.attempts] == [
+        (a.answer, a.error) for a in first.attempts
+    ]
     # Replays need no key and no client at all.
     assert translate("deform the rope", None, cache_dir=tmp_path).program == first.program
 
     fresh = FakeAPI("good_rope")
-    bypass = translate("deform the rope", None, client=fresh.client(), cache_dir=tmp_path,
-                       use_cache=False)
+    bypass = translate(
+        "deform the rope", None, client=fresh.client(), cache_dir=tmp_path, use_cache=False
+    )
     assert len(fresh.requests) == 1 and bypass.n_attempts == 1 and not bypass.from_cache
 
 
 def test_cache_key_covers_the_request():
-    base = {"model": "m", "prompt_version": "v", "prompt_sha256": "s",
-            "scene_description": "d", "instruction": "i", "max_tokens": 10, "history": []}
+    base = {
+        "model": "m",
+        "prompt_version": "v",
+        "prompt_sha256": "s",
+        "scene_description": "d",
+        "instruction": "i",
+        "max_tokens": 10,
+        "history": [],
+    }
     k = request_key(base)
     assert len(k) == 64 and k == request_key(dict(reversed(list(base.items()))))
-    for field, value in [("model", "m2"), ("prompt_version", "v2"), ("scene_description", "e"),
-                         ("instruction", "j"), ("history", [["a", "err"]])]:
+    for field, value in [
+        ("model", "m2"),
+        ("prompt_version", "v2"),
+        ("scene_description", "e"),
+        ("instruction", "j"),
+        ("history", [["a", "err"]]),
+    ]:
         assert request_key({**base, field: value}) != k, field
 
 
@@ -408,7 +478,7 @@ def test_cache_files_are_whole_and_corruption_is_a_miss(tmp_path):
 
 
 def test_canonical_ignores_layout_variables_order_and_defaults():
-    a = '''
+    a = """
 rope = get("rope")   # the rope
 stage(
     sample("gripper", grasp(frontend(rope)), vertical()),
@@ -418,10 +488,12 @@ stage(
         keep(roll() < 0.1),
     )
 )
-'''
-    b = ("stage(sample('gripper', vertical(), grasp(frontend(\"Rope\"))), optimize("
-         "keep(lt(roll(), 0.10)), keep(touch(frontend(get('rope')))), "
-         "require(similar('rope', goal(\"rope\")))))")
+"""
+    b = (
+        "stage(sample('gripper', vertical(), grasp(frontend(\"Rope\"))), optimize("
+        "keep(lt(roll(), 0.10)), keep(touch(frontend(get('rope')))), "
+        "require(similar('rope', goal(\"rope\")))))"
+    )
     assert canonical(a) == canonical(b) and same_program(a, b)
     assert tokens(a) != tokens(b)
     assert not same_program(a, b.replace("frontend", "backend"))
@@ -442,15 +514,25 @@ def rope_scene():
     from jaxvl.scene import Scene, SceneObject
 
     x = np.stack([np.linspace(0.3, 0.7, 40), np.full(40, 0.03), np.full(40, 0.5)], axis=1)
-    return Scene([SceneObject(name="rope", color="white", shape="rope", material="rubber",
-                              x=x.astype(np.float32))])
+    return Scene(
+        [
+            SceneObject(
+                name="rope", color="white", shape="rope", material="rubber", x=x.astype(np.float32)
+            )
+        ]
+    )
 
 
 def test_checker_errors_are_repaired_twice(tmp_path):
     scene = rope_scene()
     api = FakeAPI("bad_object_rope", "bad_function_rope", "good_rope")
-    t = translate("grasp the front of the rope and deform it", scene, goal_scene=scene,
-                  client=api.client(), cache_dir=tmp_path)
+    t = translate(
+        "grasp the front of the rope and deform it",
+        scene,
+        goal_scene=scene,
+        client=api.client(),
+        cache_dir=tmp_path,
+    )
     assert t.n_attempts == 3 and t.checked is not None
     assert "'rope'" in api.requests[0]["messages"][0]["content"]  # the scene description
     obj_err, fn_err = t.attempts[0], t.attempts[1]
