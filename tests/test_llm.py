@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -167,6 +168,51 @@ def test_prompt_examples_parse_with_the_dsl():
     assert len(programs) >= 6
     for p in programs:
         dsl.parse(p)
+
+
+_OBJECT_LINE = re.compile(
+    r"^\d+\. '(?P<name>[^']+)': a (?P<color>\w+) (?P<shape>\w+) of (?P<material>\w+), "
+    r"(?P<w>[\d.]+) wide x (?P<h>[\d.]+) tall x (?P<d>[\d.]+) deep, "
+    r"centred at \((?P<x>[\d.]+), (?P<y>[\d.]+), (?P<z>[\d.]+)\)"
+)
+
+
+def _example_scene(description: str):
+    """A scene of boxes with the names, colours, shapes and places of a prompt example."""
+    from jaxvl import scene as S
+
+    objects = []
+    for line in description.splitlines():
+        m = _OBJECT_LINE.match(line)
+        if m:
+            size = tuple(float(m[k]) for k in "whd")
+            centre = tuple(float(m[k]) for k in "xyz")
+            o = S.box(m["name"], centre, size, color=m["color"], material=m["material"],
+                      density=2e5)
+            objects.append(o.replace(shape=m["shape"]))
+    assert objects, description
+    return S.Scene(objects)
+
+
+def test_prompt_examples_check_against_their_scenes():
+    """The few-shot programs are valid for the scenes shown with them (the real checker)."""
+    from jaxvl import dsl
+
+    examples = load_prompt().system.split("\nScene:\n")[1:]
+    assert len(examples) >= 6
+    for ex in examples:
+        description, rest = ex.split("\nInstruction:", 1)
+        program = rest.split("```dsl\n", 1)[1].split("```", 1)[0]
+        scene = _example_scene(description)
+        dsl.check(dsl.parse(program), scene, scene)
+
+
+def test_prompt_names_every_dsl_function():
+    from jaxvl.dsl.checker import FUNCTIONS
+
+    system = load_prompt().system
+    missing = [f for f in FUNCTIONS if f != "uppart" and not re.search(rf"\b{f}\(", system)]
+    assert missing == []
 
 
 def test_prompt_file_errors_name_the_problem():
