@@ -187,8 +187,9 @@ def _example_scene(description: str):
         if m:
             size = tuple(float(m[k]) for k in "whd")
             centre = tuple(float(m[k]) for k in "xyz")
-            o = S.box(m["name"], centre, size, color=m["color"], material=m["material"],
-                      density=2e5)
+            o = S.box(
+                m["name"], centre, size, color=m["color"], material=m["material"], density=2e5
+            )
             objects.append(o.replace(shape=m["shape"]))
     assert objects, description
     return S.Scene(objects)
@@ -364,6 +365,22 @@ def test_refusal_and_empty_are_failed_attempts_then_resampled(tmp_path):
     last = api.requests[3]["messages"]
     assert [m["role"] for m in last] == ["user", "assistant", "user"]
     assert "could not find a program" in last[2]["content"]
+
+
+def test_truncated_answer_is_repaired_with_a_note(tmp_path):
+    api = FakeAPI("truncated", "good_rope")
+    t = translate("deform the rope", None, client=api.client(), cache_dir=tmp_path)
+    first = t.attempts[0]
+    assert first.stop_reason == "max_tokens" and first.error_kind == "syntax"
+    assert first.program.endswith('goal("ro')  # the unclosed fence ran to the end
+    assert "cut off at the token limit" in api.user_turns(1)[-1]
+
+
+def test_error_report_without_position():
+    from jaxvl.llm import format_error_report
+
+    report, line, column = format_error_report(ValueError("no stage"), "x = 1")
+    assert (line, column) == (None, None) and report == "Error (ValueError):\nno stage"
 
 
 def test_all_refusals_raise_translation_error(tmp_path):

@@ -124,7 +124,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--task", default=None, help="task directory or name in dataset/tasks")
     p.add_argument("--stage", type=int, default=0, help="stage index K (0-based; default 0)")
     p.add_argument("--model", default=None, help="model name (default $JAXVL_MODEL or built-in)")
-    p.add_argument("--no-cache", action="store_true", help="ask the API even if cached")
+    p.add_argument(
+        "--no-cache",
+        action="store_true",
+        help="ask the API even when an answer is cached (the fresh answers replace it)",
+    )
     p.add_argument("--cache-dir", default=None, help="response cache directory")
     p.add_argument("--max-attempts", type=int, default=4, help="requests at most (default 4)")
     p.add_argument("--time-limit", type=float, default=120.0, help="seconds in all (default 120)")
