@@ -486,7 +486,7 @@ class _StageCompiler:
                 return PoseConstraint(kind, value=0.0, axis=int(a.params[0]))
         return None
 
-    def compile(self, index: int) -> CompiledStage:
+    def build(self, index: int) -> CompiledStage:
         objective, names = self.objective()
         sample = self.sample_spec()
         return CompiledStage(
@@ -566,7 +566,7 @@ def compile_stage(checked: CheckedProgram, index: int, scene: Scene | None = Non
     comp = _StageCompiler(checked, checked.stages[index], scene, goal_scene,
                           config or CompileConfig())
     try:
-        return comp.compile(index)
+        return comp.build(index)
     except DSLError as err:
         if err.line and not err.source_line:
             raise err.with_source(checked.program.source) from None
