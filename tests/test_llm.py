@@ -272,7 +272,8 @@ def test_good_program_first_try(tmp_path):
     assert len(api.requests) == 1 and t.n_attempts == 1 and t.attempts[0].ok
     req = api.requests[0]
     assert req["model"] == "claude-sonnet-5-5" and req["max_tokens"] > 0
-    assert "stage(sample_clause" not in req["system"] and "grasp(o)" in req["system"]
+    (system,) = req["system"]
+    assert system["cache_control"] == {"type": "ephemeral"} and "grasp(o)" in system["text"]
     assert req["messages"] == [{"role": "user", "content": req["messages"][0]["content"]}]
     assert "1. 'rope': a blue rope" in req["messages"][0]["content"]
     assert "grasp the front of the rope" in req["messages"][0]["content"]

@@ -133,7 +133,14 @@ def send(
         kwargs["timeout"] = timeout_s
     try:
         message = client.messages.create(
-            model=model, max_tokens=max_tokens, system=system, messages=messages, **kwargs
+            model=model,
+            max_tokens=max_tokens,
+            # The system prompt (DSL reference and examples) is the same for every request:
+            # marked for prompt caching, repairs and further instructions read it at a
+            # fraction of the input price.
+            system=[{"type": "text", "text": system, "cache_control": {"type": "ephemeral"}}],
+            messages=messages,
+            **kwargs,
         )
     except anthropic.APITimeoutError as e:
         raise LLMTransportError(
