@@ -14,9 +14,14 @@ singular values.
 Backward (custom VJP): the standard formula
     dF = U [diag(ds) + (G o (J - J^T)) diag(s) + diag(s) (G o (K - K^T))] V^T,
     J = U^T dU, K = V^T dV, G_ij = 1 / (s_j^2 - s_i^2) (i != j),
-with s_j^2 - s_i^2 clamped away from 0 (keeping its sign), as PlasticineLab / DiffVL do.
-At F = I (all s equal) every term that multiplies a clamped G is exactly 0 for the
-rotation-invariant functions MPM computes (U V^T, functions of s), so gradients are finite.
+is evaluated in the split form (a = (J - J^T)_ij, b = (K - K^T)_ij)
+    inner_ij = (a + b) / (2 (s_j - s_i)) + (a - b) / (2 (s_i + s_j)),
+with each denominator clamped away from 0 (keeping its sign), in the spirit of the clamped
+1 / (s_j^2 - s_i^2) of PlasticineLab / DiffVL. The split matters at F = I: the polar
+rotation's derivative lives entirely in the 1 / (s_i + s_j) term, which stays exact, while
+the 1 / (s_j - s_i) term multiplies a + b, which is 0 for every rotation-invariant function
+of F (U V^T, functions of s). A plain clamp of s_j^2 - s_i^2 would return 0 instead of the
+true derivative of U V^T at F = I.
 """
 
 from __future__ import annotations
@@ -33,7 +38,7 @@ def _sweeps(dtype) -> int:
 
 
 def _clamp_eps(dtype) -> float:
-    # Below this gap (relative to s ~ 1) the exact G is dominated by round-off anyway.
+    # Gaps between singular values (s ~ 1) below this are round-off in the forward pass.
     return 1e-12 if jnp.dtype(dtype) == jnp.float64 else 1e-6
 
 
@@ -135,20 +140,20 @@ def _svd3_bwd(res, g):
     U, s, V = res
     gU, gs, gV = g
     eps = _clamp_eps(s.dtype)
-    s2 = s * s
-    diff = s2[..., None, :] - s2[..., :, None]  # [i, j] = s_j^2 - s_i^2
-    diff = jnp.where(diff >= 0, jnp.maximum(diff, eps), jnp.minimum(diff, -eps))
+
+    def clamp(d):
+        return jnp.where(d >= 0, jnp.maximum(d, eps), jnp.minimum(d, -eps))
+
     off = 1.0 - jnp.eye(3, dtype=s.dtype)
-    G = off / diff
+    g_minus = off / clamp(s[..., None, :] - s[..., :, None])  # [i, j] = 1 / (s_j - s_i)
+    g_plus = off / clamp(s[..., None, :] + s[..., :, None])  # [i, j] = 1 / (s_i + s_j)
     Ut, Vt = jnp.swapaxes(U, -1, -2), jnp.swapaxes(V, -1, -2)
     J = Ut @ gU
     K = Vt @ gV
-    Jskew = J - jnp.swapaxes(J, -1, -2)
-    Kskew = K - jnp.swapaxes(K, -1, -2)
-    inner = (
-        gs[..., :, None] * jnp.eye(3, dtype=s.dtype)
-        + G * Jskew * s[..., None, :]
-        + s[..., :, None] * (G * Kskew)
+    a = J - jnp.swapaxes(J, -1, -2)
+    b = K - jnp.swapaxes(K, -1, -2)
+    inner = gs[..., :, None] * jnp.eye(3, dtype=s.dtype) + 0.5 * (
+        (a + b) * g_minus + (a - b) * g_plus
     )
     return (U @ inner @ Vt,)
 

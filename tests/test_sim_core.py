@@ -1,0 +1,196 @@
+"""jaxvl.sim kernels: SVD, tools, config, materials, transfers, error flags."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from jax.test_util import check_grads
+
+from jaxvl import sim
+
+
+# ---------------------------------------------------------------- SVD
+def test_svd_matches_numpy():
+    rng = np.random.default_rng(0)
+    F = np.concatenate(
+        [
+            rng.normal(size=(500, 3, 3)),
+            np.eye(3) + 0.01 * rng.normal(size=(200, 3, 3)),
+            np.broadcast_to(np.eye(3), (4, 3, 3)),
+            np.diag([2.0, 1.0, 1.0])[None],  # repeated pair
+            np.diag([1.0, 1.0, -1.0])[None],  # reflection
+        ]
+    ).astype(np.float32)
+    U, s, V = jax.jit(sim.svd3)(jnp.asarray(F))
+    U, s, V = map(np.asarray, (U, s, V))
+    rec = np.einsum("nij,nj,nkj->nik", U, s, V)
+    # float32 Jacobi: a few ulps of |F| ~ 1-5.
+    np.testing.assert_allclose(rec, F, atol=2e-5)
+    np.testing.assert_allclose(np.linalg.det(U), 1.0, atol=2e-5)
+    np.testing.assert_allclose(np.linalg.det(V), 1.0, atol=2e-5)
+    np.testing.assert_allclose(np.abs(s), np.linalg.svd(F, compute_uv=False), atol=2e-5)
+    # Negative determinant shows up as a negative last singular value.
+    assert np.all(np.sign(s[:, 2]) == np.sign(np.linalg.det(F)))
+
+
+def test_svd_grad_finite_at_identity_and_matches_fd():
+    def rot_and_log(F):
+        U, s, V = sim.svd3(F)
+        R = U @ jnp.swapaxes(V, -1, -2)
+        return jnp.sum(R * jnp.arange(9.0).reshape(3, 3)) + jnp.sum(jnp.log(jnp.abs(s)) ** 2)
+
+    g = jax.grad(rot_and_log)(jnp.eye(3))
+    assert np.all(np.isfinite(np.asarray(g)))
+    # d/dF of tr(W^T polar(F)) at F = I is the skew part of W (known in closed form).
+    W = np.arange(9.0).reshape(3, 3)
+    np.testing.assert_allclose(g, 0.5 * (W - W.T), atol=1e-5)  # float32 round-off
+    with jax.enable_x64(True):
+        rng = np.random.default_rng(1)
+        F = jnp.asarray(rng.normal(size=(3, 3)) + 2 * np.eye(3))
+        # distinct singular values: the clamp is inactive and the VJP must be exact.
+        check_grads(rot_and_log, (F,), order=1, modes=("rev",), atol=1e-6, rtol=1e-6)
+
+
+# ---------------------------------------------------------------- config, materials
+def test_config_defaults_and_reduced():
+    c = sim.SimConfig()
+    assert (c.n_grid, c.dt, c.substeps, c.bound) == (64, 1e-4, 20, 3)
+    assert c.gravity == (0.0, -30.0, 0.0) and c.floor_friction == 0.9 and c.softness == 666.0
+    assert c.p_vol == c.p_mass == (0.5 / 64) ** 2
+    assert c.lower == 3 / 64 and c.upper == 61 / 64
+    r = sim.SimConfig.reduced()
+    assert r.n_grid == 32 and np.isclose(r.env_dt, c.env_dt)
+    assert hash(r) != hash(c) and hash(r) == hash(sim.SimConfig.reduced())
+    with pytest.raises(ValueError, match="dtype"):
+        sim.SimConfig(dtype="float16")
+
+
+def test_materials():
+    assert set(sim.MATERIALS) == {"dough", "rubber", "fiber", "iron"}
+    d = sim.MATERIALS["dough"]
+    assert (d.E, d.nu, d.yield_stress) == (5000.0, 0.2, 50.0)
+    m = sim.materials_from_names(["dough", "iron", "dough"])
+    np.testing.assert_allclose(m.yield_stress, [50.0, 1000.0, 50.0])
+    u = sim.Materials.uniform(4, "rubber")
+    assert u.E.shape == (4,)
+    with pytest.raises(ValueError, match="expected one of"):
+        sim.materials_from_names(["clay"])
+
+
+# ---------------------------------------------------------------- tools
+def test_get_tool_names():
+    assert sim.get_tool("rolling pin").name == "rolling_pin"
+    assert sim.get_tool("double pushers").pose_dim == 12
+    for name, spec in sim.TOOLS.items():
+        assert sim.get_tool(name) is spec
+        assert len(spec.default_pose) == spec.pose_dim and len(spec.action_scale) == spec.action_dim
+    with pytest.raises(ValueError, match="knif.*expected one of"):
+        sim.get_tool("knif")
+
+
+def test_gripper_poses_and_sdf():
+    g = sim.get_tool("gripper")
+    q = jnp.asarray([0.5, 0.4, 0.5, 0.0, 0.0, np.pi / 2, 0.2])
+    pos, rot = sim.tool_body_poses(g, q)
+    # yaw by 90 degrees turns the local x axis onto world y: fingers at y = 0.4 -+ 0.1.
+    np.testing.assert_allclose(pos, [[0.5, 0.3, 0.5], [0.5, 0.5, 0.5]], atol=1e-6)
+    pts = jnp.asarray([[0.5, 0.3, 0.5], [0.5, 0.4, 0.5], [0.5, 0.3, 0.6]])
+    d = np.asarray(sim.tool_sdf(g, q, pts))
+    assert d.shape == (2, 3)
+    # centre of finger 0: depth = smallest half extent (0.03); the midpoint lies 0.1 - 0.03
+    # from finger 0 along world y (its rotated x half extent is 0.03); 0.1 off in z: 0.07.
+    np.testing.assert_allclose(d[0], [-0.03, 0.07, 0.07], atol=1e-6)
+    q2 = sim.apply_action(g, q, jnp.asarray([1, 0, 0, 0, 0, 0, -1.0]))
+    np.testing.assert_allclose(q2, q + jnp.asarray([0.015, 0, 0, 0, 0, 0, -0.015]), atol=1e-7)
+
+
+def test_rolling_pin_and_pair():
+    rp = sim.get_tool("rolling_pin")
+    q = jnp.asarray(rp.default_pose)
+    # default pin lies along world x: a point 0.14 along x from the centre is 0.03 inside.
+    d = sim.tool_sdf(rp, q, jnp.asarray([[0.64, 0.3, 0.5], [0.5, 0.4, 0.5]]))
+    np.testing.assert_allclose(d[0], [-0.03, 0.07], atol=1e-6)
+    dp = sim.get_tool("double_pushers")
+    pos, _ = sim.tool_body_poses(dp, jnp.asarray(dp.default_pose))
+    np.testing.assert_allclose(pos[:, 0], [0.3, 0.7], atol=1e-7)
+
+
+# ---------------------------------------------------------------- transfers
+def _cfg16(**kw):
+    base = {"n_grid": 16, "dt": 2e-4, "substeps": 4}
+    base.update(kw)
+    return sim.SimConfig(**base)
+
+
+def test_p2g_conserves_mass_and_momentum():
+    cfg = _cfg16()
+    rng = np.random.default_rng(0)
+    x = jnp.asarray(rng.uniform(cfg.lower, cfg.upper, size=(300, 3)), jnp.float32)
+    v = jnp.asarray(rng.normal(size=(300, 3)), jnp.float32)
+    affine = jnp.asarray(rng.normal(size=(300, 3, 3)), jnp.float32) * 1e-3
+    idx, w, fx = sim.stencil(cfg, x)
+    grid = sim.p2g(cfg, idx, w, fx, v, affine)
+    # B-spline weights sum to 1, so mass is exact up to float32 summation (~1e-6 rel).
+    np.testing.assert_allclose(grid[:, 3].sum(), 300 * cfg.p_mass, rtol=1e-5)
+    # The affine term integrates to 0 over the stencil (sum_k w_k (x_k - x_p) = 0).
+    np.testing.assert_allclose(grid[:, :3].sum(0), cfg.p_mass * v.sum(0), rtol=1e-4, atol=1e-8)
+    np.testing.assert_allclose(w.sum(1), 1.0, atol=1e-6)
+
+
+def test_momentum_conserved_without_gravity_walls_tools():
+    cfg = _cfg16(gravity=(0.0, 0.0, 0.0))
+    rng = np.random.default_rng(1)
+    n = 200
+    x = rng.uniform(0.4, 0.6, size=(n, 3))
+    spec = sim.get_tool("pusher")
+    far = (0.5, 5.0, 0.5, 0.0, 0.0, 0.0)  # tool outside the domain: no contact
+    st = sim.init_state(x, spec, far).replace(
+        v=jnp.asarray(rng.normal(scale=0.3, size=(n, 3)), jnp.float32),
+        F=jnp.asarray(np.eye(3) + 0.05 * rng.normal(size=(n, 3, 3)), jnp.float32),
+    )
+    mat = sim.Materials.uniform(n, "dough")
+    p0 = np.asarray(st.v).sum(0)
+    out = jax.jit(lambda s: sim.step(cfg, spec, mat, s, jnp.zeros(6)))(st)
+    # Stress is active (F was perturbed) but internal forces cancel; float32 sums of ~200
+    # terms of size 0.3: ~1e-5 absolute.
+    assert np.abs(np.asarray(out.v) - np.asarray(st.v)).max() > 1e-3
+    np.testing.assert_allclose(np.asarray(out.v).sum(0), p0, atol=2e-4)
+    assert np.abs(np.asarray(out.x) - x).max() < 0.1  # stayed away from the walls
+
+
+# ---------------------------------------------------------------- errors
+def test_error_flag_on_nan_and_check_state():
+    cfg = _cfg16()
+    spec = sim.get_tool("pusher")
+    rng = np.random.default_rng(2)
+    x = rng.uniform(0.4, 0.6, size=(50, 3)).astype(np.float32)
+    mat = sim.Materials.uniform(50, "dough")
+    f = jax.jit(lambda s: sim.step(cfg, spec, mat, s, jnp.zeros(6)))
+    good = f(sim.init_state(x, spec, (0.5, 5.0, 0.5, 0, 0, 0)))
+    sim.check_state(good)
+    x[3, 1] = np.nan
+    bad = f(sim.init_state(x, spec, (0.5, 5.0, 0.5, 0, 0, 0)))
+    assert int(bad.error) & sim.ERROR_NAN
+    with pytest.raises(sim.SimulationError, match="NaN"):
+        sim.check_state(bad)
+    # A velocity of 1000 moves a particle by 3 cells per substep: CFL and domain flags.
+    x[3, 1] = 0.5
+    fast = sim.init_state(x, spec, (0.5, 5.0, 0.5, 0, 0, 0))
+    fast = fast.replace(v=fast.v.at[:, 0].set(1000.0), C=fast.C)
+    out = f(fast)
+    assert int(out.error) & sim.ERROR_OUT_OF_DOMAIN
+    with pytest.raises(sim.SimulationError, match="domain"):
+        sim.check_state(out)
+    sim.check_state(out, allow=sim.ERROR_OUT_OF_DOMAIN | sim.ERROR_CFL)
+
+
+def test_bad_inputs_are_named():
+    cfg = _cfg16()
+    spec = sim.get_tool("gripper")
+    st = sim.init_state(np.full((5, 3), 0.5), spec)
+    with pytest.raises(ValueError, match="actions of shape"):
+        sim.step(cfg, spec, sim.Materials.uniform(5), st, jnp.zeros(6))
+    with pytest.raises(ValueError, match="materials"):
+        sim.step(cfg, spec, sim.Materials.uniform(4), st, jnp.zeros(7))
+    with pytest.raises(ValueError, match="pose of shape"):
+        sim.init_state(np.full((5, 3), 0.5), spec, np.zeros(6))
