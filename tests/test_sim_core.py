@@ -91,7 +91,7 @@ def test_get_tool_names():
 def test_gripper_poses_and_sdf():
     g = sim.get_tool("gripper")
     q = jnp.asarray([0.5, 0.4, 0.5, 0.0, 0.0, np.pi / 2, 0.2])
-    pos, rot = sim.tool_body_poses(g, q)
+    pos, _rot = sim.tool_body_poses(g, q)
     # yaw by 90 degrees turns the local x axis onto world y: fingers at y = 0.4 -+ 0.1.
     np.testing.assert_allclose(pos, [[0.5, 0.3, 0.5], [0.5, 0.5, 0.5]], atol=1e-6)
     pts = jnp.asarray([[0.5, 0.3, 0.5], [0.5, 0.4, 0.5], [0.5, 0.3, 0.6]])

@@ -101,7 +101,7 @@ def test_gripper_lifts_cube():
     acts[:5, 6] = -1.0  # close the gap by 0.075: squeeze 0.055 into the cube
     acts[5:, 6] = -0.2  # keep squeezing a little while lifting
     acts[5:, 1] = 1.0  # lift by 0.3
-    final, xs = run("gripper", x, q, acts, sim.Materials.uniform(len(x), "rubber"))
+    _final, xs = run("gripper", x, q, acts, sim.Materials.uniform(len(x), "rubber"))
     # Friction holds it: the whole cube leaves the floor and follows most of the lift.
     assert xs[-1, :, 1].min() > CFG.lower + 0.1
     assert xs[-1, :, 1].mean() - xs[0, :, 1].mean() > 0.2
