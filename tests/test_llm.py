@@ -506,6 +506,15 @@ def test_cache_replays_offline_and_deterministically(tmp_path):
     assert len(fresh.requests) == 1 and bypass.n_attempts == 1 and not bypass.from_cache
 
 
+def test_unwritable_cache_warns_and_still_translates(tmp_path):
+    blocker = tmp_path / "not-a-dir"
+    blocker.write_text("a file where the cache directory should be")
+    api = FakeAPI("good_rope")
+    with pytest.warns(UserWarning, match="could not write the response cache"):
+        t = translate("deform the rope", None, client=api.client(), cache_dir=blocker)
+    assert t.attempts[0].ok
+
+
 def test_cache_key_covers_the_request():
     base = {
         "model": "m",

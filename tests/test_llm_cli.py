@@ -20,6 +20,7 @@ from jaxvl import scene as S
 from jaxvl.cli.main import main as jaxvl_main
 from jaxvl.llm import extract_program, translate
 from jaxvl.llm.evaluate import evaluate, format_table
+from jaxvl.llm.normalize import canonical
 from jaxvl.llm.evaluate import main as eval_main
 from jaxvl.sim.config import SimConfig
 from jaxvl.tasks import Stage, Task, load_task, save_task, sim_dict
@@ -234,3 +235,14 @@ def test_eval_script_replays_cache_in_a_fresh_process(tasks, tmp_path):
     report = json.loads(proc.stdout)
     assert report["summary"]["n_match"] == 1 and report["summary"]["n_stages"] == 2
     assert all(s["cached_attempts"] == s["attempts"] for t in report["tasks"] for s in t["stages"])
+
+
+def test_dataset_reference_programs_normalise():
+    """Every reference program of the task set has a canonical form (the evaluator's input)."""
+    files = sorted((REPO / "dataset" / "tasks").glob("*/task.json"))
+    if not files:
+        pytest.skip("no dataset/tasks in this checkout")
+    for f in files:
+        for k, stage in enumerate(json.loads(f.read_text())["stages"]):
+            assert canonical(stage["program"]), f"{f.parent.name} stage {k}"
+            assert canonical(stage["program"]) == canonical(stage["program"] + "\n# note\n")

@@ -52,13 +52,13 @@ class ResponseCache:
     def get(self, key: str) -> dict[str, Any] | None:
         """The stored response for `key`, or None when absent or unreadable.
 
-        A corrupt file (possible only if written by something else) counts as a miss, so
-        the request is made again and the file replaced.
+        A corrupt or unreadable file (possible only if written by something else) counts
+        as a miss, so the request is made again and the file replaced.
         """
         path = self.path(key)
         try:
             record = json.loads(path.read_text(encoding="utf-8"))
-        except (FileNotFoundError, json.JSONDecodeError, UnicodeDecodeError):
+        except (OSError, json.JSONDecodeError, UnicodeDecodeError):
             return None
         if not isinstance(record, dict) or record.get("format") != CACHE_FORMAT:
             return None

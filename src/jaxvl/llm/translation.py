@@ -22,6 +22,7 @@ rather than stored. Programs are data: nothing from the model is executed.
 from __future__ import annotations
 
 import time
+import warnings
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from typing import Any
@@ -376,7 +377,12 @@ def translate(
                     e.attempts = list(attempts)
                     raise
                 cached = False
-                cache.put(key, key_data, reply.to_json())
+                try:
+                    cache.put(key, key_data, reply.to_json())
+                except OSError as e:  # a read-only cache must not lose a paid-for answer
+                    warnings.warn(
+                        f"could not write the response cache at {cache.root}: {e}", stacklevel=2
+                    )
             seconds = 0.0 if cached else time.monotonic() - t0
             attempt, checked = _judge(
                 index, reply, cached, seconds, template, validate, scene, goal_scene
