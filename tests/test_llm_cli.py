@@ -20,8 +20,8 @@ from jaxvl import scene as S
 from jaxvl.cli.main import main as jaxvl_main
 from jaxvl.llm import extract_program, translate
 from jaxvl.llm.evaluate import evaluate, format_table
-from jaxvl.llm.normalize import canonical
 from jaxvl.llm.evaluate import main as eval_main
+from jaxvl.llm.normalize import canonical
 from jaxvl.sim.config import SimConfig
 from jaxvl.tasks import Stage, Task, load_task, save_task, sim_dict
 
