@@ -545,6 +545,16 @@ def test_cache_files_are_whole_and_corruption_is_a_miss(tmp_path):
     assert [p.name for p in path.parent.iterdir()] == [f"{key}.json"]  # no temporary left
     path.write_text("{not json")
     assert cache.get(key) is None
+    # A well-formed file holding something that is not a reply is a miss for translate too.
+    api = FakeAPI("good_rope")
+    translate("deform the rope", None, client=api.client(), cache_dir=tmp_path)
+    (entry,) = [p for p in tmp_path.glob("*/*.json") if p != path]
+    record = json.loads(entry.read_text())
+    record["response"] = {"unexpected": True}
+    entry.write_text(json.dumps(record))
+    again = FakeAPI("good_rope")
+    assert translate("deform the rope", None, client=again.client(), cache_dir=tmp_path).program
+    assert len(again.requests) == 1
 
 
 # --- normalisation ------------------------------------------------------------------------

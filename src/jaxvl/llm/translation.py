@@ -272,6 +272,18 @@ def build_messages(
     return messages
 
 
+def _cached_reply(cache: ResponseCache, key: str) -> Reply | None:
+    """The cached reply for `key`; None when absent or not a reply (then asked again)."""
+    stored = cache.get(key)
+    if stored is None:
+        return None
+    try:
+        reply = Reply.from_json(stored)
+    except (KeyError, TypeError):
+        return None
+    return reply if isinstance(reply.text, str) else None
+
+
 def translate(
     instruction: str,
     scene=None,
@@ -356,11 +368,10 @@ def translate(
                 "history": [[a.answer, a.error] for a in attempts],
             }
             key = request_key(key_data)
-            stored = cache.get(key) if use_cache else None
+            reply = _cached_reply(cache, key) if use_cache else None
+            cached = reply is not None
             t0 = time.monotonic()
-            if stored is not None:
-                reply, cached = Reply.from_json(stored), True
-            else:
+            if reply is None:
                 if client is None:
                     client = make_client(max_retries=max_retries, timeout_s=request_timeout_s)
                     owns_client = True
@@ -376,7 +387,6 @@ def translate(
                 except LLMTransportError as e:
                     e.attempts = list(attempts)
                     raise
-                cached = False
                 try:
                     cache.put(key, key_data, reply.to_json())
                 except OSError as e:  # a read-only cache must not lose a paid-for answer
