@@ -21,6 +21,7 @@ from jaxvl.viz.render import (
     scene_bounds,
     tool_bodies,
 )
+from jaxvl.viz.results import render_result, render_task
 from jaxvl.viz.video import has_mp4, save_trajectory, save_video, trajectory_frames
 
 __all__ = [
@@ -37,7 +38,9 @@ __all__ = [
     "png_bytes",
     "rasterize",
     "render_points",
+    "render_result",
     "render_scene",
+    "render_task",
     "run_annotator",
     "save_png",
     "save_trajectory",

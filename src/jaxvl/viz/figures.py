@@ -13,7 +13,14 @@ import numpy as np
 
 from jaxvl.viz.camera import make_camera
 from jaxvl.viz.draw import Canvas, blank, paste
-from jaxvl.viz.render import render_scene, scene_bounds
+from jaxvl.viz.render import (
+    auto_radius,
+    render_points,
+    render_scene,
+    scene_bodies,
+    scene_bounds,
+    scene_labels,
+)
 
 _PANEL_BG = (255, 255, 255)
 
@@ -80,7 +87,7 @@ def keyframe_strip(
         scenes = list(task_or_scenes)
     if not scenes:
         raise ValueError("keyframe_strip needs at least one key frame")
-    instructions = list(instructions or [""] * (len(scenes) - 1))
+    instructions = [""] * (len(scenes) - 1) if instructions is None else list(instructions)
     if len(instructions) != len(scenes) - 1:
         raise ValueError(
             f"{len(scenes)} key frames need {len(scenes) - 1} instructions, got {len(instructions)}"
@@ -132,6 +139,19 @@ def keyframe_strip(
     return canvas.array()
 
 
+def _points_of(obj):
+    """(x, rgb, labels, bodies) of a Scene or an (x, rgb) pair."""
+    if hasattr(obj, "objects") and hasattr(obj, "positions"):
+        return obj.positions(), obj.colors(), scene_labels(obj), scene_bodies(obj)
+    try:
+        x, rgb = obj
+    except (TypeError, ValueError):
+        raise TypeError(
+            f"expected a Scene or a pair (positions (n, 3), colours (n, 3)), got {type(obj).__name__}"
+        ) from None
+    return np.asarray(x, np.float64).reshape(-1, 3), np.asarray(rgb, np.float64), [], []
+
+
 def compare_image(
     result,
     goal,
@@ -144,11 +164,12 @@ def compare_image(
     caption: str | None = None,
     floor_y: float = 0.0,
 ) -> np.ndarray:
-    """Side-by-side pictures of a result scene and its goal, with the same camera.
+    """Side-by-side pictures of a result and its goal, with the same camera.
 
     Args:
-        result: the scene reached (e.g. the final state of a solve).
-        goal: the target key frame.
+        result: the state reached: a Scene, or a pair (positions (n, 3), colours (n, 3)
+            floats in [0, 1]).
+        goal: the target key frame, in the same form.
         view: camera preset.
         panel_width, panel_height: size of each panel.
         bounds: "auto" (a box around both), "workspace" or a box.
@@ -159,9 +180,19 @@ def compare_image(
     Returns:
         (H, W, 3) uint8 image.
     """
-    cam = _camera_for([result, goal], view, panel_width, panel_height, bounds)
-    left = render_scene(result, camera=cam, title="result", floor_y=floor_y)
-    right = render_scene(goal, camera=cam, title="goal", axes=False, floor_y=floor_y)
+    xr, cr, lr, br = _points_of(result)
+    xg, cg, lg, bg = _points_of(goal)
+    if isinstance(bounds, str) and bounds == "auto":
+        allp = [p for p in (xr, xg) if len(p)]
+        allp += [np.stack([b.pos - b.bounding_radius, b.pos + b.bounding_radius]) for b in br + bg]
+        bounds = _box_around(np.concatenate(allp)) if allp else None
+    cam = _camera_for([], view, panel_width, panel_height,
+                      "workspace" if bounds is None else bounds)
+    radius = auto_radius(xg if len(xg) > 1 else xr)
+    left = render_points(xr, cr, camera=cam, radius=radius, bodies=br, labels=lr, title="result",
+                         floor_y=floor_y)
+    right = render_points(xg, cg, camera=cam, radius=radius, bodies=bg, labels=lg, title="goal",
+                          axes=False, floor_y=floor_y)
     head = 36 if title else 6
     foot = 30 if caption else 6
     width = 2 * panel_width + 3 * 10
@@ -174,6 +205,15 @@ def compare_image(
     if caption:
         canvas.text((width / 2, head + panel_height + 7), caption, 14, (40, 40, 50), anchor="ma")
     return canvas.array()
+
+
+def _box_around(points: np.ndarray, pad: float = 0.06, min_size: float = 0.35):
+    lo, hi = points.min(0) - pad, points.max(0) + pad
+    lo[1] = 0.0
+    grow = np.maximum(min_size - (hi - lo), 0.0) / 2
+    lo, hi = lo - grow, hi + grow
+    lo[1] = 0.0
+    return np.clip(lo, -0.1, 1.1), np.clip(hi, -0.1, 1.1)
 
 
 def save_png(img: np.ndarray, path) -> Path:

@@ -1,0 +1,44 @@
+"""`jaxvl render`: pictures of a task, a solve result or a positions archive."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+
+def _run(args) -> int:
+    from jaxvl.tasks import TaskFormatError
+    from jaxvl.viz.results import render_result, render_task
+
+    path = Path(args.path)
+    try:
+        if path.is_dir() and (path / "task.json").is_file():
+            out = render_task(path, args.out, view=args.view, frame=args.frame)
+        else:
+            if args.frame is not None:
+                print("jaxvl render: --frame applies to task directories only", file=sys.stderr)
+                return 2
+            out = render_result(path, args.out, view=args.view)
+    except (TaskFormatError, FileNotFoundError, ValueError) as e:
+        print(f"jaxvl render: {e}", file=sys.stderr)
+        return 2
+    print(f"wrote {out}")
+    return 0
+
+
+def register(subparsers) -> None:
+    """Add the `render` subcommand."""
+    from jaxvl.viz.camera import VIEWS
+
+    p = subparsers.add_parser(
+        "render",
+        help="draw a task's key frames or a result (final state vs goal) to PNG/GIF",
+        description="A task directory (with task.json) gives its key-frame strip with the "
+        "stage instructions; a results directory (final_state.npz) gives the final state next "
+        "to the goal; an .npz with positions 'x' of shape (T+1, n, 3) gives an animation.",
+    )
+    p.add_argument("path", metavar="TASK_DIR|RESULTS_DIR|FILE.npz")
+    p.add_argument("--out", metavar="FILE", help="output .png (.gif or .mp4 for trajectories)")
+    p.add_argument("--view", choices=sorted(VIEWS), default="iso", help="camera preset")
+    p.add_argument("--frame", type=int, default=None, help="draw only this key frame of a task")
+    p.set_defaults(func=_run)

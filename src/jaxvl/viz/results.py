@@ -1,0 +1,154 @@
+"""Pictures of files on disk: task directories, solve results, position archives.
+
+What `jaxvl render` and `jaxvl solve` draw:
+- a task directory (holding `task.json`): its key-frame strip (or one key frame);
+- a results directory (`jaxvl solve` output, holding `final_state.npz`, optionally
+  `summary.json`): the final state next to the goal;
+- any `.npz` with an array `x`: (n, 3) positions drawn as one picture (next to `x_goal`
+  when present), or (T+1, n, 3) a trajectory drawn as an animation. Colours come from
+  `colors` ((n, 3), floats in [0, 1] or uint8) when present, else from `object_ids`
+  (one palette colour per object), else one colour.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from jaxvl.scene.core import PALETTE
+from jaxvl.viz.figures import compare_image, keyframe_strip, save_png
+from jaxvl.viz.render import render_points, render_scene
+
+_ID_COLORS = ("red", "blue", "green", "yellow", "purple", "orange", "cyan", "pink", "brown")
+
+
+def npz_colors(arrays: dict, n: int) -> np.ndarray:
+    """(n, 3) float colours of a positions archive (see the module docstring)."""
+    if "colors" in arrays:
+        c = np.asarray(arrays["colors"])
+        if c.shape != (n, 3):
+            raise ValueError(f"colors of shape {c.shape} do not match {n} particles")
+        return c.astype(np.float64) / 255.0 if c.dtype == np.uint8 else c.astype(np.float64)
+    if "object_ids" in arrays:
+        ids = np.asarray(arrays["object_ids"]).reshape(-1)
+        if ids.shape != (n,):
+            raise ValueError(f"object_ids of shape {ids.shape} do not match {n} particles")
+        table = np.array([PALETTE[_ID_COLORS[i % len(_ID_COLORS)]] for i in range(ids.max() + 1)])
+        return table[ids]
+    return np.tile(np.asarray(PALETTE["orange"]), (n, 1))
+
+
+def find_npz(path) -> Path:
+    """The positions archive of `path`: the file itself, `final_state.npz` in a
+    directory, or the only `.npz` of the directory that holds an `x` array."""
+    path = Path(path)
+    if path.is_file():
+        return path
+    if not path.is_dir():
+        raise FileNotFoundError(f"{path} does not exist")
+    if (path / "final_state.npz").is_file():
+        return path / "final_state.npz"
+    found = []
+    for p in sorted(path.glob("*.npz")):
+        with np.load(p, allow_pickle=False) as z:
+            if "x" in z.files:
+                found.append(p)
+    if len(found) != 1:
+        what = "no" if not found else f"{len(found)}"
+        raise FileNotFoundError(
+            f"{path}: {what} .npz files with positions 'x' (need final_state.npz, or exactly one; "
+            f"a task directory needs task.json)"
+        )
+    return found[0]
+
+
+def _caption(results_dir: Path) -> str | None:
+    f = results_dir / "summary.json"
+    if not f.is_file():
+        return None
+    try:
+        s = json.loads(f.read_text())
+        fin = s.get("final", {})
+        iou = fin.get("iou")
+        parts = [f"task {s.get('task', '?')}", f"method {s.get('method', '?')}"]
+        if iou is not None:
+            parts.append(f"final IoU {float(iou):.3f}")
+        if "success" in fin:
+            parts.append("success" if fin["success"] else "not solved")
+        return ", ".join(parts)
+    except (OSError, ValueError, TypeError, AttributeError):
+        return None
+
+
+def render_result(path, out=None, *, view: str = "iso"):
+    """Render a results directory or positions archive (see the module docstring).
+
+    Args:
+        path: a results directory or an `.npz` file.
+        out: output file (.png; .gif/.mp4 for trajectories); default
+            `<dir>/final_vs_goal.png` (or `<dir>/final_state.png` without a goal,
+            `<dir>/trajectory.gif` for a trajectory).
+        view: camera preset.
+
+    Returns:
+        The path written.
+    """
+    from jaxvl.viz.video import save_trajectory
+
+    npz = find_npz(path)
+    with np.load(npz, allow_pickle=False) as z:
+        arrays = {k: z[k] for k in z.files}
+    x = np.asarray(arrays["x"], np.float64)
+    base = npz.parent
+    if x.ndim == 3 and x.shape[-1] == 3:
+        rgb = npz_colors(arrays, x.shape[1])
+        out = Path(out) if out is not None else base / "trajectory.gif"
+        floor_y = float(np.clip(x[0, :, 1].min(), 0.0, 0.1)) if x.shape[1] else 0.0
+        return save_trajectory(x, rgb, out, view=view, title=npz.stem, floor_y=floor_y)
+    if x.ndim != 2 or x.shape[1] != 3:
+        raise ValueError(f"{npz}: x must be (n, 3) or (T+1, n, 3), got {x.shape}")
+    rgb = npz_colors(arrays, x.shape[0])
+    caption = _caption(base)
+    # An archive does not carry the simulator's config; its floor holds the lowest
+    # particle of a settled scene, so the floor is drawn there (never above 0.1, the
+    # highest floor of the presets, nor below 0).
+    lowest = [float(x[:, 1].min())] if len(x) else []
+    if "x_goal" in arrays and np.asarray(arrays["x_goal"]).size:
+        lowest.append(float(np.asarray(arrays["x_goal"])[..., 1].min()))
+    floor_y = float(np.clip(min(lowest), 0.0, 0.1)) if lowest else 0.0
+    if "x_goal" in arrays:
+        xg = np.asarray(arrays["x_goal"], np.float64).reshape(-1, 3)
+        rg = rgb if xg.shape[0] == x.shape[0] else np.tile(np.asarray(PALETTE["grey"]),
+                                                           (xg.shape[0], 1))
+        img = compare_image((x, rgb), (xg, rg), view=view, title="final state vs goal",
+                            caption=caption, floor_y=floor_y)
+        out = Path(out) if out is not None else base / "final_vs_goal.png"
+    else:
+        img = render_points(x, rgb, view=view, title=caption or npz.stem, floor_y=floor_y)
+        out = Path(out) if out is not None else base / "final_state.png"
+    return save_png(img, out)
+
+
+def render_task(path, out=None, *, view: str = "iso", frame: int | None = None) -> Path:
+    """Render a task directory: its key-frame strip, or key frame `frame` alone.
+
+    Default output: `<task name>_keyframes.png` (or `_frame<K>.png`) in the current
+    directory (a task directory is left untouched).
+    """
+    from jaxvl.tasks import load_task
+    from jaxvl.viz.figures import task_floor
+
+    task = load_task(path)
+    if frame is None:
+        img = keyframe_strip(task, view=view)
+        default = f"{task.name}_keyframes.png"
+    else:
+        if not 0 <= int(frame) < len(task.keyframes):
+            raise ValueError(f"task {task.name!r} has key frames 0..{len(task.keyframes) - 1}, "
+                             f"not {frame}")
+        img = render_scene(task.keyframes[int(frame)], view=view, bounds="auto",
+                           title=f"{task.name}: key frame {frame}", floor_y=task_floor(task))
+        default = f"{task.name}_frame{int(frame)}.png"
+    return save_png(img, Path(out) if out is not None else Path(default))
