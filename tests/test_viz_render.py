@@ -117,7 +117,7 @@ def test_near_object_hides_far_one():
     s = Scene([near, far])
     r = rasterize(cam, s.positions(), s.colors())
     u, v, _ = cam.project(np.array([[0.5, 0.1, 0.35]]))
-    pid = r.particle[int(round(v[0])), int(round(u[0]))]
+    pid = r.particle[int(np.rint(v[0])), int(np.rint(u[0]))]
     assert pid >= 0 and s.object_ids()[pid] == 0
 
 
