@@ -299,14 +299,16 @@ class _Checker:
             if "Vec" in want and canonical_tool(text) is not None:
                 return Value("Vec", "tool_pos", params=(canonical_tool(text),), line=v.line,
                              column=v.column)
-            if "Obj" in want:
+            if "Obj" in want or "Points" in want:
                 try:
                     idx = resolve(text, self.scene, v.line, v.column)
                 except DSLError:
                     if canonical_tool(text) is not None:  # a tool is not an object
                         raise self.type_error(fn, all_args, where) from None
                     raise
-                return Value("Obj", "objects", params=(idx,), line=v.line, column=v.column)
+                v = Value("Obj", "objects", params=(idx,), line=v.line, column=v.column)
+                if "Obj" in want:
+                    return v
         if v.type in ("Obj", "Goal") and "Points" in want:
             return Value("Points", "pcd", (v,), line=v.line, column=v.column)
         if v.type in _CONTROL_TYPES:
