@@ -13,6 +13,7 @@ Syntax errors carry Lark's expected tokens, renamed to plain words (``a name``, 
 from __future__ import annotations
 
 import functools
+import math
 import pathlib
 
 import lark
@@ -23,6 +24,9 @@ from jaxvl.dsl import nodes
 from jaxvl.dsl.errors import DSLError
 
 GRAMMAR_FILE = "diffvl.lark"
+# Deeper syntax trees are refused (a syntax error) rather than risking Python's recursion
+# limit in the tree walks; the paper's programs nest about 8 levels.
+MAX_DEPTH = 100
 
 _TOKEN_WORDS = {
     "NAME": "a name",
@@ -133,7 +137,10 @@ class _ToNodes(Transformer):
 
     def number(self, meta, children):
         (tok,) = children
-        return nodes.Number(*_pos(tok), value=float(tok), text=str(tok))
+        value = float(tok)
+        if not math.isfinite(value):
+            raise DSLError("range", f"the number {str(tok)!r} is too large", *_pos(tok))
+        return nodes.Number(*_pos(tok), value=value, text=str(tok))
 
     def arguments(self, meta, children):
         args, keywords = [], []
@@ -243,6 +250,20 @@ def _syntax_error(exc: lark.exceptions.LarkError, text: str) -> DSLError:
     return DSLError("syntax", str(exc).splitlines()[0], 0, 0, text)
 
 
+def _check_depth(tree: lark.Tree, text: str) -> None:
+    """Raise a syntax DSLError when the tree is deeper than MAX_DEPTH (iterative walk)."""
+    stack = [(tree, 0)]
+    while stack:
+        node, depth = stack.pop()
+        if depth > MAX_DEPTH:
+            line, column = _pos(node.meta) if isinstance(node, lark.Tree) else _pos(node)
+            raise DSLError("syntax", f"found an expression nested more than {MAX_DEPTH} levels "
+                           "deep; expected a flatter program (use assignments)", line, column,
+                           text)
+        if isinstance(node, lark.Tree):
+            stack.extend((child, depth + 1) for child in node.children if child is not None)
+
+
 def parse(text: str) -> nodes.Program:
     """Parse program text into a `Program` (statements with positions).
 
@@ -260,6 +281,7 @@ def parse(text: str) -> nodes.Program:
     source = text if text.endswith("\n") else text + "\n"
     try:
         tree = _lark().parse(source)
+        _check_depth(tree, text)
         statements = _ToNodes().transform(tree)
     except lark.exceptions.VisitError as exc:
         if isinstance(exc.orig_exc, DSLError):

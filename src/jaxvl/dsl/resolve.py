@@ -116,6 +116,9 @@ def resolve(desc: str, scene: Scene, line: int = 0, column: int = 0) -> tuple[in
         raise DSLError("unknown_object", f"{desc!r} names no object: the scene is empty",
                        line, column)
     key = " ".join(_words(desc))
+    if not key:
+        raise DSLError("unknown_object", f"the description {desc!r} is empty; "
+                       f"{object_list(scene)}", line, column)
     if key in ("all", "everything", "all objects", "all the objects", "all things"):
         return tuple(range(len(objs)))
     for i, o in enumerate(objs):
