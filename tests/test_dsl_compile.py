@@ -210,6 +210,7 @@ def test_no_break_uses_start_pairs():
     (pairs, valid), = st.no_break_pairs
     want_pairs, want_valid = geom.neighbour_pairs(rope, np.ones(24, bool), k=10, r=0.029)
     np.testing.assert_array_equal(pairs, np.asarray(want_pairs))
+    np.testing.assert_array_equal(valid, np.asarray(want_valid))
     q = KNIFE_Q
     still = _traj([rope, rope], [q, q])
     assert float(st.objective(still)[0]) == pytest.approx(0.0, abs=1e-6)
@@ -241,7 +242,7 @@ def _frames_seen(temporal, reduce="sum"):
     st = dsl.compile_program(text, SCENE, GOAL, temporal_weight=1.0, keep_reduce=reduce).stages[0]
     total = float(st.objective(_binary_traj())[0]) * 1024
     assert total == round(total)  # powers of two sum exactly in float32
-    return {t for t in range(FRAMES) if int(round(total)) >> t & 1}
+    return {t for t in range(FRAMES) if round(total) >> t & 1}
 
 
 C = "lt(x(com('a')), 0)"
@@ -341,6 +342,7 @@ def test_gradients_finite_and_jit_matches_eager():
     loss, terms = st.objective(traj)
     jloss, jterms = jax.jit(st.objective)(traj)
     assert float(jloss) == pytest.approx(float(loss), rel=1e-5)
+    assert list(jterms) == list(terms)
     assert all(np.isfinite(float(v)) for v in terms.values())
     g = jax.grad(lambda t: st.objective(t)[0])(traj)
     assert np.isfinite(np.asarray(g.x)).all() and np.isfinite(np.asarray(g.tool_q)).all()
