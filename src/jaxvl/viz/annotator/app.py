@@ -62,6 +62,17 @@ scroll to zoom.
 """
 
 
+def _empty_strip() -> np.ndarray:
+    from jaxvl.viz.draw import Canvas, blank
+
+    c = Canvas(blank(360, 40, (248, 248, 250)))
+    c.text((180, 20), "no key frames yet", 14, (130, 130, 140), anchor="mm")
+    return c.array()
+
+
+_EMPTY_STRIP = _empty_strip()
+
+
 def _view(p) -> np.ndarray:
     return np.asarray(p, np.float64) @ _M.T
 
@@ -122,8 +133,13 @@ class AnnotatorApp:
         self.server.stop()
 
     def _message(self, text: str, ok: bool = True) -> None:
+        """Show the outcome of an action at the top of the panel; problems also pop up
+        as a notification, which stays visible wherever the panel is scrolled."""
         icon = "OK:" if ok else "**Problem:**"
         self.msg.content = f"{icon} {text}"
+        if not ok:
+            for client in self.server.get_clients().values():
+                client.add_notification("Problem", text, color="red", auto_close_seconds=12.0)
 
     def _action(self, fn, describe=None):
         """Wrap a GUI callback: lock, run, report success or the error, redraw."""
@@ -157,10 +173,11 @@ class AnnotatorApp:
         for name, axis, color in (("x", (1, 0, 0), (200, 40, 40)), ("y", (0, 1, 0), (30, 150, 50)),
                                   ("z", (0, 0, 1), (40, 80, 210))):
             end = _view(np.asarray(axis, float) * 0.15)
-            sc.add_line_segments(f"/axes/{name}", points=np.array([[[0, 0, floor], end + [0, 0, floor]]]),
-                                 colors=color, line_width=3.0)
+            seg = np.array([[[0.0, 0.0, floor], end + [0.0, 0.0, floor]]])
+            sc.add_line_segments(f"/axes/{name}", points=seg, colors=color, thickness=3.0,
+                                 thickness_units="screen")
             sc.add_label(f"/axes/{name}_label", text=f"{name}", position=end * 1.15 + [0, 0, floor])
-        self.server.initial_camera.position = (1.15, -0.75, 0.85)
+        self.server.initial_camera.position = (0.95, -0.3, 0.62)
         self.server.initial_camera.look_at = (0.5, 0.5, floor)
         self.server.initial_camera.up = (0.0, 0.0, 1.0)
 
@@ -230,23 +247,18 @@ class AnnotatorApp:
             self._gizmo = self.server.scene.add_transform_controls(
                 "/gizmo", scale=0.18, line_width=3.0, depth_test=False, position=c)
 
-            @self._gizmo.on_drag_start
-            def _(_event):
-                with self.lock:
-                    self._drag_started = True
-                    self.session.checkpoint()
-
             @self._gizmo.on_update
-            def _(_event):
+            def _(event):
                 if self._syncing:
                     return
                 with self.lock:
+                    phase = getattr(event, "phase", "update")
+                    if phase == "start":
+                        self.session.checkpoint()
                     self._gizmo_moved()
+                    if phase == "end":
+                        self.refresh()
 
-            @self._gizmo.on_drag_end
-            def _(_event):
-                with self.lock:
-                    self.refresh()
         self._syncing = True
         try:
             self._gizmo.position = c
@@ -389,8 +401,7 @@ class AnnotatorApp:
                 lambda: s.replace_keyframe(self._kf_index()), "key frame replaced"))
             gui.add_button("Delete key frame", color="red").on_click(self._action(
                 lambda: s.delete_keyframe(self._kf_index()), "key frame deleted"))
-            self.strip = gui.add_image(np.full((40, 200, 3), 255, np.uint8), label="Key-frame strip",
-                                       format="png")
+            self.strip = gui.add_image(_EMPTY_STRIP, label="Key-frame strip", format="png")
 
         with gui.add_folder("5. Stages (instructions)"):
             gui.add_markdown("Stage k goes from key frame k to key frame k+1.")
@@ -626,7 +637,7 @@ class AnnotatorApp:
             return
         self._strip_key = key
         if not s.keyframes:
-            self.strip.image = np.full((40, 200, 3), 255, np.uint8)
+            self.strip.image = _EMPTY_STRIP
             return
         from jaxvl.viz.figures import keyframe_strip
 

@@ -716,7 +716,8 @@ class AnnotatorSession:
         for k, kf in enumerate(self.keyframes):
             here = " (open)" if k == self.current_keyframe else ""
             tool = f", tool {kf.tool}" if kf.tool else ""
-            lines.append(f"- **key frame {k}**{here}: {len(kf.objects)} objects, "
+            n_obj = len(kf.objects)
+            lines.append(f"- **key frame {k}**{here}: {n_obj} object{'s' if n_obj != 1 else ''}, "
                          f"{kf.n} particles{tool}")
             if k < len(self.stages):
                 st = self.stages[k]
