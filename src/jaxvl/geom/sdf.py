@@ -4,10 +4,15 @@ Conventions: a body frame is centred at the body's position; world point p maps 
 the body frame as R^T (p - pos). Capsules and cylinders have their axis along the
 body's y. Distances are negative inside. Batch with `jax.vmap` at the call site.
 Every norm is a safe norm, so gradients are finite everywhere (at the centre of a
-sphere the gradient is 0 instead of NaN).
+sphere the gradient is 0 instead of NaN); away from the medial axis and the surface's
+edges the gradient is the outward unit normal. A rounded box has `half` as its outer half
+extents and edges rounded with radius `radius` (<= min(half)). Union / intersection /
+difference combine distances (exact outside for a union, a bound elsewhere, as usual).
 """
 
 from __future__ import annotations
+
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -68,4 +73,37 @@ def sdf_in_frame(sdf_fn, p: jax.Array, pos: jax.Array, rot: jax.Array, *args) ->
     return sdf_fn(to_body_frame(p, pos, rot), *args)
 
 
-SDF_KINDS = {"box": sdf_box, "sphere": sdf_sphere, "capsule": sdf_capsule, "cylinder": sdf_cylinder}
+def sdf_rounded_box(p: jax.Array, half: jax.Array, radius: jax.Array) -> jax.Array:
+    """SDF of an origin-centred box of outer half extents `half` (3,), edges rounded by radius."""
+    q = jnp.abs(p) - (half - radius)
+    return safe_norm(jnp.maximum(q, 0.0)) + jnp.minimum(jnp.max(q), 0.0) - radius
+
+
+def sdf_union(*d: jax.Array) -> jax.Array:
+    """Union of shapes given their distances (same shapes): the elementwise min."""
+    return functools.reduce(jnp.minimum, d)
+
+
+def sdf_intersection(*d: jax.Array) -> jax.Array:
+    """Intersection of shapes given their distances: the elementwise max."""
+    return functools.reduce(jnp.maximum, d)
+
+
+def sdf_difference(d_a: jax.Array, d_b: jax.Array) -> jax.Array:
+    """Shape a with shape b cut away: max(d_a, -d_b)."""
+    return jnp.maximum(d_a, -d_b)
+
+
+def sdf_smooth_union(d_a: jax.Array, d_b: jax.Array, k: float) -> jax.Array:
+    """Smooth union with blend width k > 0 (polynomial smooth min); equals min when |d_a - d_b| >= k."""
+    h = jnp.clip(0.5 + 0.5 * (d_b - d_a) / k, 0.0, 1.0)
+    return d_b + (d_a - d_b) * h - k * h * (1.0 - h)
+
+
+SDF_KINDS = {
+    "box": sdf_box,
+    "sphere": sdf_sphere,
+    "capsule": sdf_capsule,
+    "cylinder": sdf_cylinder,
+    "rounded_box": sdf_rounded_box,
+}
