@@ -28,7 +28,7 @@ pytestmark = [
     ),
 ]
 
-TIMEOUT = 20.0  # seconds for one page reaction; software WebGL on 2 busy cores is slow
+TIMEOUT = 40.0  # seconds for one page reaction; first JIT of a tool + software WebGL on busy cores
 
 
 def _free_port() -> int:
@@ -110,6 +110,18 @@ def _type(d, label: str, text: str) -> None:
     f.send_keys(text)
 
 
+def _choose(d, label: str, option: str) -> None:
+    """Pick `option` in the dropdown labelled `label` (a Mantine Select)."""
+    from selenium.webdriver.common.by import By
+
+    f = _wait(f"dropdown {label!r}", lambda: _field(d, label))
+    d.execute_script("arguments[0].scrollIntoView({block: 'center'});", f)
+    f.click()
+    xp = f"//*[@role='option'][normalize-space(.)='{option}']"
+    opt = _wait(f"option {option!r}", lambda: d.find_elements(By.XPATH, xp))
+    opt[0].click()
+
+
 def _page_says(d, text: str) -> bool:
     from selenium.webdriver.common.by import By
 
@@ -135,6 +147,11 @@ def test_build_a_two_keyframe_task_in_the_browser(app, driver, tmp_path):
     _wait("key frame 0", lambda: len(s.keyframes) == 1 and _page_says(driver, "saved key frame 0"))
     driver.save_screenshot(str(shots / "1_keyframe0.png"))
 
+    # Pick a tool: its pose sliders appear and its bodies are drawn.
+    _choose(driver, "Tool", "gripper")
+    _wait("the gripper in the session", lambda: s.scene.tool == "gripper")
+    _wait("the gripper's pose sliders", lambda: _field(driver, "Tool gap between fingers"))
+
     # Key frame 1: the cube moved right twice by the move step (0.05).
     x0 = s.keyframes[0].positions().mean(axis=0)
     _click(driver, "right")
@@ -157,5 +174,6 @@ def test_build_a_two_keyframe_task_in_the_browser(app, driver, tmp_path):
     task = load_task(tmp_path / "saved_task")
     assert task.name == "cube_to_the_right" and task.category == "move"
     assert len(task.keyframes) == 2 and task.stages[0].instruction == text
+    assert task.keyframes[1].tool == "gripper" and task.stages[0].tool == "gripper"
     shift = task.keyframes[1].positions().mean(0) - task.keyframes[0].positions().mean(0)
     assert np.allclose(shift, [0.1, 0.0, 0.0], atol=1e-4)

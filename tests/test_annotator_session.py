@@ -209,3 +209,26 @@ def test_magic_push_moves_the_object_with_physics():
     assert "simulated 4 steps" in report.summary()
     with pytest.raises(ValueError, match="steps"):
         s.simulate(0)
+
+
+def test_annotate_command_reports_a_bad_task(tmp_path, capsys):
+    from jaxvl.cli.main import main
+
+    bad = tmp_path / "not_a_task"
+    bad.mkdir()
+    assert main(["annotate", "--task", str(bad), "--port", "0"]) == 2
+    assert "cannot open the task" in capsys.readouterr().err
+
+
+def test_missing_viser_names_the_gui_extra(monkeypatch):
+    import importlib
+    import sys
+
+    monkeypatch.setitem(sys.modules, "viser", None)
+    monkeypatch.delitem(sys.modules, "jaxvl.viz.annotator.app", raising=False)
+    with pytest.raises(ImportError, match=r"'gui' extra"):
+        importlib.import_module("jaxvl.viz.annotator.app")
+    from jaxvl.viz import run_annotator
+
+    with pytest.raises(ImportError, match="pip install"):
+        run_annotator(block=False)

@@ -141,8 +141,9 @@ class AnnotatorApp:
             for client in self.server.get_clients().values():
                 client.add_notification("Problem", text, color="red", auto_close_seconds=12.0)
 
-    def _action(self, fn, describe=None):
-        """Wrap a GUI callback: lock, run, report success or the error, redraw."""
+    def _action(self, fn, describe=None, redraw: bool = True):
+        """Wrap a GUI callback: lock, run, report success or the error, redraw (unless
+        `redraw` is False: typing in a text field must stay cheap)."""
 
         def run(_event=None):
             with self.lock:
@@ -157,7 +158,8 @@ class AnnotatorApp:
                     if describe is not None:
                         self._message(describe(result) if callable(describe) else describe)
                 finally:
-                    self.refresh()
+                    if redraw:
+                        self.refresh()
 
         return run
 
@@ -418,7 +420,7 @@ class AnnotatorApp:
             self.no_break = gui.add_checkbox("Must not break", False)
             for h in (self.instruction, self.program, self.stage_tool, self.horizon,
                       self.threshold, self.no_break):
-                h.on_update(self._guarded(self._action(self._store_stage)))
+                h.on_update(self._guarded(self._action(self._store_stage, redraw=False)))
             gui.add_button("Apply stage").on_click(self._action(self._store_stage, "stage saved"))
 
         with gui.add_folder("6. Task file"):
