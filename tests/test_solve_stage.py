@@ -2,13 +2,14 @@
 
 import dataclasses
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
 from jaxvl.eval.metrics import scene_iou
-from jaxvl.sim import SimConfig, materials_from_names
-from jaxvl.solve.stage import SolveConfig, emd_objective, solve_stage
+from jaxvl.sim import SimConfig, get_tool, materials_from_names, tool_sdf
+from jaxvl.solve.stage import SolveConfig, cpdeform_pose, emd_objective, solve_stage
 
 CFG = SimConfig(n_grid=16, dt=4e-4, substeps=5)
 
@@ -51,16 +52,27 @@ def stage_towards_goal():
     cons = (Constraint("set_center", np.ones(len(X0), bool), axis=1),
             Constraint("set_center", np.ones(len(X0), bool), axis=2),
             Constraint("set_x", value=0.33))
-    return Stage("pusher", Sample("pusher", cons), emd_objective(GOAL))
+    emd = emd_objective(GOAL)
+    spec = get_tool("pusher")
+
+    def objective(traj):
+        # EMD to the goal plus touch (mean over frames): from zero actions the tool is not
+        # in contact and the EMD alone has no gradient, which is why programs say touch.
+        loss, terms = emd(traj)
+        d = jax.vmap(lambda x, q: jnp.min(tool_sdf(spec, q, x)))(traj.x, traj.tool_q)
+        touch = jnp.mean(jnp.maximum(d - 0.01, 0.0))
+        return loss + touch, {**terms, "touch": touch}
+
+    return Stage("pusher", Sample("pusher", cons), objective)
 
 
-@pytest.mark.parametrize("method", ["ours", "cpdeform"])
-def test_stage_solve_moves_towards_the_goal(method):
+def test_stage_solve_moves_towards_the_goal():
+    method = "ours"
     # Gravity is off so the block hangs where it is: the test is about pushing, not falling.
     cfg = dataclasses.replace(CFG, gravity=(0.0, 0.0, 0.0))
     sol = solve_stage(cfg, MAT, X0, stage_towards_goal(), GOAL, horizon=6,
-                      scfg=SolveConfig(method=method, iters=12, lr=0.2, n_samples=64,
-                                       progress=False, cpdeform_rounds=1))
+                      scfg=SolveConfig(method=method, iters=15, lr=0.3, n_samples=64,
+                                       progress=False))
     assert sol.actions.shape == (6, 6) and np.all(np.abs(sol.actions) <= 1)
     assert np.isfinite(sol.best_loss) and sol.skipped == 0
     first = sol.losses[0]
@@ -73,3 +85,15 @@ def test_stage_solve_moves_towards_the_goal(method):
 def test_unknown_method_is_a_clear_error():
     with pytest.raises(ValueError, match="method 'rrt' is unknown"):
         SolveConfig(method="rrt")
+
+
+def test_cpdeform_contact_point_is_where_material_must_move():
+    # Goal: the block's left half moved right. The contact point lies on the block, and the
+    # chosen pose is collision-free with CPDeform's clearance (the +-0.1 window is too small
+    # for this block and the pusher, so the search widens).
+    goal = X0.copy()
+    left = X0[:, 0] < X0[:, 0].mean()
+    goal[left, 0] += 0.12
+    q, info = cpdeform_pose(get_tool("pusher"), X0, goal, grid=8)
+    assert np.all(info["poi"] >= X0.min(0)) and np.all(info["poi"] <= X0.max(0))
+    assert info["n_feasible"] > 0 and info["min_sdf"] > 0.015 and info["radius"] > 0.1

@@ -132,6 +132,7 @@ def cpdeform_pose(spec: ToolSpec, x0: np.ndarray, goal_x: np.ndarray, grid: int 
     particle, its 500 nearest neighbours, the top 200 of those by F: their mean is the
     point of interest. Tool positions on a grid^3 lattice within +-0.1 of it that are
     collision-free (min SDF > clearance) are scored by mean(F / sdf); the best is kept.
+    The particle counts 500 / 200 shrink to the cloud's size on small scenes.
     """
     f, _ = geom.sinkhorn_potentials(jnp.asarray(x0), jnp.asarray(goal_x), blur=blur)
     f = np.asarray(f)
@@ -140,23 +141,29 @@ def cpdeform_pose(spec: ToolSpec, x0: np.ndarray, goal_x: np.ndarray, grid: int 
     nn = np.argsort(dist)[: min(500, len(x0))]
     keep = nn[np.argsort(-f[nn])[: min(200, len(nn))]]
     poi = x0[keep].mean(0)
-    g = np.linspace(-0.1, 0.1, grid, dtype=np.float32)
-    offs = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)
     p0 = default_params(spec).astype(np.float32)
-    cand = np.tile(p0, (len(offs), 1))
-    cand[:, :3] = np.clip(poi + offs, 0.06, 0.94)
-    cand = np.asarray(jax.vmap(lambda p: params_to_pose(spec, p))(jnp.asarray(cand)))
     xj, fj = jnp.asarray(x0), jnp.asarray(f)
 
     def score(q):
         d = jnp.min(tool_sdf(spec, q, xj), axis=0)  # (n,) nearest body per particle
         return jnp.min(d), jnp.mean(fj / jnp.maximum(d, 1e-3))
 
-    min_d, s = jax.jit(jax.vmap(score))(jnp.asarray(cand))
-    min_d, s = np.asarray(min_d), np.asarray(s)
-    s = np.where(min_d > clearance, s, -np.inf)
+    score_all = jax.jit(jax.vmap(score))
+    # CPDeform searches +-0.1 around the point; where no pose there is collision-free
+    # (an object larger than the window), the window is widened instead of giving up.
+    for radius in (0.1, 0.2, 0.3):
+        g = np.linspace(-radius, radius, grid, dtype=np.float32)
+        offs = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)
+        cand = np.tile(p0, (len(offs), 1))
+        cand[:, :3] = np.clip(poi + offs, 0.06, 0.94)
+        cand = np.asarray(jax.vmap(lambda p: params_to_pose(spec, p))(jnp.asarray(cand)))
+        min_d, s = (np.asarray(v) for v in score_all(jnp.asarray(cand)))
+        s = np.where(min_d > clearance, s, -np.inf)
+        if np.isfinite(s).any():
+            break
     i = int(np.argmax(s)) if np.isfinite(s).any() else int(np.argmax(min_d))
-    return cand[i], {"poi": poi, "n_feasible": int(np.isfinite(s).sum()), "min_sdf": float(min_d[i])}
+    return cand[i], {"poi": poi, "radius": radius, "n_feasible": int(np.isfinite(s).sum()),
+                     "min_sdf": float(min_d[i])}
 
 
 def _rollout_loss(cfg: SimConfig, spec: ToolSpec, mat: Materials, state0: SimState, objective):
