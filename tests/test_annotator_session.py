@@ -232,3 +232,22 @@ def test_missing_viser_names_the_gui_extra(monkeypatch):
 
     with pytest.raises(ImportError, match="pip install"):
         run_annotator(block=False)
+
+
+def test_programs_are_checked_before_saving(tmp_path):
+    s = _session()
+    s.add_object("cube", color="red")
+    s.save_keyframe()
+    s.move((0.05, 0.0, 0.0))
+    s.save_keyframe()
+    s.set_stage(0, instruction="move it", program='stage(sample("gripper"), optimize(keep('
+                'touch("green ball"))))')
+    problems = s.check_programs()
+    assert len(problems) == 1 and "green ball" in problems[0]
+    with pytest.raises(ValueError, match="not saved"):
+        s.save(tmp_path / "task")
+    assert not (tmp_path / "task").exists()
+    s.set_stage(0, program='stage(sample("knife"), optimize(require(similar("all", goal("all")))))')
+    assert "knife" in s.check_programs()[0]
+    s.set_stage(0, tool="knife")
+    assert s.check_programs() == []

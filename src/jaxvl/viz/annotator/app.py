@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from jaxvl.scene.core import PALETTE, SceneError
-from jaxvl.viz.annotator.session import CARVE_SHAPES, SHAPES, AnnotatorSession
+from jaxvl.viz.annotator.session import CARVE_SHAPES, SHAPES, AnnotatorSession, default_program
 
 try:
     import viser
@@ -422,6 +422,7 @@ class AnnotatorApp:
                       self.threshold, self.no_break):
                 h.on_update(self._guarded(self._action(self._store_stage, redraw=False)))
             gui.add_button("Apply stage").on_click(self._action(self._store_stage, "stage saved"))
+            gui.add_button("Check programs").on_click(self._action(self._check_programs))
 
         with gui.add_folder("6. Task file"):
             self.task_name = gui.add_text("Task name", s.name)
@@ -537,6 +538,14 @@ class AnnotatorApp:
             raise SceneError("; ".join(problems))
         self._message("stable: nothing moves when the scene is left alone")
 
+    def _check_programs(self) -> None:
+        if self._stage_index() is not None:
+            self._store_stage()
+        problems = self.session.check_programs()
+        if problems:
+            raise ValueError("; ".join(problems))
+        self._message(f"all {len(self.session.stages)} stage programs pass the DSL checker")
+
     def _kf_index(self) -> int:
         v = self.kf_pick.value
         if not v.startswith("key frame "):
@@ -567,10 +576,15 @@ class AnnotatorApp:
         k = self._stage_index()
         if k is None:
             raise ValueError("there is no stage yet: save at least two key frames")
-        self.session.set_stage(k, instruction=self.instruction.value, program=self.program.value,
-                               tool=self.stage_tool.value, horizon=int(self.horizon.value),
-                               threshold=float(self.threshold.value),
-                               check_no_break=bool(self.no_break.value))
+        st = self.session.stages[k]
+        fields = {"instruction": self.instruction.value, "tool": self.stage_tool.value,
+                  "horizon": int(self.horizon.value), "threshold": float(self.threshold.value),
+                  "check_no_break": bool(self.no_break.value)}
+        if self.program.value != default_program(st.tool):
+            fields["program"] = self.program.value
+        new = self.session.set_stage(k, **fields)
+        if new.program != self.program.value:
+            self._load_stage_fields()
 
     def _save(self) -> Path:
         s = self.session

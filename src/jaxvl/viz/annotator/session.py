@@ -598,7 +598,8 @@ class AnnotatorSession:
 
     def set_stage(self, index: int, **fields) -> StageDraft:
         """Edit stage `index` (instruction, program, tool, horizon, threshold,
-        check_no_break, check_split)."""
+        check_no_break, check_split). A default program not edited yet follows a change
+        of tool."""
         i = int(index)
         if not 0 <= i < len(self.stages):
             raise ValueError(f"stage {index} does not exist; there are {len(self.stages)} "
@@ -612,6 +613,9 @@ class AnnotatorSession:
             from jaxvl.sim import get_tool
 
             fields["tool"] = get_tool(fields["tool"]).name
+            # An untouched default program follows the stage's tool.
+            if "program" not in fields and st.program == default_program(st.tool):
+                fields["program"] = default_program(fields["tool"])
         if "horizon" in fields:
             h = int(fields["horizon"])
             if h < 1:
@@ -652,24 +656,36 @@ class AnnotatorSession:
                     stages, sim_dict(self.cfg), self.description)
 
     def check_programs(self) -> list[str]:
-        """Problems the DSL checker finds in the stage programs (empty if all pass)."""
+        """Problems the DSL checker finds in the stage programs, against the key frames
+        they join (names, types, structure; a tool other than the stage's); empty if all
+        pass."""
         from jaxvl import dsl
+        from jaxvl.sim import get_tool
 
-        if not hasattr(dsl, "compile_program"):
-            return []
         problems = []
         for k, st in enumerate(self.stages):
+            if k + 1 >= len(self.keyframes):
+                break
             try:
-                dsl.compile_program(st.program, self.keyframes[k], self.keyframes[k + 1])
-            except Exception as e:  # noqa: BLE001 - any checker failure is reported to the page
+                checked = dsl.check(dsl.parse(st.program), self.keyframes[k], self.keyframes[k + 1])
+            except dsl.DSLError as e:
                 problems.append(f"stage {k} program: {e}")
+                continue
+            tools = {get_tool(cs.tool).name for cs in checked.stages}
+            if tools and get_tool(st.tool).name not in tools:
+                problems.append(f"stage {k}: the program samples {sorted(tools)} but the stage's "
+                                f"tool is {st.tool!r}")
         return problems
 
     def save(self, path) -> Path:
-        """Validate and write the task to directory `path` (jaxvl task format)."""
+        """Validate (task format and stage programs) and write the task to directory
+        `path` in the jaxvl task format."""
         from jaxvl.tasks import load_task, save_task
 
         task = self.to_task()
+        problems = self.check_programs()
+        if problems:
+            raise ValueError("not saved: " + "; ".join(problems))
         out = save_task(task, path)
         load_task(out)
         return out
