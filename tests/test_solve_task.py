@@ -1,0 +1,88 @@
+"""A whole task through the runner: DSL program -> sample -> Adam -> metrics -> files -> resume."""
+
+import json
+
+import numpy as np
+import pytest
+
+from jaxvl.cli.main import main as cli_main
+from jaxvl.eval import run as run_mod
+from jaxvl.eval.run import run_task
+from jaxvl.scene import Scene
+from jaxvl.scene.builders import cube
+from jaxvl.solve.stage import SolveConfig
+from jaxvl.tasks import Stage, Task, load_task, save_task
+
+PROGRAM = """
+c = get('red cube')
+stage(sample('pusher', touch(c)),
+      optimize(keep(touch(c), end=0.5), require(similar(c, goal('red cube')))))
+"""
+
+
+@pytest.fixture(scope="module")
+def tiny_task(tmp_path_factory):
+    root = tmp_path_factory.mktemp("task")
+    obj = cube("block", (0.45, 0.25, 0.5), 0.1, color="red", density=4e4)
+    start = Scene([obj])
+    goal = Scene([obj.replace(x=obj.x + np.array([0.04, 0.0, 0.0], np.float32))])
+    task = Task(name="tiny_push", category="move", keyframes=[start, goal],
+                stages=[Stage("Push the red cube to the right with the pusher.", PROGRAM,
+                              "pusher", horizon=4, threshold=0.05)],
+                sim={"n_grid": 16, "dt": 4e-4, "substeps": 5})
+    save_task(task, root / "tiny_push")
+    return root / "tiny_push"
+
+
+@pytest.fixture(scope="module")
+def solved(tiny_task, tmp_path_factory):
+    out = tmp_path_factory.mktemp("out")
+    task = load_task(tiny_task)
+    summary = run_task(task, "ours", out, SolveConfig(iters=3, n_samples=64, progress=False))
+    return out, summary
+
+
+def test_summary_and_files(solved):
+    out, s = solved
+    st = s["stages"][0]
+    assert st["tool"] == ["pusher"] and 0.0 <= st["metrics"]["iou"] <= 1.0
+    assert np.isfinite(st["best_loss"][0])
+    for f in ("summary.json", "final_state.npz", "stage_00/result.json",
+              "stage_00/solution.npz", "stage_00/checkpoint_0.npz"):
+        assert (out / f).exists(), f
+    on_disk = json.loads((out / "summary.json").read_text())
+    assert on_disk["task"] == "tiny_push" and on_disk["machine"]["platform"] == "cpu"
+    assert on_disk["final"]["success"] == st["metrics"]["success"]
+    assert on_disk["stages"][0]["metrics"]["success"] == (
+        st["metrics"]["iou"] >= 0.05)  # threshold of the stage
+
+
+def test_finished_stage_is_not_solved_again(solved, tiny_task, monkeypatch):
+    out, s = solved
+
+    def boom(*a, **k):
+        raise AssertionError("a finished stage was solved again")
+
+    monkeypatch.setattr(run_mod, "solve_stage", boom)
+    again = run_task(load_task(tiny_task), "ours", out,
+                     SolveConfig(iters=3, n_samples=64, progress=False))
+    assert again["stages"][0]["metrics"] == s["stages"][0]["metrics"]
+
+
+def test_cli_solve_prints_the_table(solved, tiny_task, capsys):
+    out, _ = solved  # same config: the CLI resumes from the finished results
+    rc = cli_main(["solve", str(tiny_task), "--iters", "3", "--samples", "64", "--out", str(out),
+                   "--quiet", "--no-picture"])
+    assert rc == 0
+    text = capsys.readouterr().out
+    assert "IoU end" in text and "tiny_push" in text and "pusher" in text
+
+
+def test_bad_stage_and_method_are_clear_errors(tiny_task):
+    task = load_task(tiny_task)
+    with pytest.raises(ValueError, match="stages 0..0"):
+        run_task(task, "ours", None, stages=[3])
+    with pytest.raises(ValueError, match="method 'magic' is unknown"):
+        run_task(task, "magic", None)
+    with pytest.raises(SystemExit, match="no task at"):
+        cli_main(["solve", "no/such/task"])
