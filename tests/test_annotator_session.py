@@ -251,3 +251,18 @@ def test_programs_are_checked_before_saving(tmp_path):
     assert "knife" in s.check_programs()[0]
     s.set_stage(0, tool="knife")
     assert s.check_programs() == []
+
+
+def test_carve_with_the_tools_bodies():
+    s = _session()
+    s.add_object("mat", size=0.3)
+    n = s.scene.n
+    c = s.center_of()
+    with pytest.raises(ValueError, match="no tool"):
+        s.carve_with_tool()
+    s.set_tool("knife", (c[0], c[1], c[2], 0.0, 0.0, 0.0))  # a vertical blade through the mat
+    removed = s.carve_with_tool()
+    assert 0 < removed < n
+    x = s.scene.objects[0].x
+    # The knife's half thickness along x is 0.02: no particle is left inside the blade.
+    assert not np.any((np.abs(x[:, 0] - c[0]) < 0.02 - 1e-6) & (np.abs(x[:, 2] - c[2]) < 0.2))

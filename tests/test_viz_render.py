@@ -40,7 +40,8 @@ def test_camera_keeps_words_and_pictures_in_agreement(view):
     if view == "side":
         # Standing at the right of the table and facing left, the front is on the left.
         assert uz[0] > u0[0]
-        assert ux[0] == pytest.approx(u0[0], abs=1e-6) and cam.project((c + [0.1, 0, 0])[None])[2][0] < d0[0]
+        _, _, dx = cam.project((c + [0.1, 0, 0])[None])
+        assert ux[0] == pytest.approx(u0[0], abs=1e-6) and dx[0] < d0[0]  # +x comes nearer
     else:
         assert ux[0] > u0[0]  # +x (right) appears to the right
     if view != "top":  # the top camera looks down y

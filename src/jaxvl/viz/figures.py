@@ -147,7 +147,8 @@ def _points_of(obj):
         x, rgb = obj
     except (TypeError, ValueError):
         raise TypeError(
-            f"expected a Scene or a pair (positions (n, 3), colours (n, 3)), got {type(obj).__name__}"
+            "expected a Scene or a pair (positions (n, 3), colours (n, 3)), "
+            f"got {type(obj).__name__}"
         ) from None
     return np.asarray(x, np.float64).reshape(-1, 3), np.asarray(rgb, np.float64), [], []
 

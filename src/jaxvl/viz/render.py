@@ -138,7 +138,8 @@ def tool_bodies(tool: str, tool_q) -> list[Body]:
 
         pos, rot = tool_body_poses(spec, jnp.asarray(q))
     pos, rot = np.asarray(pos, np.float64), np.asarray(rot, np.float64)
-    return [Body(b.kind, tuple(np.ravel(b.size)), pos[i], rot[i]) for i, b in enumerate(spec.bodies)]
+    return [Body(b.kind, tuple(np.ravel(b.size)), pos[i], rot[i])
+            for i, b in enumerate(spec.bodies)]
 
 
 @dataclasses.dataclass

@@ -169,7 +169,7 @@ class AnnotatorApp:
         sc = self.server.scene
         sc.set_up_direction("+z")
         floor = self.session.floor
-        sc.add_grid("/floor", width=1.0, height=1.0, plane="xy", cell_size=0.1,
+        self._floor_grid = sc.add_grid("/floor", width=1.0, height=1.0, plane="xy", cell_size=0.1,
                     position=(0.5, 0.5, floor), plane_color=(235, 236, 240), plane_opacity=1.0,
                     cell_color=(190, 192, 198), section_color=(150, 152, 160))
         for name, axis, color in (("x", (1, 0, 0), (200, 40, 40)), ("y", (0, 1, 0), (30, 150, 50)),
@@ -226,10 +226,12 @@ class AnnotatorApp:
             elif b.kind == "sphere":
                 mesh = trimesh.creation.icosphere(subdivisions=2, radius=b.size[0])
             elif b.kind == "capsule":
-                mesh = trimesh.creation.capsule(height=2 * b.size[1], radius=b.size[0], count=[16, 16])
+                mesh = trimesh.creation.capsule(height=2 * b.size[1], radius=b.size[0],
+                                                count=[16, 16])
                 mesh.apply_transform(trimesh.transformations.rotation_matrix(-np.pi / 2, [1, 0, 0]))
             else:
-                mesh = trimesh.creation.cylinder(radius=b.size[0], height=2 * b.size[1], sections=24)
+                mesh = trimesh.creation.cylinder(radius=b.size[0], height=2 * b.size[1],
+                                                 sections=24)
                 mesh.apply_transform(trimesh.transformations.rotation_matrix(-np.pi / 2, [1, 0, 0]))
             world = np.asarray(mesh.vertices) @ b.rot.T + b.pos
             # The y/z swap mirrors the mesh, so the faces turn the other way round.
@@ -308,7 +310,8 @@ class AnnotatorApp:
                                                  initial_value="dough")
             self.add_xz = gui.add_vector2("Position x, z", (0.5, 0.5), min=(0.0, 0.0),
                                           max=(1.0, 1.0), step=0.01,
-                                          hint="x left->right, z front->back; it rests on the floor")
+                                          hint="x left->right, z front->back; the object "
+                                               "rests on the floor")
             self.add_name = gui.add_text("Name (optional)", "")
             self.add_button = gui.add_button("Add object", color="green", icon=viser.Icon.PLUS)
             self.add_button.on_click(self._action(self._add_object, lambda n: f"added {n!r}"))
@@ -354,6 +357,8 @@ class AnnotatorApp:
                     lambda: s.carve(self.carve_shape.value, self.carve_center.value,
                                     self.carve_size.value),
                     lambda n: f"carved away {n} particles"))
+                gui.add_button("Carve with the tool's bodies").on_click(self._action(
+                    s.carve_with_tool, lambda n: f"the tool carved away {n} particles"))
             with gui.add_folder("Merge or split", expand_by_default=False):
                 self.merge_with = gui.add_dropdown("Merge with", ["(none)"], initial_value="(none)")
                 gui.add_button("Merge").on_click(self._action(
@@ -388,6 +393,7 @@ class AnnotatorApp:
                            icon=viser.Icon.HAND_FINGER).on_click(
                 self._action(lambda: s.simulate(int(self.steps.value), push=self.push.value),
                              lambda r: r.summary()))
+            gui.add_button("Replay last run").on_click(self._action(self._replay))
             gui.add_button("Check stability").on_click(self._action(
                 self._check_stability))
 
@@ -435,7 +441,7 @@ class AnnotatorApp:
             gui.add_button("Save task", color="green", icon=viser.Icon.DEVICE_FLOPPY).on_click(
                 self._action(self._save, lambda p: f"task saved and validated: {p}"))
             gui.add_button("Load task", icon=viser.Icon.FOLDER_OPEN).on_click(
-                self._action(lambda: s.load(self.path.value), "task loaded"))
+                self._action(self._load, "task loaded: key frame 0 is open"))
             self.file_md = gui.add_markdown("")
 
     def _guarded(self, fn):
@@ -532,6 +538,24 @@ class AnnotatorApp:
             a[6:9] = self.drive_xyz.value * np.array([-1.0, 1.0, 1.0])
         return s.simulate(int(self.steps.value), action=a)
 
+    def _replay(self) -> None:
+        """Show the frames of the last simulation run in the 3D view, then the result."""
+        r = self.session.last_report
+        if r is None:
+            raise ValueError("nothing to replay: run the simulator first")
+        ids = self.session.scene.object_ids()
+        if r.frames.shape[1] != ids.shape[0]:
+            raise ValueError("the scene changed since the last run; run it again")
+        size = self._point_size()
+        for frame in r.frames[:: max(1, len(r.frames) // 40)]:
+            for i, o in enumerate(self.session.scene.objects):
+                self.server.scene.add_point_cloud(
+                    f"/objects/{i}", points=_view(frame[ids == i]).astype(np.float32),
+                    colors=_rgb255(o.color), point_size=size, point_shape="circle",
+                    precision="float32")
+            time.sleep(0.05)
+        self._message(f"replayed {r.steps} steps")
+
     def _check_stability(self) -> None:
         problems = self.session.check_stability()
         if problems:
@@ -585,6 +609,17 @@ class AnnotatorApp:
         new = self.session.set_stage(k, **fields)
         if new.program != self.program.value:
             self._load_stage_fields()
+
+    def _load(self) -> None:
+        s = self.session
+        s.load(self.path.value.strip())
+        self._floor_grid.position = (0.5, 0.5, s.floor)
+        self._syncing = True
+        try:
+            self.task_name.value = s.name
+            self.category.value = s.category
+        finally:
+            self._syncing = False
 
     def _save(self) -> Path:
         s = self.session

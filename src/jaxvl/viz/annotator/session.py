@@ -338,6 +338,26 @@ class AnnotatorSession:
         self._set_scene(new)
         return before - self.scene.object(o.name).n
 
+    def carve_with_tool(self, name: str | None = None) -> int:
+        """Remove an object's particles inside the tool's bodies at the current pose (e.g.
+        a knife stroke); returns how many went."""
+        from jaxvl.viz.render import tool_bodies
+
+        o = self._object(name)
+        spec = self.tool_spec()
+        bodies = tool_bodies(spec.name, self.scene.tool_q)
+
+        class _ToolShape:
+            @staticmethod
+            def sdf(x):
+                return np.min([b.sdf(np.asarray(x, np.float64)) for b in bodies], axis=0)
+
+        before = o.n
+        new = edits.carve(self.scene, _ToolShape(), name=o.name)
+        self._snapshot()
+        self._set_scene(new)
+        return before - self.scene.object(o.name).n
+
     def merge(self, other: str, name: str | None = None, new_name: str | None = None) -> str:
         """Merge `other` into an object (default: the selected one); returns its name."""
         o = self._object(name)
