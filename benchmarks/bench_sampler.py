@@ -19,10 +19,10 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "src"))
 
-from jaxvl.eval.run import machine_info  # noqa: E402
-from jaxvl.sim import get_tool  # noqa: E402
-from jaxvl.solve.io import atomic_write_json  # noqa: E402
-from jaxvl.solve.sampling import make_score_fn, param_dim, pose_box  # noqa: E402
+from jaxvl.eval.run import machine_info
+from jaxvl.sim import get_tool
+from jaxvl.solve.io import atomic_write_json
+from jaxvl.solve.sampling import make_score_fn, param_dim, pose_box
 
 
 class _Spec:

@@ -27,10 +27,10 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "src"))
 
-from jaxvl.eval.run import machine_info, run_task  # noqa: E402
-from jaxvl.solve.io import atomic_write_json, _atomic_bytes  # noqa: E402
-from jaxvl.solve.stage import SolveConfig  # noqa: E402
-from jaxvl.tasks import load_task  # noqa: E402
+from jaxvl.eval.run import machine_info, run_task
+from jaxvl.solve.io import _atomic_bytes, atomic_write_json
+from jaxvl.solve.stage import SolveConfig
+from jaxvl.tasks import load_task
 
 RESULTS = ROOT / "benchmarks" / "results"
 TASKS = ROOT / "dataset" / "tasks"

@@ -94,6 +94,6 @@ def test_cpdeform_contact_point_is_where_material_must_move():
     goal = X0.copy()
     left = X0[:, 0] < X0[:, 0].mean()
     goal[left, 0] += 0.12
-    q, info = cpdeform_pose(get_tool("pusher"), X0, goal, grid=8)
+    _q, info = cpdeform_pose(get_tool("pusher"), X0, goal, grid=8)
     assert np.all(info["poi"] >= X0.min(0)) and np.all(info["poi"] <= X0.max(0))
     assert info["n_feasible"] > 0 and info["min_sdf"] > 0.015 and info["radius"] > 0.1

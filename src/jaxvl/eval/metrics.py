@@ -43,7 +43,7 @@ def scene_iou(x: np.ndarray, x_goal: np.ndarray, n_grid: int = 64) -> float:
 
 def count_pieces(x: np.ndarray, radius: float = SPLIT_RADIUS) -> int:
     labels = np.asarray(geom.connected_components(np.asarray(x, np.float64), radius))
-    return int(len(np.unique(labels)))
+    return len(np.unique(labels))
 
 
 def stage_metrics(

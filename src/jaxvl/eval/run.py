@@ -173,6 +173,9 @@ def run_task(task, method: str = "ours", out: Path | None = None, scfg: SolveCon
                 **{f"term_{j}_{n}": v for j, s in enumerate(sols) for n, v in s.terms.items()},
                 colors=frames[0].colors(), object_ids=object_ids, x_goal=goal_frame.positions(),
             )
+            atomic_write_npz(sdir / "trajectory.npz",
+                             x=np.concatenate([s.traj_x for s in sols], 0).astype(np.float32),
+                             colors=frames[0].colors(), object_ids=object_ids)
             atomic_write_json(sdir / "result.json", result)
         summary["stages"].append(json.loads(json.dumps(result, default=_np_default)))
 

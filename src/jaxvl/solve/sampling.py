@@ -25,6 +25,7 @@ bodies get p's rotation and sit at -/+ p[6]/2 along its local x, facing each oth
 from __future__ import annotations
 
 import dataclasses
+import itertools
 
 import jax
 import jax.numpy as jnp
@@ -270,7 +271,7 @@ def approach_path(
         up_from[3:] = q_to[3:]  # rotate (and open) while lifted
     waypoints = [q_from, up_from, up_to, q_to]
     t = np.linspace(0.0, 1.0, n_check, dtype=np.float32)[:, None]
-    poses = np.concatenate([a[None] * (1 - t) + b[None] * t for a, b in zip(waypoints[1:-1], waypoints[2:])])
+    poses = np.concatenate([a[None] * (1 - t) + b[None] * t for a, b in itertools.pairwise(waypoints)])
     # The lift out of the previous pose starts in contact by design (it was manipulating);
     # only the travel and the descent are checked.
     d = jax.vmap(lambda q: jnp.min(tool_sdf(spec, q, x)))(jnp.asarray(poses))

@@ -23,8 +23,9 @@ makes the comparison one of tool choice rather than of pose sampling.
 from __future__ import annotations
 
 import dataclasses
+import warnings
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 import jax
 import jax.numpy as jnp
@@ -32,10 +33,15 @@ import numpy as np
 
 from jaxvl import geom
 from jaxvl.sim import (
+    ERROR_CFL,
+    ERROR_OUT_OF_DOMAIN,
     Materials,
     SimConfig,
     SimState,
+    SimulationError,
     ToolSpec,
+    check_state,
+    describe_error,
     get_tool,
     init_state,
     rollout,
@@ -92,6 +98,8 @@ class StageSolution:
     approach: list[np.ndarray]
     approach_ok: bool
     seconds: float
+    traj_x: np.ndarray
+    traj_q: np.ndarray
     sample_info: dict
 
 
@@ -121,7 +129,7 @@ def random_pose(spec: ToolSpec, x0: np.ndarray, key, n: int = 1000, clearance: f
     d = np.asarray(d)
     ok = np.flatnonzero(d >= clearance)
     i = int(ok[0]) if len(ok) else int(np.argmax(d))
-    return np.asarray(cand[i]), {"n_feasible": int(len(ok)), "min_sdf": float(d[i])}
+    return np.asarray(cand[i]), {"n_feasible": len(ok), "min_sdf": float(d[i])}
 
 
 def cpdeform_pose(spec: ToolSpec, x0: np.ndarray, goal_x: np.ndarray, grid: int = 20,
@@ -164,6 +172,18 @@ def cpdeform_pose(spec: ToolSpec, x0: np.ndarray, goal_x: np.ndarray, grid: int 
     i = int(np.argmax(s)) if np.isfinite(s).any() else int(np.argmax(min_d))
     return cand[i], {"poi": poi, "radius": radius, "n_feasible": int(np.isfinite(s).sum()),
                      "min_sdf": float(min_d[i])}
+
+
+def _check_final(state: SimState, label: str) -> None:
+    """NaN in the best trajectory is an error; CFL / domain flags are warnings."""
+    soft = ERROR_CFL | ERROR_OUT_OF_DOMAIN
+    try:
+        check_state(state, allow=soft)
+    except SimulationError as e:
+        raise SimulationError(f"{label}: the best trajectory's rollout failed: {e}") from None
+    flags = int(np.asarray(state.error)) & soft
+    if flags:
+        warnings.warn(f"{label}: {'; '.join(describe_error(flags))}")
 
 
 def _rollout_loss(cfg: SimConfig, spec: ToolSpec, mat: Materials, state0: SimState, objective):
@@ -213,7 +233,7 @@ def solve_stage(
     rounds = scfg.cpdeform_rounds if scfg.method == "cpdeform" else 1
     x_cur, q_cur = x_start, np.asarray(q0, np.float32)
     all_losses, all_terms, seconds, skipped = [], {}, 0.0, 0
-    actions_all, best_total = [], 0.0
+    actions_all, best_total, traj_x, traj_q = [], 0.0, [], []
     per_round = max(1, scfg.iters // rounds)
     prev_emd = np.inf
     for r in range(rounds):
@@ -230,7 +250,11 @@ def solve_stage(
             all_terms.setdefault(k, []).append(v)
         seconds += o.seconds
         skipped += o.skipped
-        final, _ = jax.jit(lambda a, s=state0: rollout(cfg, spec, mat, s, a))(jnp.asarray(o.actions))
+        final, traj = jax.jit(lambda a, s=state0: rollout(cfg, spec, mat, s, a))(
+            jnp.asarray(o.actions))
+        _check_final(final, label)
+        traj_x.append(np.asarray(traj.x))
+        traj_q.append(np.asarray(traj.tool_q))
         actions_all.append(o.actions)
         best_total = o.best_loss
         x_cur, q_cur = np.asarray(final.x), np.asarray(final.tool_q)
@@ -253,6 +277,8 @@ def solve_stage(
         approach=[np.asarray(a) for a in approach],
         approach_ok=bool(approach_ok),
         seconds=seconds,
+        traj_x=np.concatenate(traj_x, 0),
+        traj_q=np.concatenate(traj_q, 0) if len({q.shape[1:] for q in traj_q}) == 1 else traj_q[-1],
         sample_info={k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in info.items()},
     )
 
