@@ -19,8 +19,10 @@ setup: $(STAMP)
 demo: $(STAMP)
 	$(VPY) -m jaxvl demo --out runs/demo
 
+# The browser tests use Debian's chromium (installed here when missing and root).
 test: $(STAMP)
-	JAX_PLATFORMS=cpu $(VPY) -m pytest tests -q -x --durations=15
+	bash scripts/ensure_browser.sh
+	JAX_PLATFORMS=cpu $(VPY) -m pytest tests -q --durations=25
 
 lint: $(STAMP)
 	$(VPY) -m ruff check src tests benchmarks dataset
