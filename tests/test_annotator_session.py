@@ -196,7 +196,7 @@ def test_stability_check_finds_overlap_without_simulating():
     assert problems and "overlap" in " ".join(problems).lower()
 
 
-def test_magic_push_moves_the_object_with_physics():
+def test_magic_push_moves_the_object_with_physics(tmp_path):
     s = _session()
     s.add_object("cube", size=0.1)
     c0 = s.center_of()
@@ -209,6 +209,10 @@ def test_magic_push_moves_the_object_with_physics():
     assert "simulated 4 steps" in report.summary()
     with pytest.raises(ValueError, match="steps"):
         s.simulate(0)
+    import imageio.v3 as iio
+
+    gif = s.save_last_run(tmp_path / "run.gif")
+    assert iio.imread(gif, index=None).shape[0] == 5  # frames 0..4
 
 
 def test_annotate_command_reports_a_bad_task(tmp_path, capsys):

@@ -24,9 +24,9 @@ def has_mp4() -> bool:
     return importlib.util.find_spec("imageio_ffmpeg") is not None
 
 
-def _trajectory_bounds(xs: np.ndarray, pad: float = 0.06, min_size: float = 0.35):
-    lo = xs.reshape(-1, 3).min(0) - pad
-    hi = xs.reshape(-1, 3).max(0) + pad
+def _trajectory_bounds(pts: np.ndarray, pad: float = 0.06, min_size: float = 0.35):
+    lo = pts.min(0) - pad
+    hi = pts.max(0) + pad
     lo[1] = 0.0
     grow = np.maximum(min_size - (hi - lo), 0.0) / 2
     lo, hi = lo - grow, hi + grow
@@ -59,7 +59,8 @@ def trajectory_frames(
         view: camera preset.
         width, height: frame size in pixels.
         every: keep one frame in `every` (the last frame is always kept).
-        bounds: "auto" (one box around all frames), "workspace" or a box.
+        bounds: "auto" (one box around all frames and the tool at the first and last),
+            "workspace" or a box.
         title: text at the top of each frame; the frame number is appended.
         floor_y: height of the floor (the simulator's `cfg.lower`).
 
@@ -87,7 +88,12 @@ def trajectory_frames(
             )
     if isinstance(bounds, str):
         if bounds == "auto":
-            bounds = _trajectory_bounds(xs)
+            pts = xs.reshape(-1, 3)
+            if qs is not None:
+                ends = [b for t in (0, xs.shape[0] - 1) for b in tool_bodies(tool, qs[t])]
+                pts = np.concatenate([pts] + [np.stack([b.pos - b.bounding_radius,
+                                                        b.pos + b.bounding_radius]) for b in ends])
+            bounds = _trajectory_bounds(pts)
         elif bounds == "workspace":
             bounds = None
         else:

@@ -394,6 +394,10 @@ class AnnotatorApp:
                 self._action(lambda: s.simulate(int(self.steps.value), push=self.push.value),
                              lambda r: r.summary()))
             gui.add_button("Replay last run").on_click(self._action(self._replay))
+            gui.add_button("Save last run as GIF").on_click(self._action(
+                lambda: s.save_last_run(Path(self.path.value.strip() or self.out_dir).parent
+                                        / f"{s.name}_last_run.gif"),
+                lambda p: f"animation written to {p}"))
             gui.add_button("Check stability").on_click(self._action(
                 self._check_stability))
 

@@ -530,6 +530,20 @@ class AnnotatorSession:
         self.last_report = report
         return report
 
+    def save_last_run(self, path, view: str = "iso") -> Path:
+        """Write the last simulation run as an animation (.gif, or .mp4 with
+        imageio-ffmpeg); returns the path written."""
+        from jaxvl.viz.video import save_trajectory
+
+        r = self.last_report
+        if r is None:
+            raise ValueError("nothing to save: run the simulator first")
+        if r.frames.shape[1] != self.scene.n:
+            raise ValueError("the scene changed since the last run; run it again")
+        return save_trajectory(r.frames, self.scene.colors(), path, view=view,
+                               tool=self.scene.tool if r.tool_q is not None else None,
+                               tool_q=r.tool_q, every=max(1, r.steps // 40), floor_y=self.floor)
+
     def check_stability(self, steps: int = 20, tol: float | None = None) -> list[str]:
         """Problems of the current scene: outside the domain, overlapping objects, or
         objects that move when left alone for `steps` env steps (the scene is kept)."""
