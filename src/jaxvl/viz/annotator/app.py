@@ -116,7 +116,7 @@ class AnnotatorApp:
 
     @property
     def url(self) -> str:
-        host = "localhost" if self.host in ("0.0.0.0", "127.0.0.1") else self.host
+        host = "127.0.0.1" if self.host in ("0.0.0.0", "localhost") else self.host
         return f"http://{host}:{self.port}"
 
     def serve_forever(self) -> None:
@@ -294,7 +294,8 @@ class AnnotatorApp:
         gui = self.server.gui
         gui.configure_theme(control_width="large", dark_mode=False, show_logo=False)
         gui.add_markdown("## jaxvl task annotator")
-        self.msg = gui.add_markdown("Ready. Start with **1. Add an object**.")
+        self.msg = gui.add_markdown("Ready. Start with **1. Add an object**. New here? Open "
+                                    "**Help** for the four steps.")
         with gui.add_folder("Help", expand_by_default=False):
             gui.add_markdown(HELP)
         s = self.session
@@ -317,6 +318,8 @@ class AnnotatorApp:
             self.add_button.on_click(self._action(self._add_object, lambda n: f"added {n!r}"))
 
         with gui.add_folder("2. Edit the selected object"):
+            gui.add_markdown("Pick an object below, then drag the gizmo in the 3D view (arrows "
+                             "move, rings rotate) or use these controls.")
             self.objects_md = gui.add_markdown("")
             self.sel = gui.add_dropdown("Selected object", ["(none)"], initial_value="(none)",
                                         hint="drag the gizmo in the 3D view to move or rotate it")
@@ -372,6 +375,10 @@ class AnnotatorApp:
                 self._action(self._undo, "undone"))
 
         with gui.add_folder("3. Tool and physics"):
+            gui.add_markdown("Pick a tool and place it with the pose sliders. **Run simulator** "
+                             "moves it by *Tool motion per step* each step, with physics; the "
+                             "**magic push** drags the selected object instead. The result "
+                             "becomes the scene (undo to go back).")
             self.tool = gui.add_dropdown("Tool", [_NO_TOOL] + self._tools(),
                                          initial_value=_NO_TOOL)
             self.tool.on_update(self._guarded(self._action(self._tool_changed)))
