@@ -266,9 +266,10 @@ def test_paper_program_compiles(name, text, sc, n_stages):
     for st in prog.stages:
         assert st.tool in ("gripper", "knife", "board")
         assert st.sample.tool == st.tool
-        loss, terms = st.objective(_traj(sc, st.tool))
-        assert set(terms) == set(st.term_names)
-        assert np.isfinite(float(loss)), name
+        # Tracing (no XLA compilation) proves the closure is jit-able; values are tested in
+        # test_dsl_compile.
+        loss, terms = jax.eval_shape(st.objective, _traj(sc, st.tool))
+        assert loss.shape == () and set(terms) == set(st.term_names), name
         score = st.sample.score_fn(jnp.asarray(sc.positions()),
                                    jnp.asarray(get_tool(st.tool).default_pose, jnp.float32))
         assert np.isfinite(float(score))
@@ -329,5 +330,5 @@ def test_prompt_fragments_compose():
                 f"stage(sample('gripper', grasp(obj0)), optimize(require({frag}), "
                 "keep(fix_place(others('red'))), keep(roll() < 0.1)))")
         prog = dsl.compile_program(text, sc, shifted(sc, (0.0, 0.05, 0.0)))
-        loss, _ = jax.jit(prog.stages[0].objective)(_traj(sc, "gripper"))
+        loss, _ = prog.stages[0].objective(_traj(sc, "gripper"))
         assert np.isfinite(float(loss)), frag

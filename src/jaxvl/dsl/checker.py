@@ -170,7 +170,6 @@ class _Checker:
         self.scene = scene
         self.goal_scene = goal_scene
         self.env: dict[str, Value] = {}
-        self.in_sample = False
 
     def error(self, kind: str, message: str, where) -> DSLError:
         return DSLError(kind, message, where.line, where.column, self.program.source)
