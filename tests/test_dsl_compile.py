@@ -167,7 +167,8 @@ def test_weights_default_and_overridden():
 
 def test_similar_is_weighted_sinkhorn_close_to_exact_emd():
     got = value("similar('a', goal('a'))", jit=True)  # Sinkhorn loops run faster jitted
-    ref = float(geom.sinkhorn_divergence(jnp.asarray(XA), jnp.asarray(XA + D), p=1, blur=0.01))
+    sinkhorn = jax.jit(lambda a, b: geom.sinkhorn_divergence(a, b, p=1, blur=0.01))
+    ref = float(sinkhorn(jnp.asarray(XA), jnp.asarray(XA + D)))
     assert got == pytest.approx(10 * ref, rel=1e-5)  # weight 10
     emd = ot.emd2(np.full(4, 0.25), np.full(4, 0.25), ot.dist(XA, XA + D, metric="euclidean"))
     assert got / 10 == pytest.approx(emd, abs=0.01)  # Sinkhorn with blur 0.01 ~ W1
