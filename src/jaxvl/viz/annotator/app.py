@@ -323,7 +323,7 @@ class AnnotatorApp:
             self.objects_md = gui.add_markdown("")
             self.sel = gui.add_dropdown("Selected object", ["(none)"], initial_value="(none)",
                                         hint="drag the gizmo in the 3D view to move or rotate it")
-            self.sel.on_update(self._action(self._select))
+            self.sel.on_update(self._guarded(self._action(self._select)))
             self.sel_center = gui.add_vector3("Centre (x, y, z)", (0.5, 0.1, 0.5), step=0.01)
             self.sel_center.on_update(self._guarded(self._action(
                 lambda: s.set_center(self.sel_center.value), "moved")))
