@@ -125,7 +125,7 @@ class AnnotatorApp:
             while True:
                 time.sleep(1.0)
         except KeyboardInterrupt:
-            pass
+            print("stopping the annotator", flush=True)
         finally:
             self.stop()
 
