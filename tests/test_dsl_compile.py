@@ -217,11 +217,13 @@ def test_no_break_uses_start_pairs():
     assert float(st.objective(still)[0]) == pytest.approx(0.0, abs=1e-6)
     torn = rope.copy()
     torn[12:] += np.array([0.1, 0.0, 0.0], np.float32)
-    rest = np.linalg.norm(rope[pairs[:, 0]] - rope[pairs[:, 1]], axis=-1)
-    want = 0.2 * float(geom.no_break_loss(jnp.asarray(torn), jnp.asarray(pairs),
-                                          jnp.asarray(valid), rest_len=jnp.asarray(rest)))
+    # the widest stretch: a pair across the cut, stretched by its x gap change of 0.1
+    d0 = rope[pairs[:, 0]] - rope[pairs[:, 1]]
+    d1 = torn[pairs[:, 0]] - torn[pairs[:, 1]]
+    stretch = np.linalg.norm(d1, axis=-1) - np.linalg.norm(d0, axis=-1)
+    want = 0.2 * max(stretch[valid].max() - 0.01, 0.0)  # weight 0.2, margin 0.01
     got = float(st.objective(_traj([rope, torn], [q, q]))[0])
-    assert want > 0 and got == pytest.approx(want, rel=1e-5)
+    assert want > 0.01 and got == pytest.approx(want, rel=1e-4)
 
 
 # ----- temporal semantics -------------------------------------------------------------------

@@ -45,7 +45,10 @@ away()          0.1     relu(0.1 - min_b relu(min_i sdf_b(x_i) - 0.01)), i over 
                         is 0 when satisfied; the gradient is the same)
 fix_place(o)    100     mean_i |x_i(t) - x_i(0)|^2
 fix_shape(o)    100     the same after subtracting each frame's centre of mass
-no_break(o)     0.2     `jaxvl.geom.no_break_loss` over the start's neighbour pairs
+no_break(o)     0.2     relu(max over the start's neighbour pairs of (|x_i - x_j| -
+                        rest length) - 0.01) (`jaxvl.geom.no_break_loss` with rest
+                        lengths from traj.x[0]; the original used the raw length, which
+                        is not 0 for an intact object)
 l2(a, b)        1       |a - b|
 lt/le(a, b)     1       relu(a - b) (summed over components for Vecs)
 gt/ge(a, b)     1       relu(b - a)
@@ -386,7 +389,7 @@ class _StageCompiler:
             k = w("no_break")
 
             def no_break(f):
-                rest = geom.safe_norm(f.x0[pairs[:, 0]] - f.x0[pairs[:, 1]])
+                rest = geom.pair_lengths(f.x0, pairs)
                 return k * geom.no_break_loss(f.x, pairs, valid, rest_len=rest)
 
             return no_break
