@@ -375,3 +375,13 @@ def test_check_is_deterministic_and_values_hashable():
     assert a.stages == b.stages
     assert hash(a.stages[0].optimize) == hash(b.stages[0].optimize)
     assert np.isclose(a.stages[0].optimize.args[1].params[0], 0.2)
+
+
+def test_error_formats_for_the_command_line_and_pickles():
+    import pickle
+
+    err = _err(_stage("keep(touch('cube'), end=1.5)"))
+    assert err.format("prog.dsl") == f"prog.dsl:1:{err.column}: range error: {err.message}"
+    back = pickle.loads(pickle.dumps(err))
+    assert (back.kind, back.line, back.column, str(back)) == (err.kind, err.line, err.column,
+                                                               str(err))

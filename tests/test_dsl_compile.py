@@ -396,9 +396,10 @@ def test_sample_constraints_and_score():
     assert spec.tool == "knife"
     kinds = [(c.kind, c.value, c.axis) for c in spec.constraints]
     assert kinds == [("touch", None, None), ("vertical", None, None), ("fix_roll", 0.0, 0),
-                     ("fix_yaw", 0.0, 2), ("set_center", None, None)]
+                     ("fix_yaw", 0.0, 2), ("set_center", None, 0), ("set_center", None, 2)]
     np.testing.assert_array_equal(spec.constraints[0].mask, [False] * 4 + [True] * 2)
     np.testing.assert_array_equal(spec.constraints[4].mask, [True] * 4 + [False] * 2)
+    np.testing.assert_array_equal(spec.constraints[5].mask, spec.constraints[4].mask)
     assert spec.score_terms == ("touch", "vertical", "lt", "lt", "l2", "gt")
     x0 = jnp.asarray(SCENE.positions())
     q = jnp.asarray(KNIFE_Q)

@@ -65,7 +65,9 @@ Sample specs. ``sample(tool, c...)`` becomes `SampleSpec(tool, constraints, scor
 Constraints (records for `jaxvl.solve.sample_pose`, masks over the scene's particles):
 ``grasp(o)`` (or a bare object) -> ``PoseConstraint("grasp", mask)``; ``above(o)`` ->
 ``"above"``; ``touch(o)`` -> ``"touch"`` (plus its score); ``l2(<tool>, com(o))`` ->
-``"set_center"``; ``vertical()``/``horizontal()`` -> ``"vertical"``/``"horizontal"``;
+two ``"set_center"`` records (axis 0 and 2: the tool's x and z at the object's centre, as
+the original's rule; the height stays free so the sampler can find a collision-free
+pose, and the l2 score pulls it close); ``vertical()``/``horizontal()`` -> ``"vertical"``/``"horizontal"``;
 an angle bound ``roll() < c`` (also ``lt``/``le``, pitch, yaw) -> ``"fix_roll"`` ...
 with value 0. Every Cond written in ``sample`` (touch, comparisons, away, ...) is a term
 of ``score_fn(x0, q)``: its weighted value on the initial scene with the tool at pose q
@@ -140,7 +142,8 @@ class PoseConstraint:
             "fix_roll", "fix_pitch" or "fix_yaw".
         mask: (n,) bool, the particles it refers to, or None.
         value: the angle for fix_* (radians), else None.
-        axis: the coordinate axis for fix_* (0, 1, 2) or set_center (None = all three).
+        axis: the coordinate axis for fix_* (0, 1, 2) or set_center (0 = x, 2 = z; None
+            would mean all three).
     """
 
     kind: str
@@ -456,9 +459,7 @@ class _StageCompiler:
             if c.op in ("grasp", "above"):
                 constraints.append(PoseConstraint(c.op, mask=self.obj_mask(c.args[0])))
                 continue
-            extra = self._pose_constraint(c)
-            if extra is not None:
-                constraints.append(extra)
+            constraints.extend(self._pose_constraints(c))
             score_names.append(c.op if c.op != "hinge" else c.params[0])
             score_fns.append(self.value(c))
         default = jnp.asarray(self.spec.default_pose, jnp.float32)
@@ -469,25 +470,28 @@ class _StageCompiler:
 
         return SampleSpec(self.stage.tool, tuple(constraints), score_fn, tuple(score_names))
 
-    def _pose_constraint(self, c: Value) -> PoseConstraint | None:
+    def _pose_constraints(self, c: Value) -> list[PoseConstraint]:
+        """The sampler records a Cond written inside sample(...) implies (maybe none)."""
         if c.op == "touch":
-            return PoseConstraint("touch", mask=self.obj_mask(c.args[0]))
+            return [PoseConstraint("touch", mask=self.obj_mask(c.args[0]))]
         if c.op in ("vertical", "horizontal"):
-            return PoseConstraint(c.op)
+            return [PoseConstraint(c.op)]
         if c.op == "l2":
             a, b = c.args
             if b.op == "tool_pos":
                 a, b = b, a
-            if a.op == "tool_pos" and b.op == "com" and b.args[0].type in ("Obj", "Points"):
+            if a.op == "tool_pos" and b.op == "com":
                 base = b.args[0].args[0] if b.args[0].type == "Points" else b.args[0]
                 if base.type == "Obj":
-                    return PoseConstraint("set_center", mask=self.obj_mask(base))
+                    mask = self.obj_mask(base)
+                    return [PoseConstraint("set_center", mask=mask, axis=0),
+                            PoseConstraint("set_center", mask=mask, axis=2)]
         if c.op == "hinge" and c.params[0] in ("lt", "le"):
             a, b = c.args
             if a.op == "angle" and b.op == "const":
                 kind = ("fix_roll", "fix_pitch", "fix_yaw")[a.params[0]]
-                return PoseConstraint(kind, value=0.0, axis=int(a.params[0]))
-        return None
+                return [PoseConstraint(kind, value=0.0, axis=int(a.params[0]))]
+        return []
 
     def build(self, index: int) -> CompiledStage:
         objective, names = self.objective()

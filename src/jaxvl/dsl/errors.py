@@ -72,6 +72,10 @@ class DSLError(Exception):
         """One line: `line:col: kind error: message` (for `file:line:col: ...` output)."""
         return f"{self.line}:{self.column}: {self.kind} error: {self.message}"
 
+    def format(self, filename: str) -> str:
+        """The compiler-style line `file:line:col: kind error: message`."""
+        return f"{filename}:{self.short()}"
+
     def __str__(self) -> str:
         head = f"line {self.short()}" if self.line else f"{self.kind} error: {self.message}"
         if not self.source_line:
