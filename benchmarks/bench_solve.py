@@ -105,6 +105,17 @@ def collect(tasks, methods) -> list[dict]:
     return rows
 
 
+def _run_job(job) -> str:
+    """One (task, method) solve in a worker process (results go to disk)."""
+    path, method, iters = job
+    task = load_task(path)
+    out = RESULTS / "solve" / task.name / method
+    t0 = time.perf_counter()
+    s = run_task(task, method, out, SolveConfig(iters=iters, progress=False))
+    return (f"{task.name:18s} {method:12s} IoU {s['final']['iou']:.3f} "
+            f"success {s['final']['success']!s:5s} {time.perf_counter() - t0:6.0f} s")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     mode = ap.add_mutually_exclusive_group()
@@ -113,6 +124,9 @@ def main(argv=None) -> int:
     ap.add_argument("--iters", type=int, default=None)
     ap.add_argument("--shard", default="1/1", help="i/n: run every n-th (task, method) from i")
     ap.add_argument("--table-only", action="store_true")
+    ap.add_argument("--jobs", type=int, default=2,
+                    help="solves run in parallel processes (small XLA CPU programs are "
+                         "latency-bound, so two processes on two cores nearly double throughput)")
     args = ap.parse_args(argv)
     full = args.full
     iters = args.iters or (500 if full else 60)
@@ -126,11 +140,18 @@ def main(argv=None) -> int:
     jobs = jobs[i - 1 :: n]
     t0 = time.perf_counter()
     if not args.table_only:
-        for t, m in jobs:
-            out = RESULTS / "solve" / t.name / m
-            print(f"== {t.name} ({t.category}, {len(t.stages)} stage(s)) method={m} iters={iters}",
-                  flush=True)
-            run_task(t, m, out, SolveConfig(iters=iters, progress=False))
+        work = [(str(TASKS / t.name), m, iters) for t, m in jobs]
+        print(f"{len(work)} solves, {iters} iterations each, {args.jobs} process(es)", flush=True)
+        if args.jobs <= 1:
+            for w in work:
+                print(_run_job(w), flush=True)
+        else:
+            import multiprocessing as mp
+            from concurrent.futures import ProcessPoolExecutor, as_completed
+
+            with ProcessPoolExecutor(args.jobs, mp_context=mp.get_context("spawn")) as ex:
+                for f in as_completed([ex.submit(_run_job, w) for w in work]):
+                    print(f.result(), flush=True)
     methods = set(SINGLE_METHODS + MULTI_METHODS)
     names = {t.name for t in todo}
     rows = [r for r in collect(tasks, methods) if r["task"] in names and r["iters"] == iters]
