@@ -29,6 +29,7 @@ from __future__ import annotations
 import dataclasses
 import difflib
 
+from jaxvl import sim
 from jaxvl.dsl import nodes
 from jaxvl.dsl.errors import DSLError
 from jaxvl.dsl.resolve import object_list, resolve
@@ -139,10 +140,8 @@ class CheckedProgram:
 
 def tool_names() -> dict[str, str]:
     """Spellings accepted for each tool: lower-case key with spaces/dashes/underscores."""
-    from jaxvl.sim import TOOLS
-
     out = {}
-    for name in TOOLS:
+    for name in sim.TOOLS:
         out[name] = name
         out[name.replace("_", " ")] = name
         out[name.replace("_", "")] = name
@@ -587,10 +586,8 @@ class _Checker:
                              f"{self.signature('sample', [tool_v])}", e.args[0])
         tool = canonical_tool(tool_v.params[0])
         if tool is None:
-            from jaxvl.sim import TOOLS
-
             raise self.error("unknown_tool", f"the tool {tool_v.params[0]!r} is unknown; "
-                             f"tools: {', '.join(sorted(TOOLS))} (also 'rolling pin', "
+                             f"tools: {', '.join(sorted(sim.TOOLS))} (also 'rolling pin', "
                              "'double pushers')", e.args[0])
         conds = []
         for a in e.args[1:]:

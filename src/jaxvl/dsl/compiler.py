@@ -86,6 +86,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from jaxvl import geom, sim
 from jaxvl.dsl.checker import CheckedProgram, CheckedStage, Value, check
 from jaxvl.dsl.errors import DSLError
 from jaxvl.dsl.parser import parse
@@ -223,8 +224,6 @@ class _StageCompiler:
 
     def __init__(self, checked: CheckedProgram, stage: CheckedStage, scene: Scene,
                  goal_scene: Scene | None, cfg: CompileConfig):
-        from jaxvl import sim
-
         self.checked = checked
         self.stage = stage
         self.scene = scene
@@ -245,8 +244,6 @@ class _StageCompiler:
         if v.op == "objects":
             mask = np.isin(self.ids, np.asarray(v.params[0], np.int32))
         elif v.op == "part":
-            from jaxvl import geom
-
             base = self.obj_mask(v.args[0])
             mask = np.asarray(geom.part_mask(self.x_start, base, v.params[0]), bool)
         else:
@@ -269,8 +266,6 @@ class _StageCompiler:
                                  f"{missing[0]!r} (its objects: {self.goal_scene.names})", v)
             pts = np.concatenate([self.goal_scene.object(nm).x for nm in names], 0)
         elif v.op == "part":
-            from jaxvl import geom
-
             base = self.goal_points(v.args[0])
             mask = np.asarray(geom.part_mask(base, np.ones(len(base), bool), v.params[0]), bool)
             pts = base[mask]
@@ -326,18 +321,14 @@ class _StageCompiler:
             return lambda f: a(f)[axis]
         if op == "tool_pos":
             spec = self.spec
-            from jaxvl.sim import tool_body_poses
-
-            return lambda f: jnp.mean(tool_body_poses(spec, f.q)[0], axis=0)
+            return lambda f: jnp.mean(sim.tool_body_poses(spec, f.q)[0], axis=0)
         if op == "angle":
             axis = int(v.params[0])
             ang = self._angles
             return lambda f: jnp.abs(_wrap(ang(f.q)[axis] - ang(f.q0)[axis]))
         if op == "l2":
-            from jaxvl.geom import safe_norm
-
             a, b, k = self.value(v.args[0]), self.value(v.args[1]), w("l2")
-            return lambda f: k * safe_norm(a(f) - b(f))
+            return lambda f: k * geom.safe_norm(a(f) - b(f))
         if op == "hinge":
             a, b, fn = self.value(v.args[0]), self.value(v.args[1]), v.params[0]
             k = w(fn)
@@ -348,24 +339,18 @@ class _StageCompiler:
             parts = [self.value(a) for a in v.args]
             return lambda f: sum((p(f) for p in parts[1:]), parts[0](f))
         if op == "similar":
-            from jaxvl.geom import sinkhorn_divergence
-
             pa, pb = self.points(v.args[0]), self.points(v.args[1])
             k, blur = w("similar"), self.cfg.blur
-            return lambda f: k * sinkhorn_divergence(pa(f), pb(f), None, None, p=1, blur=blur)
+            return lambda f: k * geom.sinkhorn_divergence(pa(f), pb(f), None, None, p=1, blur=blur)
         if op == "touch":
-            from jaxvl.sim import tool_sdf
-
             p, spec, eps, k = self.points(v.args[0]), self.spec, self.cfg.touch_eps, w("touch")
             return lambda f: k * jnp.sum(
-                jax.nn.relu(jnp.min(tool_sdf(spec, f.q, p(f)), axis=1) - eps))
+                jax.nn.relu(jnp.min(sim.tool_sdf(spec, f.q, p(f)), axis=1) - eps))
         if op == "away":
-            from jaxvl.sim import tool_sdf
-
             spec, eps, dist, k = self.spec, self.cfg.touch_eps, self.cfg.away_dist, w("away")
 
             def away(f):
-                gap = jnp.min(jax.nn.relu(jnp.min(tool_sdf(spec, f.q, f.x), axis=1) - eps))
+                gap = jnp.min(jax.nn.relu(jnp.min(sim.tool_sdf(spec, f.q, f.x), axis=1) - eps))
                 return k * jax.nn.relu(dist - gap)
 
             return away
@@ -382,8 +367,6 @@ class _StageCompiler:
 
             return fix
         if op == "no_break":
-            from jaxvl import geom
-
             mask = self.obj_mask(v.args[0])
             pairs, valid = geom.neighbour_pairs(self.x_start, mask, k=self.cfg.no_break_k,
                                                 r=self.cfg.no_break_r)
@@ -397,12 +380,10 @@ class _StageCompiler:
 
             return no_break
         if op in ("vertical", "horizontal"):
-            from jaxvl.sim import tool_body_poses
-
             spec, k, vert = self.spec, w(op), op == "vertical"
 
             def orient(f):
-                ryy2 = tool_body_poses(spec, f.q)[1][:, 1, 1] ** 2
+                ryy2 = sim.tool_body_poses(spec, f.q)[1][:, 1, 1] ** 2
                 return k * jnp.mean(1.0 - ryy2 if vert else ryy2)
 
             return orient
