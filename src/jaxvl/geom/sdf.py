@@ -49,7 +49,7 @@ def sdf_sphere(p: jax.Array, r: jax.Array) -> jax.Array:
 
 def sdf_capsule(p: jax.Array, r: jax.Array, h: jax.Array) -> jax.Array:
     """SDF of a capsule: segment from (0,-h,0) to (0,h,0), radius r."""
-    q = p.at[1].set(p[1] - jnp.clip(p[1], -h, h))
+    q = jnp.stack([p[0], p[1] - jnp.clip(p[1], -h, h), p[2]])
     return safe_norm(q) - r
 
 
@@ -59,7 +59,7 @@ def sdf_cylinder(p: jax.Array, r: jax.Array, h: jax.Array) -> jax.Array:
     The original code passed (h, r) swapped into this formula; here r is the radius
     and h the half height, as the names say.
     """
-    d = jnp.stack([safe_norm(p[jnp.array([0, 2])]) - r, jnp.abs(p[1]) - h])
+    d = jnp.stack([safe_norm(jnp.stack([p[0], p[2]])) - r, jnp.abs(p[1]) - h])
     return jnp.minimum(jnp.max(d), 0.0) + safe_norm(jnp.maximum(d, 0.0))
 
 
