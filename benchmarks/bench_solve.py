@@ -43,13 +43,19 @@ def all_tasks() -> list:
     return [load_task(d) for d in sorted(TASKS.iterdir()) if (d / "task.json").exists()]
 
 
+def solve_cost(t) -> float:
+    """Relative cost of one Adam iteration: env steps x (grid work + particle work)."""
+    cfg_nodes = int(t.sim.get("n_grid", 64)) ** 3
+    return sum(s.horizon for s in t.stages) * (cfg_nodes / 20.0 + t.keyframes[0].n)
+
+
 def pick_quick(tasks) -> list:
-    """One single-stage task per category: the one with the fewest particles (cheapest)."""
+    """One single-stage task per category: the cheapest to solve."""
     out = []
     for c in CATEGORIES:
         cand = [t for t in tasks if t.category.lower() == c.lower() and len(t.stages) == 1]
         if cand:
-            out.append(min(cand, key=lambda t: (t.keyframes[0].n, t.name)))
+            out.append(min(cand, key=lambda t: (solve_cost(t), t.name)))
     return out
 
 

@@ -49,12 +49,30 @@ def machine_info() -> dict:
     }
 
 
+# Backward memory of one env step with its substeps stored rather than recomputed:
+# ~1.8 KB per particle and ~270 B per grid node per substep (PERF_NOTES.md).
+_SUBSTEP_MEMORY_BUDGET = 2e9
+
+
 def sim_config_of(task, override: dict | None = None) -> SimConfig:
+    """The task's SimConfig, with the substep rematerialisation chosen by memory.
+
+    Checkpointing every substep inside a checkpointed env step recomputes each substep
+    twice in the backward pass. Where one env step's substep residuals fit in
+    `_SUBSTEP_MEMORY_BUDGET` (every CPU-scale task) they are stored instead, which makes
+    a gradient about 1.9x faster; large scenes keep the nested checkpointing. An explicit
+    `checkpoint_substeps` in `override` wins.
+    """
     fields = {f.name for f in dataclasses.fields(SimConfig)}
     kw = {k: (tuple(v) if isinstance(v, list) else v) for k, v in (task.sim or {}).items()
           if k in fields}
     kw.update(override or {})
-    return SimConfig(**kw)
+    cfg = SimConfig(**kw)
+    if "checkpoint_substeps" not in (override or {}):
+        n = task.keyframes[0].n if task.keyframes else 0
+        per_step = cfg.substeps * (1800.0 * n + 270.0 * cfg.n_grid**3)
+        cfg = dataclasses.replace(cfg, checkpoint_substeps=per_step > _SUBSTEP_MEMORY_BUDGET)
+    return cfg
 
 
 def _config_hash(d: dict) -> str:
