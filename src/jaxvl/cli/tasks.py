@@ -1,0 +1,105 @@
+"""`jaxvl tasks`: list the task set, or validate task directories.
+
+    jaxvl tasks list [--root DIR]         # name, category, stages, tools, particles
+    jaxvl tasks validate PATH [PATH ...]  # load each task (and check its programs)
+
+`validate` accepts task directories or a directory of tasks; it loads every task with
+`jaxvl.tasks.load_task` (which checks the whole format) and, unless `--no-programs`,
+checks each stage's reference program with the DSL against the stage's key frames.
+Exit status 1 if any task fails.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+_REPO_TASKS = Path(__file__).resolve().parents[3] / "dataset" / "tasks"
+
+
+def _default_root() -> Path:
+    return _REPO_TASKS if _REPO_TASKS.is_dir() else Path("dataset/tasks")
+
+
+def _task_dirs(paths: list[str]) -> list[Path]:
+    out = []
+    for p in map(Path, paths):
+        if (p / "task.json").is_file() or not p.is_dir():
+            out.append(p)
+        else:
+            found = sorted(q.parent for q in p.glob("*/task.json"))
+            out.extend(found if found else [p])
+    return out
+
+
+def check_programs(task) -> list[str]:
+    """DSL problems of a task's reference programs (empty when all parse and check)."""
+    from jaxvl import dsl
+
+    problems = []
+    for k, stage in enumerate(task.stages):
+        try:
+            dsl.check(dsl.parse(stage.program), task.keyframes[k], task.keyframes[k + 1])
+        except dsl.DSLError as e:
+            problems.append(f"stage {k}: {e}")
+    return problems
+
+
+def _cmd_list(args) -> int:
+    from jaxvl.tasks import TaskFormatError, list_tasks, load_task
+
+    root = Path(args.root) if args.root else _default_root()
+    try:
+        paths = list_tasks(root)
+    except FileNotFoundError as e:
+        print(str(e), file=sys.stderr)
+        return 1
+    print(f"{'name':26s} {'category':10s} {'stages':>6s} {'particles':>9s}  tools")
+    bad = 0
+    for p in paths:
+        try:
+            t = load_task(p)
+        except TaskFormatError as e:
+            print(f"{p.name:26s} INVALID: {e}")
+            bad += 1
+            continue
+        tools = ", ".join(dict.fromkeys(t.tools))
+        print(f"{t.name:26s} {t.category:10s} {len(t.stages):6d} {t.n_particles:9d}  {tools}")
+    print(f"{len(paths)} tasks in {root}")
+    return 1 if bad else 0
+
+
+def _cmd_validate(args) -> int:
+    from jaxvl.tasks import TaskFormatError, load_task
+
+    failed = 0
+    for p in _task_dirs(args.paths):
+        try:
+            t = load_task(p)
+        except TaskFormatError as e:
+            print(f"FAIL {p}: {e}")
+            failed += 1
+            continue
+        problems = [] if args.no_programs else check_programs(t)
+        if problems:
+            print(f"FAIL {p}: " + "; ".join(problems))
+            failed += 1
+        else:
+            print(f"ok   {p} ({t.category}, {len(t.stages)} stages, {t.n_particles} particles)")
+    return 1 if failed else 0
+
+
+def register(subparsers) -> None:
+    """Add the `tasks` subcommand (with `list` and `validate`) to the jaxvl parser."""
+    p = subparsers.add_parser("tasks", help="list or validate task files")
+    sub = p.add_subparsers(dest="tasks_command", metavar="ACTION")
+    pl = sub.add_parser("list", help="list the tasks of a task directory")
+    pl.add_argument("--root", default=None, help="directory of tasks (default dataset/tasks)")
+    pl.set_defaults(func=_cmd_list)
+    pv = sub.add_parser("validate", help="load and check task directories")
+    pv.add_argument("paths", nargs="+", help="task directories, or directories of tasks")
+    pv.add_argument(
+        "--no-programs", action="store_true", help="skip checking the reference programs"
+    )
+    pv.set_defaults(func=_cmd_validate)
+    p.set_defaults(func=lambda args: (p.print_help(), 0)[1])
