@@ -22,8 +22,12 @@ surface for both sets alike, ignores the thin stencil tails of stray particles, 
 thin objects (ropes and mats one or two cells thick) that a density-relative threshold
 (say half the interior node mass) would erase.
 
-`soft_iou` is PlasticineLab's soft IoU: each grid normalised by its maximum node mass,
-I = sum(a b), U = sum(a + b - a b), IoU = I / U; smooth almost everywhere and in [0, 1].
+`soft_iou` relaxes the same rule: soft occupancy o = clip(m / (2 threshold unit), 0, 1),
+which crosses 1/2 exactly at the hard threshold, and IoU = sum min(o_a, o_b) /
+sum max(o_a, o_b) (weighted Jaccard). It is 1 for identical sets, 0 for disjoint ones,
+equal to `iou` wherever occupancies are 0 or 1, and differentiable almost everywhere.
+PlasticineLab's soft IoU (grids divided by their max, sum(a b) / sum(a + b - a b)) is not
+1 for identical sets (0.27 for a blob in the tests), so it is not used.
 """
 
 from __future__ import annotations
@@ -143,21 +147,22 @@ def soft_iou(
     x_b: jax.Array,
     w_b: jax.Array | None,
     n_grid: int = 64,
+    threshold: float = 0.5,
 ) -> jax.Array:
-    """Differentiable IoU of max-normalised mass grids (PlasticineLab's soft IoU).
+    """Differentiable IoU: weighted Jaccard of soft occupancies (see the module docstring).
 
-    Args: as `iou`, without a threshold.
+    Args: as `iou`.
 
     Returns:
-        () sum(a b) / sum(a + b - a b) with a, b the grids divided by their max, in [0, 1].
+        () sum min(o_a, o_b) / sum max(o_a, o_b) in [0, 1]; 0 if both are empty.
     """
     x_a, x_b = jnp.asarray(x_a), jnp.asarray(x_b)
     _check(x_a, w_a, n_grid, "x_a")
     _check(x_b, w_b, n_grid, "x_b")
-    g_a = splat(x_a, w_a, n_grid)
-    g_b = splat(x_b, w_b, n_grid)
-    tiny = jnp.finfo(g_a.dtype).tiny
-    a = g_a / jnp.maximum(jnp.max(g_a), tiny)
-    b = g_b / jnp.maximum(jnp.max(g_b), tiny)
-    inter = jnp.sum(a * b)
-    return inter / jnp.maximum(jnp.sum(a + b) - inter, tiny)
+    w_a = jnp.ones(x_a.shape[:1], x_a.dtype) if w_a is None else jnp.asarray(w_a, x_a.dtype)
+    w_b = jnp.ones(x_b.shape[:1], x_b.dtype) if w_b is None else jnp.asarray(w_b, x_b.dtype)
+    scale = 1.0 / (2.0 * threshold * jax.lax.stop_gradient(_unit_mass(w_a, w_b)))
+    o_a = jnp.clip(splat(x_a, w_a, n_grid) * scale, 0.0, 1.0)
+    o_b = jnp.clip(splat(x_b, w_b, n_grid) * scale, 0.0, 1.0)
+    union = jnp.sum(jnp.maximum(o_a, o_b))
+    return jnp.where(union > 0, jnp.sum(jnp.minimum(o_a, o_b)) / jnp.maximum(union, 1e-30), 0.0)
