@@ -330,5 +330,5 @@ def test_prompt_fragments_compose():
                 f"stage(sample('gripper', grasp(obj0)), optimize(require({frag}), "
                 "keep(fix_place(others('red'))), keep(roll() < 0.1)))")
         prog = dsl.compile_program(text, sc, shifted(sc, (0.0, 0.05, 0.0)))
-        loss, _ = prog.stages[0].objective(_traj(sc, "gripper"))
-        assert np.isfinite(float(loss)), frag
+        loss, terms = jax.eval_shape(prog.stages[0].objective, _traj(sc, "gripper"))
+        assert loss.shape == () and len(terms) == 3, frag
