@@ -297,6 +297,18 @@ def test_keep_mean_vs_sum_and_the_weight_of_20():
     assert float(total.objective(_binary_traj())[0]) == pytest.approx(20 * 28 / 1024, rel=RTOL)
 
 
+def test_frame_batches_do_not_change_keep():
+    text = f"stage(sample('knife'), optimize(keep({C}, start=0.1, end=0.9), keep(touch('b'))))"
+    traj = _binary_traj()
+    whole = dsl.compile_program(text, SCENE, GOAL).stages[0].objective(traj)[0]
+    for batch in (1, 3):
+        cfg = dsl.CompileConfig(frame_batch=batch)
+        got = dsl.compile_program(text, SCENE, GOAL, config=cfg).stages[0].objective(traj)[0]
+        assert float(got) == pytest.approx(float(whole), rel=1e-6)
+    with pytest.raises(ValueError, match="frame_batch"):
+        dsl.compile_program(text, SCENE, GOAL, config=dsl.CompileConfig(frame_batch=0))
+
+
 def test_term_names_and_sum():
     text = ("stage(sample('knife'), optimize(require(touch('b')), keep(touch('b')), "
             "keep(away(), 0.5), require(x(com('a')) > 0.5, end=0.5)))")

@@ -117,6 +117,9 @@ class CompileConfig:
         away_dist: the clearance away() asks for beyond touch_eps.
         blur: Sinkhorn blur of similar.
         no_break_k, no_break_r: neighbour query of no_break (k nearest within r).
+        frame_batch: a keep evaluates its frames `frame_batch` at a time (vmapped within
+            a batch, batches in sequence: `jax.lax.map`), which bounds the memory of a
+            keep(similar(...)) over a long horizon.
     """
 
     weights: tuple = struct.field(pytree_node=False, default=())
@@ -127,6 +130,7 @@ class CompileConfig:
     blur: float = struct.field(pytree_node=False, default=0.01)
     no_break_k: int = struct.field(pytree_node=False, default=10)
     no_break_r: float = struct.field(pytree_node=False, default=0.029)
+    frame_batch: int = struct.field(pytree_node=False, default=16)
 
     def weight(self, fn: str) -> float:
         table = dict(DEFAULT_WEIGHTS)
@@ -405,6 +409,7 @@ class _StageCompiler:
             names.append(label if counts[label] == 1 else f"{label}#{counts[label]}")
             fns.append((t.op, t.params, self.value(cond)))
         n, scale, reduce = self.n, self.cfg.temporal_weight, self.cfg.keep_reduce
+        batch = self.cfg.frame_batch
         names = tuple(names)
 
         def objective(traj):
@@ -424,8 +429,8 @@ class _StageCompiler:
                     val = fn(Frame(x[t], tq[t], x0, q0))
                 else:
                     a, b = keep_frames(frames, params[0], params[1])
-                    vals = jax.vmap(lambda xt, qt, fn=fn: fn(Frame(xt, qt, x0, q0)))(
-                        x[a:b], tq[a:b])
+                    vals = jax.lax.map(lambda xq, fn=fn: fn(Frame(xq[0], xq[1], x0, q0)),
+                                       (x[a:b], tq[a:b]), batch_size=min(batch, b - a))
                     val = jnp.mean(vals) if reduce == "mean" else jnp.sum(vals)
                 terms[name] = scale * val
             loss = sum(terms.values(), jnp.zeros((), x.dtype))
@@ -519,6 +524,8 @@ def _config(weights, temporal_weight, keep_reduce, config) -> CompileConfig:
     if keep_reduce is not None:
         changes["keep_reduce"] = keep_reduce
     config = config.replace(**changes) if changes else config
+    if int(config.frame_batch) < 1:
+        raise ValueError(f"frame_batch={config.frame_batch!r}; expected an integer >= 1")
     if config.keep_reduce not in ("mean", "sum"):
         raise ValueError(f"keep_reduce={config.keep_reduce!r}; expected 'mean' or 'sum'")
     return config
