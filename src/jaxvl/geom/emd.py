@@ -11,12 +11,18 @@ What is computed. With OT_eps(a, b) = min_P <P, C> + eps KL(P | a x b),
 
     S(a, b) = OT_eps(a, b) - (OT_eps(a, a) + OT_eps(b, b)) / 2,
 
-the debiased Sinkhorn divergence: S(a, a) = 0 and S > 0 otherwise. The four dual
-potentials (f_ba, g_ab for the cross problem, f_aa, g_bb for the symmetric ones) are found
-by symmetric (averaged) log-domain Sinkhorn updates under epsilon-scaling: eps starts at
-diameter^p and shrinks by scaling^p per step down to blur^p, one update per value, then a
-last, non-averaged "extrapolation" update, as geomloss does; about ten steps at the
-defaults instead of the hundreds a fixed small eps needs.
+the debiased Sinkhorn divergence: S(a, a) = 0 and S > 0 otherwise. Four dual potentials
+are needed: f_ba, g_ab for the cross problem and f_aa, g_bb for the symmetric ones.
+- Cross pair: epsilon-scaling as in geomloss, eps from diameter^p down to blur^p by a
+  factor scaling^p, one log-domain Gauss-Seidel sweep per value (~10 sweeps at the
+  defaults instead of the hundreds a fixed small eps needs). That alone leaves the value a
+  few % off at blur 0.01 (more when the clouds overlap), so over-relaxed sweeps at blur^p
+  follow until the L1 marginal error is below `tol` (typically 8 - 20 sweeps).
+- Symmetric pairs: averaged updates f <- (f + T f) / 2 (plain ones oscillate), which
+  converge in a handful of sweeps even from a cold start at blur^p, so they skip the
+  annealing.
+- A last, plain "extrapolation" update of all four, as geomloss does, whose soft-min pass
+  also yields the gradient.
 
 Memory. Every soft-min f_i = -eps log sum_j b_j exp((g_j - C_ij) / eps) is evaluated over
 row blocks of `block` points (`lax.map`), so the largest temporary is (block, m), never
@@ -151,45 +157,28 @@ def _diameter(x, y, a, b, cfg):
 
 
 def _sinkhorn_loop(x, y, la, lb, cfg):
-    """Epsilon-scaling, then refinement at eps = blur^p. Returns the 4 potentials and eps."""
+    """Potentials (f_ba, g_ab, f_aa, g_bb) at eps = blur^p, before the extrapolation step."""
     p, block = cfg.p, cfg.block
     dtype = x.dtype
-    diam = jnp.maximum(_diameter(x, y, jnp.exp(la), jnp.exp(lb), cfg), cfg.blur)
+    a, b = jnp.exp(la), jnp.exp(lb)
+    diam = jnp.maximum(_diameter(x, y, a, b, cfg), cfg.blur)
     # geomloss' schedule: [diam^p] + [diam^p s^(pk) while > blur^p] + [blur^p]
     log_ratio = jnp.log(diam) - math.log(cfg.blur)
     n_anneal = jnp.ceil(log_ratio / -math.log(cfg.scaling)).astype(jnp.int32)
-    eps_final = jnp.asarray(cfg.blur**p, dtype)
+    eps = jnp.asarray(cfg.blur**p, dtype)
 
     def eps_at(k):
         e = diam**p * jnp.asarray(cfg.scaling, dtype) ** (p * k.astype(dtype))
-        return jnp.where(k < n_anneal, e, eps_final)
+        return jnp.where(k < n_anneal, e, eps)
 
-    eps0 = diam**p
     sm = partial(_softmin, p=p, block=block)
-    pots = (sm(x, y, lb, eps0), sm(y, x, la, eps0), sm(x, x, la, eps0), sm(y, y, lb, eps0))
-
-    def anneal(k, pots):
-        f_ba, g_ab, f_aa, g_bb = pots
-        eps = eps_at(k)
-        new = (
-            sm(x, y, lb + g_ab / eps, eps),
-            sm(y, x, la + f_ba / eps, eps),
-            sm(x, x, la + f_aa / eps, eps),
-            sm(y, y, lb + g_bb / eps, eps),
-        )
-        return tuple(0.5 * (o + nw) for o, nw in zip(pots, new))
-
-    pots = jax.lax.fori_loop(0, n_anneal + 1, anneal, pots)
-
-    # One update per eps leaves the potentials a few % off at the last eps (more when the
-    # clouds overlap). Refine there until the marginal error is below `tol`: the cross pair
-    # by over-relaxed Gauss-Seidel sweeps (far fewer than plain ones), the symmetric pair by
-    # averaged updates (plain symmetric updates oscillate). The symmetric pair converges in
-    # a few sweeps, the cross pair takes more, so each has its own loop.
-    a, b = jnp.exp(la), jnp.exp(lb)
-    eps = eps_final
     w = _OVER_RELAX
-    f_ba, g_ab, f_aa, g_bb = pots
+
+    def anneal(k, fg):  # one Gauss-Seidel sweep per eps value
+        f, g = fg
+        e = eps_at(k)
+        f = sm(x, y, lb + g / e, e)
+        return f, sm(y, x, la + f / e, e)
 
     def refine_cross(state):
         k, _, f, g = state
@@ -210,10 +199,18 @@ def _sinkhorn_loop(x, y, la, lb, cfg):
         return (state[0] < cfg.max_iter) & (state[1] > cfg.tol)
 
     zero, inf = jnp.asarray(0, jnp.int32), jnp.asarray(jnp.inf, dtype)
+    # Cross pair: epsilon-scaling from diam^p down to blur^p, one sweep per value (a few %
+    # off at the end, more when the clouds overlap), then over-relaxed Gauss-Seidel sweeps at
+    # blur^p until the marginal error is below tol (far fewer sweeps than plain ones).
+    eps0 = diam**p
+    f0 = sm(x, y, lb, eps0)
+    f_ba, g_ab = jax.lax.fori_loop(0, n_anneal + 1, anneal, (f0, sm(y, x, la + f0 / eps0, eps0)))
     _, _, f_ba, g_ab = jax.lax.while_loop(keep_going, refine_cross, (zero, inf, f_ba, g_ab))
+    # Symmetric pair: averaged updates (plain ones oscillate) converge in a handful of sweeps
+    # even from a cold start at blur^p, so they skip the annealing.
+    f_aa, g_bb = sm(x, x, la, eps), sm(y, y, lb, eps)
     _, _, f_aa, g_bb = jax.lax.while_loop(keep_going, refine_self, (zero, inf, f_aa, g_bb))
-    pots = (f_ba, g_ab, f_aa, g_bb)
-    return pots, eps_final
+    return (f_ba, g_ab, f_aa, g_bb), eps
 
 
 def _extrapolate(x, y, la, lb, pots, eps, cfg, with_grad):
@@ -304,8 +301,8 @@ def sinkhorn_divergence(
         tol: stop refining at eps = blur^p once sum_i a_i |df_i| / eps (+ the same for the
             other potentials), a bound on the L1 marginal error as ott-jax measures it,
             is below tol. Static.
-        max_iter: most refining sweeps at the last eps; 0 gives geomloss' plain schedule
-            (faster, a few % off at blur 0.01). Static.
+        max_iter: most refining sweeps at the last eps; 0 stops after the annealing
+            (faster, a few % off at blur 0.01; symmetric terms then one update). Static.
 
     Returns:
         () the divergence, differentiable in x, y, wx, wy (envelope-theorem VJP). NaN when
