@@ -116,6 +116,14 @@ def test_coercions():
     assert st.optimize.args[0].args[0].args[0].op == "tool_pos"
 
 
+def test_names_and_functions_live_apart():
+    # a variable may reuse a function's name: calls and names never mix
+    prog = _ok("goal = goal('cube')\nx = get('cube')\n"
+               "stage(sample('knife'), optimize(require(similar(x, goal))))")
+    (term,) = prog.stages[0].optimize.args
+    assert [a.op for a in term.args[0].args] == ["objects", "goal_objects"]
+
+
 def test_assignments_bind_any_value_and_stages_read_them():
     text = (
         "c = get('cube')\nt = touch(c)\ns = sample('gripper', grasp(c))\n"
@@ -203,7 +211,6 @@ def test_assignments_bind_any_value_and_stages_read_them():
             ["Scalar or Vec operands", "Vec + Cond"],
         ),
         (_stage(smp="3"), "type", 1, "3)", ["tool name"]),
-        ("get = get('cube')\n" + _stage(), "type", 1, "get =", ["'get' is a function"]),
         # structure
         ("stage(optimize(require(away())))", "structure", 1, "stage(", ["no sample"]),
         ("stage(sample('knife'))", "structure", 1, "stage(", ["no optimize"]),

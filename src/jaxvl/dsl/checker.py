@@ -178,9 +178,6 @@ class _Checker:
         stages: list[CheckedStage] = []
         for st in self.program.statements:
             if isinstance(st, nodes.Assign):
-                if st.name in FUNCTIONS:
-                    raise self.error("type", f"{st.name!r} is a function of the DSL; choose "
-                                     f"another name for the variable", st)
                 value = self.expr(st.value)
                 if value.type == "Stage":
                     raise self.error("structure", "a stage(...) must be a statement of its "
