@@ -245,16 +245,17 @@ def main(argv: list[str] | None = None) -> dict:
         "emd": rows,
         "kernels": kernels,
     }
+    _print_table(result)
     out = Path(a.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(result, indent=2))
-    _print_table(result)
     print(f"wrote {out}")
     return result
 
 
 def _fmt(v, spec):
-    return format(v, spec) if isinstance(v, (int, float)) else "-"
+    width = int(spec.split(".")[0])
+    return format(v, spec) if isinstance(v, (int, float)) else "-".rjust(width)
 
 
 def _print_table(result: dict) -> None:
@@ -262,17 +263,24 @@ def _print_table(result: dict) -> None:
     print(f"\nmachine: {m['cpu']}, {m['cores']} cores, jax {m['jax']} ({m['device']}); "
           f"load avg before {result['load_average_before'][0]:.1f}, "
           f"after {result['load_average_after'][0]:.1f}")
-    print("EMD value+grad, p=1, blur 0.01, float32 (median s; peak RSS MiB of the process)")
-    hdr = (f"{'n':>6} | {'ours s':>7} {'compile':>7} {'RSS':>6} | {'ott s':>7} {'compile':>7} "
-           f"{'RSS':>6} | {'speedup':>7} {'mem x':>5} | {'dvalue':>8} {'dgrad':>8}")
+    print("EMD value+grad, p=1, blur 0.01, float32: median s; RSS = peak RSS MiB of the process,"
+          " +RSS = above its RSS before the first compile (jax runtime excluded)")
+    hdr = (f"{'n':>6} | {'ours s':>7} {'compile':>7} {'RSS':>6} {'+RSS':>6} | {'ott s':>7} "
+           f"{'compile':>7} {'RSS':>6} {'+RSS':>6} | {'speedup':>7} {'mem x':>5} | "
+           f"{'dvalue':>8} {'dgrad':>8}")
     print(hdr)
     print("-" * len(hdr))
     for r in result["emd"]:
         o, t = r["ours"], r.get("ott", {})
+        for d in (o, t):
+            if "peak_rss_mib" in d:
+                d["extra_rss_mib"] = d["peak_rss_mib"] - d["baseline_rss_mib"]
         print(f"{r['n']:>6} | {_fmt(o.get('value_grad_s'), '7.3f')} "
-              f"{_fmt(o.get('compile_s'), '7.2f')} {_fmt(o.get('peak_rss_mib'), '6.0f')} | "
+              f"{_fmt(o.get('compile_s'), '7.2f')} {_fmt(o.get('peak_rss_mib'), '6.0f')} "
+              f"{_fmt(o.get('extra_rss_mib'), '6.0f')} | "
               f"{_fmt(t.get('value_grad_s'), '7.3f')} {_fmt(t.get('compile_s'), '7.2f')} "
-              f"{_fmt(t.get('peak_rss_mib'), '6.0f')} | {_fmt(r.get('speedup'), '7.2f')} "
+              f"{_fmt(t.get('peak_rss_mib'), '6.0f')} {_fmt(t.get('extra_rss_mib'), '6.0f')} | "
+              f"{_fmt(r.get('speedup'), '7.2f')} "
               f"{_fmt(r.get('memory_ratio'), '5.2f')} | {_fmt(r.get('value_rel_diff'), '8.1e')} "
               f"{_fmt(r.get('grad_rel_diff'), '8.1e')}"
               + ("   (ott skipped: dense)" if "skipped" in t else ""))

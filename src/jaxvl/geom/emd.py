@@ -118,6 +118,7 @@ def _softmin(x, y, h, eps, p, block, with_grad=False):
         f: (n,), and G: (n, d) when `with_grad`.
     """
     n, d = x.shape
+    block = min(block, n)
     nb = -(-n // block)
     xp = jnp.concatenate([x, jnp.zeros((nb * block - n, d), x.dtype)]) if nb * block > n else x
     inv_eps = 1.0 / eps
