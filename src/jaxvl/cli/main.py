@@ -9,7 +9,7 @@ import importlib
 import sys
 
 # (module, purpose); each module defines register(subparsers).
-_COMMANDS = ["demo", "solve", "compile", "render", "annotate", "tasks"]
+_COMMANDS = ["demo", "solve", "check", "compile", "render", "annotate", "tasks"]
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -1,0 +1,52 @@
+"""`jaxvl check PROGRAM --task TASK [--stage K]`: parse, check and compile a program file
+against a task's key frames; prints `file:line:col: kind error: message` on a problem."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+
+def run(args) -> int:
+    from jaxvl.cli.solve import resolve_task_path
+    from jaxvl.dsl import DSLError, compile_program
+    from jaxvl.tasks import load_task
+
+    path = Path(args.program)
+    if args.program == "-":
+        text, name = sys.stdin.read(), "<stdin>"
+    else:
+        try:
+            text, name = path.read_text(), str(path)
+        except OSError as e:
+            print(f"jaxvl check: cannot read {path}: {e.strerror}", file=sys.stderr)
+            return 2
+    task = load_task(resolve_task_path(args.task))
+    k = args.stage
+    if not 0 <= k < len(task.stages):
+        print(f"jaxvl check: task {task.name!r} has stages 0..{len(task.stages) - 1}",
+              file=sys.stderr)
+        return 2
+    try:
+        prog = compile_program(text, task.keyframes[k], task.keyframes[k + 1])
+    except DSLError as e:
+        print(e.format(name), file=sys.stderr)
+        if not args.quiet:
+            print(str(e), file=sys.stderr)
+        return 1
+    for st in prog.stages:
+        cons = ", ".join(c.kind for c in st.sample.constraints) or "none"
+        print(f"stage {st.index} (line {st.line}): tool {st.tool}; pose constraints: {cons}; "
+              f"terms: {', '.join(st.term_names)}")
+    print(f"{name}: ok ({len(prog.stages)} stage(s))")
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("check", help="check a DSL program against a task's key frames")
+    p.add_argument("program", help="program file ('-' for standard input)")
+    p.add_argument("--task", required=True, help="task directory or dataset task name")
+    p.add_argument("--stage", type=int, default=0, help="stage whose key frames to use")
+    p.add_argument("--quiet", action="store_true", help="only the file:line:col line")
+    p.set_defaults(func=run)

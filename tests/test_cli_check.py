@@ -1,0 +1,44 @@
+"""`jaxvl check`: a good program passes; a bad one prints file:line:col and exits 1."""
+
+import numpy as np
+import pytest
+
+from jaxvl.cli.main import main
+from jaxvl.scene import Scene
+from jaxvl.scene.builders import cube
+from jaxvl.tasks import Stage, Task, save_task
+
+GOOD = "stage(sample('knife', above('cube')), optimize(require(similar('cube', goal('cube')))))"
+
+
+@pytest.fixture(scope="module")
+def task_dir(tmp_path_factory):
+    root = tmp_path_factory.mktemp("t")
+    c = cube("cube", (0.5, 0.3, 0.5), 0.1, color="blue", density=2e4)
+    t = Task("t", "cut", [Scene([c]), Scene([c.replace(x=c.x + np.float32(0.01))])],
+             [Stage("cut it", GOOD, "knife", 10, 0.5)], {"n_grid": 16})
+    return save_task(t, root / "t")
+
+
+def test_good_program(task_dir, tmp_path, capsys):
+    f = tmp_path / "p.dsl"
+    f.write_text(GOOD)
+    assert main(["check", str(f), "--task", str(task_dir)]) == 0
+    out = capsys.readouterr().out
+    assert "tool knife" in out and "above" in out and "ok (1 stage(s))" in out
+
+
+def test_bad_program_points_at_the_error(task_dir, tmp_path, capsys):
+    f = tmp_path / "bad.dsl"
+    f.write_text("x = 1\nstage(sample('knife'), optimize(requre(similar('cube', goal('cube')))))")
+    assert main(["check", str(f), "--task", str(task_dir), "--quiet"]) == 1
+    err = capsys.readouterr().err.strip()
+    assert err.startswith(f"{f}:2:") and "unknown_function" in err and "require" in err
+
+
+def test_missing_file_and_bad_stage(task_dir, tmp_path, capsys):
+    assert main(["check", str(tmp_path / "none.dsl"), "--task", str(task_dir)]) == 2
+    f = tmp_path / "p.dsl"
+    f.write_text(GOOD)
+    assert main(["check", str(f), "--task", str(task_dir), "--stage", "4"]) == 2
+    assert "stages 0..0" in capsys.readouterr().err
