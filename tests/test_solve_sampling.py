@@ -95,3 +95,13 @@ def test_approach_path_lifts_over_the_object():
     way, ok = approach_path(spec, q_from, q_to, X)
     assert ok
     assert len(way) == 4 and way[1][1] > X[:, 1].max() + 0.06  # lifted above the cube
+
+
+def test_refinement_never_worsens_the_score():
+    spec = get_tool("gripper")
+    sspec = Spec("gripper", (Constraint("grasp", ALL),))
+    key = jax.random.PRNGKey(3)
+    plain = sample_pose(spec, sspec, X, key, n=32)
+    refined = sample_pose(spec, sspec, X, key, n=32, refine_steps=5)
+    assert refined.score <= plain.score + 1e-6  # a step is only taken when it improves
+    assert refined.collision_free == plain.collision_free or refined.collision_free
