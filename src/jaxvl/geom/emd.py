@@ -303,7 +303,9 @@ def sinkhorn_divergence(
             other potentials), a bound on the L1 marginal error as ott-jax measures it,
             is below tol. Static.
         max_iter: most refining sweeps at the last eps; 0 stops after the annealing
-            (faster, a few % off at blur 0.01; symmetric terms then one update). Static.
+            (faster, a few % off at blur 0.01; symmetric terms then one update). 100 is
+            ample for p = 1 down to blur 1e-3; p = 2 with blur far below the point spacing
+            (eps = blur^2 ~ 1e-6) converges slowly and needs ~1000 to be within 0.1 %. Static.
 
     Returns:
         () the divergence, differentiable in x, y, wx, wy (envelope-theorem VJP). NaN when
