@@ -13,7 +13,7 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 SCRIPTS = [
     ("bench_sim.py", [], []),
-    ("bench_geom.py", [], []),
+    ("bench_geom.py", ["--quick"], []),
     ("bench_sampler.py", [], []),
     ("bench_solve.py", ["--quick"], ["--full"]),
 ]
