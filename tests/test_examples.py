@@ -102,3 +102,35 @@ def test_notebook_runs(path, kernel_env, tmp_path, monkeypatch):
     assert not re.search(r"Traceback \(most recent call last\)", text)
     # Nothing was written into the repository: results go to JAXVL_EXAMPLES_OUT.
     assert any(tmp_path.iterdir()) or path.stem == "02_simulator_as_jax"
+
+
+# --- docs/guide.md stays in step with the code ------------------------------------------
+
+
+def test_guide_lists_every_dsl_function_with_its_signature():
+    from jaxvl.dsl import FUNCTIONS
+
+    guide = (REPO / "docs" / "guide.md").read_text()
+    missing = [sig for sig, _ in FUNCTIONS.values() if f"`{sig.replace('|', chr(92) + '|')}`"
+               not in guide]
+    assert missing == []
+
+
+def test_guide_shows_the_help_of_every_subcommand():
+    from jaxvl.cli.main import build_parser
+
+    guide = (REPO / "docs" / "guide.md").read_text()
+    sub = next(a for a in build_parser()._actions if a.dest == "command")
+    missing = [name for name in sub.choices if f"$ python -m jaxvl {name} --help" not in guide]
+    assert sub.choices and missing == []
+
+
+def test_guide_names_every_public_function_of_each_subpackage():
+    import importlib
+
+    guide = (REPO / "docs" / "guide.md").read_text()
+    missing = []
+    for pkg in ("geom", "sim", "scene", "tasks", "dsl", "solve", "eval", "llm", "viz"):
+        mod = importlib.import_module(f"jaxvl.{pkg}")
+        missing += [f"{pkg}.{n}" for n in mod.__all__ if not re.search(rf"\b{n}\b", guide)]
+    assert missing == []
