@@ -194,3 +194,57 @@ def test_bad_inputs_are_named():
         sim.step(cfg, spec, sim.Materials.uniform(4), st, jnp.zeros(7))
     with pytest.raises(ValueError, match="pose of shape"):
         sim.init_state(np.full((5, 3), 0.5), spec, np.zeros(6))
+
+
+def test_contact_sdf_and_normal_match_geom_autodiff():
+    from jaxvl.sim.contact import sdf_and_normal
+    from jaxvl.sim.tools import body_sdf_local
+
+    rng = np.random.default_rng(4)
+    p = jnp.asarray(rng.uniform(-0.3, 0.3, size=(400, 3)), jnp.float32)
+    for body in (
+        sim.BodySpec("box", (0.05, 0.1, 0.2)),
+        sim.BodySpec("capsule", (0.03, 0.15)),
+        sim.BodySpec("sphere", (0.1,)),
+        sim.BodySpec("cylinder", (0.08, 0.1)),
+    ):
+        d, n = sdf_and_normal(body, p)
+        ref_d, ref_g = jax.vmap(jax.value_and_grad(lambda x, b=body: body_sdf_local(b, x)))(p)
+        np.testing.assert_allclose(d, ref_d, atol=1e-6, err_msg=body.kind)  # float32 ulps
+        ref_n = ref_g / np.linalg.norm(ref_g, axis=-1, keepdims=True)
+        np.testing.assert_allclose(n, ref_n, atol=1e-5, err_msg=body.kind)
+
+
+def test_windowed_contact_equals_contact_on_every_node():
+    from jaxvl.sim.contact import collide_body, collide_tool
+
+    n = 24
+    rng = np.random.default_rng(5)
+    v = jnp.asarray(rng.normal(size=(n, n, n, 3)), jnp.float32)
+    ii = np.stack(np.meshgrid(*[np.arange(n)] * 3, indexing="ij"), -1).reshape(-1, 3)
+    p = jnp.asarray(ii / n, jnp.float32)
+    for name, q in [
+        ("gripper", [0.5, 0.3, 0.5, 0.3, 0.2, 0.1, 0.2]),
+        ("gripper", [0.1, 0.9, 0.05, 0.0, 0.0, 0.0, 0.4]),  # window clamped at the walls
+        ("double_pushers", [0.3, 0.3, 0.5, 0.1, 0.0, 0.0, 0.7, 0.3, 0.5, 0.0, 0.0, 0.0]),
+        ("rolling_pin", [0.5, 0.2, 0.5, 0.0, 0.0, 1.5]),
+    ]:
+        spec = sim.get_tool(name)
+        # Off-lattice poses: on the lattice, nodes sit exactly on the box's face-tie planes,
+        # where the two evaluations may round to different faces.
+        q0 = jnp.asarray(q, jnp.float32) + 0.00123
+        q1 = q0 + 0.002
+        got = collide_tool(spec, q0, q1, 666.0, 1e-4, v)
+        pos0, rot0 = sim.tool_body_poses(spec, q0)
+        pos1, rot1 = sim.tool_body_poses(spec, q1)
+        ref = v.reshape(-1, 3)
+        for b, body in enumerate(spec.bodies):
+            ref = collide_body(
+                body, pos0[b], rot0[b], pos1[b], rot1[b], spec.friction, 666.0, 1e-4, p, ref
+            )
+        changed = np.abs(np.asarray(ref) - np.asarray(v).reshape(-1, 3)).max(-1) > 0
+        assert changed.sum() > 10, name  # the scene has contact
+        # Same arithmetic on the same nodes, but node positions are formed differently
+        # (i / n in float32 vs float64 rounded): ~1e-7 in p becomes ~1e-3 in the body
+        # velocity (moved - p) / dt with dt = 1e-4.
+        np.testing.assert_allclose(got.reshape(-1, 3), ref, rtol=1e-4, atol=3e-3, err_msg=name)

@@ -135,40 +135,56 @@ def _node_index_masks(cfg: SimConfig):
 def grid_update(cfg: SimConfig, spec: ToolSpec | None, grid, q0, q1):
     """Grid velocities from momentum / mass, gravity, tool contact and walls.
 
-    grid: (n_grid^3, 4) from `p2g`; q0, q1: tool pose at the substep's start and end.
-    Returns (n_grid^3, 3) node velocities.
+    Args:
+        grid: (n_grid^3, 4) momentum and mass per node, from `p2g`.
+        q0, q1: (pose_dim,) tool pose at the substep's start and end.
+
+    Returns:
+        (n_grid^3, 3) node velocities.
     """
     dtype = grid.dtype
-    mom, mass = grid[:, :3], grid[:, 3]
+    mass = grid[:, 3]
     has = mass > _MASS_EPS
-    v = jnp.where(has[:, None], mom / jnp.where(has, mass, 1.0)[:, None], 0.0)
-    v = v + cfg.dt * jnp.asarray(cfg.gravity, dtype)[None, :]
-    I, low, high = _node_index_masks(cfg)
+    inv_m = jnp.where(has, 1.0 / jnp.where(has, mass, 1.0), 0.0)
+    v = grid[:, :3] * inv_m[:, None] + cfg.dt * jnp.asarray(cfg.gravity, dtype)[None, :]
+    _I, low, high = _node_index_masks(cfg)
     if spec is not None and spec.n_bodies > 0:
-        p = jnp.asarray(I, dtype) * cfg.dx
-        v = collide_tool(spec, q0, q1, cfg.softness, cfg.dt, p, v)
-    tiny = jnp.asarray(1e-20, dtype)
+        n = cfg.n_grid
+        v = collide_tool(spec, q0, q1, cfg.softness, cfg.dt, v.reshape(n, n, n, 3))
+        v = v.reshape(-1, 3)
+    # Walls, axis by axis as the original (x, then the floor / ceiling, then z). Written with
+    # whole-array masks (no per-column updates) for XLA's fusion, see contact.py.
+    low, high = jnp.asarray(low), jnp.asarray(high)
     for d in range(3):
-        lo = jnp.asarray(low[:, d])
-        hi = jnp.asarray(high[:, d])
-        into_low = lo & (v[:, d] < 0.0)
+        col = jnp.asarray(np.eye(3, dtype=bool)[d])[None, :]
+        into_low = low[:, d] & (v[:, d] < 0.0)
         if d == 1 and cfg.floor_friction > 0.0:
             # Floor: drop the normal part, scale the tangential part by Coulomb friction.
-            lin = v[:, 1]
-            vt = v.at[:, 1].set(0.0)
+            vt = jnp.where(col, 0.0, v)
             lit = safe_norm(vt)
-            ok = lit > tiny
-            k = jnp.maximum(1.0 + cfg.floor_friction * lin / jnp.where(ok, lit, 1.0), 0.0)
-            floor_v = jnp.where(ok[:, None], vt * k[:, None], 0.0)
-            v = jnp.where(into_low[:, None], floor_v, v)
+            ok = lit > 1e-10
+            k = jnp.where(
+                ok,
+                jnp.maximum(1.0 + cfg.floor_friction * v[:, 1] / jnp.where(ok, lit, 1.0), 0.0),
+                0.0,
+            )
+            v = jnp.where(into_low[:, None], vt * k[:, None], v)
         else:
-            v = v.at[:, d].set(jnp.where(into_low, 0.0, v[:, d]))
-        v = v.at[:, d].set(jnp.where(hi & (v[:, d] > 0.0), 0.0, v[:, d]))
+            v = jnp.where(into_low[:, None] & col, 0.0, v)
+        v = jnp.where((high[:, d] & (v[:, d] > 0.0))[:, None] & col, 0.0, v)
     return jnp.where(has[:, None], v, 0.0)
 
 
 def g2p(cfg: SimConfig, idx, w, fx, grid_v):
-    """Gather node velocities back. Returns v (n, 3) and C (n, 3, 3)."""
+    """Gather node velocities back.
+
+    Args:
+        idx, w, fx: the stencil (`stencil`).
+        grid_v: (n_grid^3, 3) node velocities (from `grid_update`).
+
+    Returns:
+        v (n, 3) and C (n, 3, 3).
+    """
     dtype = grid_v.dtype
     n_p = idx.shape[0]
     g = grid_v[idx]  # (n, 27, 3)

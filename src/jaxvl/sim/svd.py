@@ -144,7 +144,9 @@ def _svd3_bwd(res, g):
     def clamp(d):
         return jnp.where(d >= 0, jnp.maximum(d, eps), jnp.minimum(d, -eps))
 
-    off = 1.0 - jnp.eye(3, dtype=s.dtype)
+    shape = s.shape + (3,)
+    eye = jnp.broadcast_to(jnp.eye(3, dtype=s.dtype), shape)
+    off = 1.0 - eye
     g_minus = off / clamp(s[..., None, :] - s[..., :, None])  # [i, j] = 1 / (s_j - s_i)
     g_plus = off / clamp(s[..., None, :] + s[..., :, None])  # [i, j] = 1 / (s_i + s_j)
     Ut, Vt = jnp.swapaxes(U, -1, -2), jnp.swapaxes(V, -1, -2)
@@ -152,9 +154,7 @@ def _svd3_bwd(res, g):
     K = Vt @ gV
     a = J - jnp.swapaxes(J, -1, -2)
     b = K - jnp.swapaxes(K, -1, -2)
-    inner = gs[..., :, None] * jnp.eye(3, dtype=s.dtype) + 0.5 * (
-        (a + b) * g_minus + (a - b) * g_plus
-    )
+    inner = gs[..., :, None] * eye + 0.5 * ((a + b) * g_minus + (a - b) * g_plus)
     return (U @ inner @ Vt,)
 
 
