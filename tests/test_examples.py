@@ -73,6 +73,8 @@ def _images(nb) -> int:
 
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.stem)
 def test_notebook_runs(path, kernel_env, tmp_path, monkeypatch):
+    if path.stem == "04_language_to_program":
+        pytest.importorskip("anthropic")  # the llm extra
     monkeypatch.setenv("JUPYTER_PATH", str(kernel_env))
     monkeypatch.setenv("JAXVL_EXAMPLES_FAST", "1")
     monkeypatch.setenv("JAXVL_EXAMPLES_OUT", str(tmp_path))
