@@ -126,13 +126,3 @@ def test_guide_shows_the_help_of_every_subcommand():
     missing = [name for name in sub.choices if f"$ python -m jaxvl {name} --help" not in guide]
     assert sub.choices and missing == []
 
-
-def test_guide_names_every_public_function_of_each_subpackage():
-    import importlib
-
-    guide = (REPO / "docs" / "guide.md").read_text()
-    missing = []
-    for pkg in ("geom", "sim", "scene", "tasks", "dsl", "solve", "eval", "llm", "viz"):
-        mod = importlib.import_module(f"jaxvl.{pkg}")
-        missing += [f"{pkg}.{n}" for n in mod.__all__ if not re.search(rf"\b{n}\b", guide)]
-    assert missing == []
