@@ -126,7 +126,7 @@ def window_size(body: BodySpec, n_grid: int) -> int:
     return int(min(n_grid, np.ceil(2.0 * body_radius(body) * n_grid) + 4))
 
 
-def collide_tool(spec: ToolSpec, q0, q1, softness: float, dt: float, v):
+def collide_tool(spec: ToolSpec, q0, q1, softness: float, dt: float, v, has=None):
     """Apply every body of the tool in turn to the grid velocities.
 
     Contact only happens near a body, so each body is applied to a static-size window of
@@ -140,6 +140,8 @@ def collide_tool(spec: ToolSpec, q0, q1, softness: float, dt: float, v):
         q0, q1: (pose_dim,) tool pose at the substep's start and end.
         softness, dt: contact softness and substep length.
         v: (n, n, n, 3) node velocities; node (i, j, k) sits at (i, j, k) / n.
+        has: optional (n, n, n) bool, nodes with mass; the others are left at 0 (the original
+            skips empty nodes entirely).
 
     Returns:
         (n, n, n, 3) new node velocities.
@@ -160,5 +162,8 @@ def collide_tool(spec: ToolSpec, q0, q1, softness: float, dt: float, v):
         ).reshape(-1, 3)
         p = (ii + corner[None, :]).astype(dtype) / n
         win = collide_body(body, pos0[b], rot0[b], pos1[b], rot1[b], mu, softness, dt, p, win)
+        if has is not None:
+            win_has = jax.lax.dynamic_slice(has, start[:3], (w, w, w)).reshape(-1)
+            win = jnp.where(win_has[:, None], win, 0.0)
         v = jax.lax.dynamic_update_slice(v, win.reshape(w, w, w, 3), start)
     return v

@@ -125,15 +125,45 @@ def p2g(cfg: SimConfig, idx, w, fx, v, affine):
     return jax.ops.segment_sum(vals, idx.reshape(-1), num_segments=cfg.n_grid**3)
 
 
-def _node_index_masks(cfg: SimConfig):
-    n = cfg.n_grid
-    i = np.arange(n)
-    I = np.stack(np.meshgrid(i, i, i, indexing="ij"), -1).reshape(-1, 3)
-    return I, I < cfg.bound, I > n - cfg.bound
+def _slab(a, axis: int, lo: int, hi: int):
+    return jax.lax.slice_in_dim(a, lo, hi, axis=axis)
+
+
+def _walls(cfg: SimConfig, v):
+    """Wall bands on (n, n, n, 3) node velocities, only on the band slabs.
+
+    Per axis d (x, then y, then z, as the original): nodes with I_d < bound lose a negative
+    v_d (the floor, d = y, with Coulomb friction on the tangential part), nodes with
+    I_d > n - bound lose a positive v_d.
+    """
+    n, b = cfg.n_grid, cfg.bound
+    for d in range(3):
+        col = jnp.asarray(np.eye(3, dtype=bool)[d]).reshape(1, 1, 1, 3)
+        # lower band
+        s = _slab(v, d, 0, b)
+        into = s[..., d] < 0.0
+        if d == 1 and cfg.floor_friction > 0.0:
+            vt = jnp.where(col, 0.0, s)
+            lit = safe_norm(vt)
+            ok = lit > 1e-10
+            ratio = s[..., 1] / jnp.where(ok, lit, 1.0)
+            k = jnp.where(ok, jnp.maximum(1.0 + cfg.floor_friction * ratio, 0.0), 0.0)
+            s = jnp.where(into[..., None], vt * k[..., None], s)
+        else:
+            s = jnp.where(into[..., None] & col, 0.0, s)
+        v = jax.lax.dynamic_update_slice_in_dim(v, s, 0, axis=d)
+        # upper band: I_d > n - b
+        s = _slab(v, d, n - b + 1, n)
+        s = jnp.where((s[..., d] > 0.0)[..., None] & col, 0.0, s)
+        v = jax.lax.dynamic_update_slice_in_dim(v, s, n - b + 1, axis=d)
+    return v
 
 
 def grid_update(cfg: SimConfig, spec: ToolSpec | None, grid, q0, q1):
     """Grid velocities from momentum / mass, gravity, tool contact and walls.
+
+    One dense pass (momentum / mass + gravity, empty nodes at 0), then the tool contact on
+    windows around the bodies and the walls on their band slabs only.
 
     Args:
         grid: (n_grid^3, 4) momentum and mass per node, from `p2g`.
@@ -143,36 +173,15 @@ def grid_update(cfg: SimConfig, spec: ToolSpec | None, grid, q0, q1):
         (n_grid^3, 3) node velocities.
     """
     dtype = grid.dtype
+    n = cfg.n_grid
     mass = grid[:, 3]
     has = mass > _MASS_EPS
     inv_m = jnp.where(has, 1.0 / jnp.where(has, mass, 1.0), 0.0)
-    v = grid[:, :3] * inv_m[:, None] + cfg.dt * jnp.asarray(cfg.gravity, dtype)[None, :]
-    _I, low, high = _node_index_masks(cfg)
+    g = cfg.dt * jnp.asarray(cfg.gravity, dtype)[None, :]
+    v = jnp.where(has[:, None], grid[:, :3] * inv_m[:, None] + g, 0.0).reshape(n, n, n, 3)
     if spec is not None and spec.n_bodies > 0:
-        n = cfg.n_grid
-        v = collide_tool(spec, q0, q1, cfg.softness, cfg.dt, v.reshape(n, n, n, 3))
-        v = v.reshape(-1, 3)
-    # Walls, axis by axis as the original (x, then the floor / ceiling, then z). Written with
-    # whole-array masks (no per-column updates) for XLA's fusion, see contact.py.
-    low, high = jnp.asarray(low), jnp.asarray(high)
-    for d in range(3):
-        col = jnp.asarray(np.eye(3, dtype=bool)[d])[None, :]
-        into_low = low[:, d] & (v[:, d] < 0.0)
-        if d == 1 and cfg.floor_friction > 0.0:
-            # Floor: drop the normal part, scale the tangential part by Coulomb friction.
-            vt = jnp.where(col, 0.0, v)
-            lit = safe_norm(vt)
-            ok = lit > 1e-10
-            k = jnp.where(
-                ok,
-                jnp.maximum(1.0 + cfg.floor_friction * v[:, 1] / jnp.where(ok, lit, 1.0), 0.0),
-                0.0,
-            )
-            v = jnp.where(into_low[:, None], vt * k[:, None], v)
-        else:
-            v = jnp.where(into_low[:, None] & col, 0.0, v)
-        v = jnp.where((high[:, d] & (v[:, d] > 0.0))[:, None] & col, 0.0, v)
-    return jnp.where(has[:, None], v, 0.0)
+        v = collide_tool(spec, q0, q1, cfg.softness, cfg.dt, v, has.reshape(n, n, n))
+    return _walls(cfg, v).reshape(-1, 3)
 
 
 def g2p(cfg: SimConfig, idx, w, fx, grid_v):
