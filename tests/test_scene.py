@@ -244,3 +244,16 @@ def test_describe_is_deterministic_and_relational():
     up = S.move(sc, (0.25, 0.2, 0.2), name="ball")
     assert S.relations(up, "ball", "dough") == ["above"]
     assert "'dough' is below 'ball'." in S.describe(up)
+
+
+def test_rest_check_with_the_simulator():
+    """A box on the floor stays put; the same box in the air falls (check_rest flags it)."""
+    lo, _ = S.domain_bounds()
+    box = S.box("dough", (0.5, 0.3, 0.5), (0.12, 0.06, 0.12), density=LOW)
+    on_floor = Scene([S.move(box, (0.0, lo + 0.002 - float(box.x[:, 1].min()), 0.0))])
+    assert S.check_rest(on_floor, steps=20) == []
+    # 20 env steps = 0.04 s of free fall: 30 * 0.04^2 / 2 = 0.024 > dx / 2 = 0.0156
+    floating = S.move(on_floor, (0.0, 0.2, 0.0))
+    problems = S.check_rest(floating, steps=20)
+    assert len(problems) == 1 and "'dough' is not at rest" in problems[0]
+    assert S.validate(floating, rest=True, rest_steps=20) == problems

@@ -136,7 +136,9 @@ def rest_displacement(
     q = parked_tool_pose(spec, x0, cfg)
     state = init_state(jnp.asarray(x0), spec, jnp.asarray(q))
     actions = jnp.zeros((int(steps), spec.action_dim), jnp.float32)
-    final, _ = rollout(cfg, spec, scene.materials(), state, actions)
+    # forward only: rematerialisation changes speed, not values
+    fwd = cfg.replace(checkpoint=False, checkpoint_substeps=False)
+    final, _ = rollout(fwd, spec, scene.materials(), state, actions)
     return np.linalg.norm(np.asarray(final.x) - x0, axis=1)
 
 

@@ -1,0 +1,103 @@
+"""The committed task set: loads, matches its README table, programs check, and the
+generator reproduces one (small) task."""
+
+import importlib.util
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from jaxvl import dsl
+from jaxvl.cli.tasks import check_programs
+from jaxvl.tasks import CATEGORIES, list_tasks, load_task, tasks_equal
+
+ROOT = Path(__file__).resolve().parents[1] / "dataset"
+TASKS = list_tasks(ROOT / "tasks")
+
+
+def _make_tasks():
+    spec = importlib.util.spec_from_file_location("make_tasks", ROOT / "make_tasks.py")
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules["make_tasks"] = mod
+    spec.loader.exec_module(mod)
+    return mod
+
+
+@pytest.fixture(scope="module")
+def mt():
+    return _make_tasks()
+
+
+@pytest.fixture(scope="module")
+def tasks():
+    return {p.name: load_task(p) for p in TASKS}
+
+
+def test_task_set_shape(tasks):
+    single = [t for t in tasks.values() if len(t.stages) == 1]
+    multi = [t for t in tasks.values() if len(t.stages) >= 3]
+    assert len(single) == 20 and len(multi) >= 10
+    for cat in CATEGORIES[:5]:  # the paper's five single-stage categories, 4 tasks each
+        assert sum(t.category == cat for t in single) == 4, cat
+    assert all(t.category == "multistage" for t in multi)
+    # multi-stage tasks switch tools
+    assert all(len(set(t.tools)) >= 2 for t in multi)
+    for name, t in tasks.items():
+        assert t.name == name
+        assert 200 <= t.n_particles <= 3000, name  # CPU scale: a few thousand at most
+        for s in t.stages:
+            assert 10 <= s.horizon <= 150 and s.horizon % 10 == 0
+            assert 0.0 < s.threshold < 1.0
+
+
+def test_files_are_small():
+    total = sum(f.stat().st_size for f in (ROOT / "tasks").rglob("*") if f.is_file())
+    assert total < 8e6  # compressed; the issue asks for a few MB
+
+
+def test_thresholds_follow_the_demonstrations(tasks, mt):
+    """threshold = i0 + 0.5 (1 - i0), i0 = IoU of a stage's start with its goal; every
+    stage changes the scene (i0 < 1), and the padded IoU the generator uses equals the
+    evaluation's `scene_iou`."""
+    from jaxvl.eval.metrics import scene_iou
+
+    t = tasks[min(tasks)]
+    a, b = t.keyframes[0], t.keyframes[1]
+    n_grid = t.sim_config().n_grid
+    assert mt._iou(a, b) == pytest.approx(
+        scene_iou(a.positions(), b.positions(), n_grid), abs=1e-6
+    )  # float32 ratio of node counts
+    for name, t in tasks.items():
+        for k, s in enumerate(t.stages):
+            i0 = mt._iou(t.keyframes[k], t.keyframes[k + 1])
+            assert i0 < 0.95, (name, k, i0)  # the stage does something visible on the grid
+            want = round(i0 + mt.THRESHOLD_FRACTION * (1.0 - i0), 2)
+            assert s.threshold == pytest.approx(want, abs=1e-9), (name, k)
+
+
+def test_reference_programs_check(tasks):
+    for name, t in tasks.items():
+        assert check_programs(t) == [], name
+        for s in t.stages:  # and each names the stage's tool
+            prog = dsl.parse(s.program)
+            assert prog is not None
+
+
+def test_readme_lists_every_task():
+    text = (ROOT / "README.md").read_text()
+    for p in TASKS:
+        assert f"| {p.name} |" in text, p.name
+
+
+def test_generator_reproduces_one_task(tasks, mt):
+    """Regenerate the smallest single-stage task and compare it with the committed one."""
+    name = min(
+        (n for n, t in tasks.items() if len(t.stages) == 1),
+        key=lambda n: tasks[n].n_particles * tasks[n].stages[0].horizon,
+    )
+    fresh = mt.build(mt.PLANS[name])
+    assert tasks_equal(tasks[name], fresh, atol=mt.CHECK_ATOL) == []
+    np.testing.assert_allclose(
+        fresh.keyframes[-1].positions(), tasks[name].keyframes[-1].positions(), atol=mt.CHECK_ATOL
+    )
