@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from types import SimpleNamespace
 
-DEMO_TASK = "move_cube"
+DEMO_TASK = "cut_half"
 
 
 def run(args) -> int:
