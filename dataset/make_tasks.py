@@ -243,11 +243,24 @@ def build(plan: TaskPlan) -> Task:
                 horizon=horizon,
                 threshold=float(thr),
                 check_no_break=sp.check_no_break,
-                check_split=sp.check_split,
+                check_split=_achieved_split(end, sp.check_split),
             )
         )
         frames.append(end)
     return Task(plan.name, plan.category, frames, stages, sim_dict(CFG), plan.description)
+
+
+def _achieved_split(goal: Scene, want: int | None) -> int | None:
+    """The split check a stage can keep: `want` if its own goal has that many pieces by the
+    evaluation's rule (`jaxvl.eval.metrics.count_pieces`), else None. At the CPU scale a
+    knife (1.3 cells thick) leaves the pieces closer than the evaluation's split radius, so
+    most cut goals are one piece by that rule; a goal that fails its own check would make
+    the stage unsolvable."""
+    if want is None:
+        return None
+    from jaxvl.eval.metrics import count_pieces
+
+    return want if count_pieces(goal.positions()) >= want else None
 
 
 PLANS: dict[str, TaskPlan] = {}
@@ -1711,13 +1724,16 @@ The format is described in `jaxvl/tasks/format.py` (`task.json` + one `.npz` per
   frame reaches i0 + 0.5 (1 - i0), i0 being the IoU of the stage's start with its goal (the
   demonstration itself reaches 1); `check_no_break` / `check_split` add the break and piece
   checks the instruction asks for.
+- Split checks are kept only where the demonstration's own goal has the pieces by the
+  evaluation's rule (`jaxvl.eval.metrics.count_pieces`, radius 0.03): at 32^3 the knife
+  (1.3 cells thick) leaves the cut pieces closer than that, so most cuts carry none.
 - Horizons count the demonstration's env steps plus up to 30 settling steps (the goal is
   saved when the scene has come to rest), rounded up to a multiple of 10.
 - Scale: particles at 2.5e5 per unit volume (`jaxvl.scene.DENSITY["cpu"]`); pass
   `scale="paper"` to the builders for the original's 1.25e6 (10k per 0.2^3).
 
-| name | category | stages | tools | particles | horizons | thresholds | instruction (first stage) |
-|---|---|---|---|---|---|---|---|
+| name | category | stages | tools | particles | horizons | thresholds | checks | instruction (first stage) |
+|---|---|---|---|---|---|---|---|---|
 """
 
 
@@ -1729,9 +1745,15 @@ def readme(tasks: list[Task]) -> str:
         hs = " / ".join(str(s.horizon) for s in t.stages)
         ths = " / ".join(f"{s.threshold:.2f}" for s in t.stages)
         instr = t.stages[0].instruction.replace("|", "/")
+        checks = " / ".join(
+            ("no-break" if s.check_no_break else "")
+            + (f"split {s.check_split}" if s.check_split else "")
+            or "-"
+            for s in t.stages
+        )
         rows.append(
             f"| {t.name} | {t.category} | {len(t.stages)} | {tools} | {t.n_particles} | {hs} "
-            f"| {ths} | {instr} |"
+            f"| {ths} | {checks} | {instr} |"
         )
     n_single = sum(len(t.stages) == 1 for t in tasks)
     tail = (

@@ -101,3 +101,18 @@ def test_generator_reproduces_one_task(tasks, mt):
     np.testing.assert_allclose(
         fresh.keyframes[-1].positions(), tasks[name].keyframes[-1].positions(), atol=mt.CHECK_ATOL
     )
+
+
+def test_goals_pass_their_own_stage_checks(tasks):
+    """The demonstration reaches every stage's goal: evaluated against itself it succeeds
+    (IoU 1, no break where checked, the pieces where a split is checked)."""
+    from jaxvl.eval.metrics import stage_metrics
+
+    for name, t in tasks.items():
+        for k, s in enumerate(t.stages):
+            a, b = t.keyframes[k], t.keyframes[k + 1]
+            n_grid = t.sim_config().n_grid
+            m = stage_metrics(
+                a.positions(), b.positions(), b.positions(), a.object_ids(), s, n_grid=n_grid
+            )
+            assert m.success, (name, k, m)
