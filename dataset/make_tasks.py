@@ -1653,7 +1653,7 @@ def _back_over_wall(sc):
 
 
 @task(
-    "multi_wall_press_push",
+    "multi_wall_over_and_back",
     "multistage",
     "lift a cube over a wall, push it back, carry it back over",
     [
