@@ -70,8 +70,11 @@ class SimConfig:
 
         One env step spans the same 2e-3 s as the default, and the elastic CFL number
         c dt / dx (c the P-wave speed) is the same as DiffVL's, since dt / dx is unchanged.
-        Stable for every preset in `MATERIALS` (tests/test_sim_physics.py drops a dough and
-        an iron block); speed is recorded in benchmarks/results/sim.json.
+        Stable for every preset in `MATERIALS`: tests/test_sim_physics.py drops rubber, soft
+        dough and the stiff iron preset (E 1e4) and checks shapes and error flags.
+        Speed (benchmarks/bench_sim.py, 2-core shared CPU, float32): a 30-env-step rollout
+        of 3000 particles with a pusher takes 0.72 s forward and 3.7 s forward+backward
+        (compile 1.8 s / 7.0 s).
         """
         base = {"n_grid": 32, "dt": 2e-4, "substeps": 10}
         base.update(changes)
