@@ -72,9 +72,15 @@ def stencil(cfg: SimConfig, x: jax.Array):
     X = x * n
     base = jnp.clip(jnp.floor(X - 0.5).astype(jnp.int32), 0, n - 3)
     fx = X - base.astype(x.dtype)
-    w = jnp.stack([0.5 * (1.5 - fx) ** 2, 0.75 - (fx - 1.0) ** 2, 0.5 * (fx - 0.5) ** 2], axis=1)
-    # w: (n, 3 which, 3 axis) -> (n, 27) products w[i, 0] w[j, 1] w[k, 2]
-    wijk = w[:, :, None, None, 0] * w[:, None, :, None, 1] * w[:, None, None, :, 2]
+    # Per-axis weights (n, 3), then the (n, 27) products w_x[i] w_y[j] w_z[k] built in two
+    # rank-3 steps: the same product as one rank-5 broadcast had a ~4x slower backward pass
+    # on the CPU (its transpose reduces over non-minor axes).
+    wa = [
+        jnp.stack([0.5 * (1.5 - f) ** 2, 0.75 - (f - 1.0) ** 2, 0.5 * (f - 0.5) ** 2], axis=1)
+        for f in (fx[:, 0], fx[:, 1], fx[:, 2])
+    ]
+    wxy = (wa[0][:, :, None] * wa[1][:, None, :]).reshape(-1, 9)
+    wijk = wxy[:, :, None] * wa[2][:, None, :]
     flat_off = jnp.asarray((OFFSETS[:, 0] * n + OFFSETS[:, 1]) * n + OFFSETS[:, 2], jnp.int32)
     base_flat = (base[:, 0] * n + base[:, 1]) * n + base[:, 2]
     idx = base_flat[:, None] + flat_off[None, :]
