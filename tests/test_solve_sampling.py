@@ -105,3 +105,17 @@ def test_refinement_never_worsens_the_score():
     refined = sample_pose(spec, sspec, X, key, n=32, refine_steps=5)
     assert refined.score <= plain.score + 1e-6  # a step is only taken when it improves
     assert refined.collision_free == plain.collision_free or refined.collision_free
+
+
+def test_without_named_objects_the_sampler_approaches_the_touched_object():
+    # Two cubes; the spec names none, the objective touches the right one.
+    far = cube((0.25, 0.1, 0.5))
+    near = cube((0.7, 0.1, 0.5))
+    x = np.concatenate([far, near])
+    target = np.r_[np.zeros(len(far), bool), np.ones(len(near), bool)]
+    spec = get_tool("pusher")
+    r = sample_pose(spec, Spec("pusher", ()), x, jax.random.PRNGKey(4), target_mask=target)
+    d = np.asarray(tool_sdf(spec, jnp.asarray(r.q), jnp.asarray(x)))[0]
+    assert r.collision_free
+    assert d[target].min() < d[~target].min()  # closer to the touched cube
+    assert d[target].min() < 0.02  # and right next to it

@@ -190,6 +190,9 @@ class CompiledStage:
         n_particles: n, the particle count the objective expects.
         index: the stage's position in the program (0-based).
         line: the source line of the stage(...) call.
+        touch_mask: (n,) bool union of the objects the objective's touch() terms name, or
+            None; the pose sampler's distance score uses it when sample(...) names no
+            object (DiffVL's sampler always scored the distance to the touched object).
     """
 
     tool: str
@@ -200,6 +203,7 @@ class CompiledStage:
     n_particles: int = 0
     index: int = 0
     line: int = 0
+    touch_mask: np.ndarray | None = None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -238,6 +242,7 @@ class _StageCompiler:
         self.ids = scene.object_ids()
         self.n = int(self.x_start.shape[0])
         self.pairs: list = []
+        self.touch_masks: list = []  # the objects touch() names, for the pose sampler
 
     def error(self, kind: str, message: str, v: Value) -> DSLError:
         return DSLError(kind, message, v.line, v.column, self.checked.program.source)
@@ -347,6 +352,8 @@ class _StageCompiler:
             k, blur = w("similar"), self.cfg.blur
             return lambda f: k * geom.sinkhorn_divergence(pa(f), pb(f), None, None, p=1, blur=blur)
         if op == "touch":
+            if v.args[0].type == "Obj":
+                self.touch_masks.append(self.obj_mask(v.args[0]))
             p, spec, eps, k = self.points(v.args[0]), self.spec, self.cfg.touch_eps, w("touch")
             return lambda f: k * jnp.sum(
                 jax.nn.relu(jnp.min(sim.tool_sdf(spec, f.q, p(f)), axis=1) - eps))
@@ -481,6 +488,7 @@ class _StageCompiler:
 
     def build(self, index: int) -> CompiledStage:
         objective, names = self.objective()
+        touch = self.touch_masks[:]  # those of optimize(...), before sample's own
         sample = self.sample_spec()
         return CompiledStage(
             tool=self.stage.tool,
@@ -491,6 +499,7 @@ class _StageCompiler:
             n_particles=self.n,
             index=index,
             line=self.stage.line,
+            touch_mask=np.any(np.stack(touch), axis=0) if touch else None,
         )
 
 

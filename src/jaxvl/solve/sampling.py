@@ -182,9 +182,17 @@ def pose_box(spec: ToolSpec, constraints, x0: np.ndarray) -> PoseBox:
     return box
 
 
-def make_score_fn(spec: ToolSpec, sample_spec, x0: jax.Array, clearance: float):
-    """q -> (score, min_sdf) for one candidate pose; vmap it over candidates."""
+def make_score_fn(spec: ToolSpec, sample_spec, x0: jax.Array, clearance: float,
+                  target_mask: np.ndarray | None = None):
+    """p -> (score, min_sdf) for one candidate; vmap it over candidates.
+
+    The distance part pulls every tool body towards the particles the constraints name,
+    or, when they name none, towards `target_mask` (the objects the stage's objective
+    touches), as DiffVL's sampler scored the distance to the object.
+    """
     masks = [np.asarray(c.mask, bool) for c in sample_spec.constraints if c.mask is not None]
+    if not masks and target_mask is not None and np.asarray(target_mask).any():
+        masks = [np.asarray(target_mask, bool)]
     target = np.any(np.stack(masks), 0) if masks else None
     target = None if target is None else jnp.asarray(target)
 
@@ -213,14 +221,18 @@ def sample_pose(
     clearance: float = 0.005,
     refine_steps: int = 0,
     refine_lr: float = 0.005,
+    target_mask: np.ndarray | None = None,
 ) -> SampleResult:
-    """Draw n candidate poses inside the constraints' box, score all in one vmap, keep the best."""
+    """Draw n candidate poses inside the constraints' box, score all in one vmap, keep the best.
+
+    `target_mask` (n,) bool: particles to approach when the constraints name none.
+    """
     x0 = np.asarray(x0, np.float32)
     box = pose_box(spec, sample_spec.constraints, x0)
     lo, hi = jnp.asarray(box.lo, jnp.float32), jnp.asarray(box.hi, jnp.float32)
     u = jax.random.uniform(key, (n, param_dim(spec)), jnp.float32)
     cand = lo[None, :] + (hi - lo)[None, :] * u
-    score = make_score_fn(spec, sample_spec, jnp.asarray(x0), clearance)
+    score = make_score_fn(spec, sample_spec, jnp.asarray(x0), clearance, target_mask)
     scores, min_sdf = jax.jit(jax.vmap(score))(cand)
     scores = np.asarray(scores)
     i = int(np.nanargmin(scores))

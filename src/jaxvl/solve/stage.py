@@ -214,7 +214,8 @@ def solve_stage(
     info: dict = {}
     if scfg.method in ("ours", "no-optimize"):
         res = sample_pose(spec, compiled_stage.sample, x_start, key, n=scfg.n_samples,
-                          refine_steps=scfg.refine_steps)
+                          refine_steps=scfg.refine_steps,
+                          target_mask=getattr(compiled_stage, "touch_mask", None))
         q0 = res.q
         info = dataclasses.asdict(res)
     elif scfg.method == "no-sample":
