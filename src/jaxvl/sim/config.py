@@ -73,8 +73,8 @@ class SimConfig:
         Stable for every preset in `MATERIALS`: tests/test_sim_physics.py drops rubber, soft
         dough and the stiff iron preset (E 1e4) and checks shapes and error flags.
         Speed (benchmarks/bench_sim.py, 2-core shared CPU, float32): a 30-env-step rollout
-        of 3000 particles with a pusher takes 0.72 s forward and 3.7 s forward+backward
-        (compile 1.8 s / 7.0 s).
+        of 3000 particles with a pusher takes 0.72 s forward and 3.4 s forward+backward
+        (compile 3.7 s / 6.5 s), i.e. ~1.2 M particle-substeps/s forward.
         """
         base = {"n_grid": 32, "dt": 2e-4, "substeps": 10}
         base.update(changes)
