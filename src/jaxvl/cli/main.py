@@ -1,6 +1,9 @@
-"""The `jaxvl` command line. Each subcommand lives in its own module of this package
-and exposes `register(subparsers)`; modules whose optional dependencies are missing
-still register, and say what to install when run."""
+"""The jaxvl command line: solve tasks, check and translate programs, render, annotate.
+
+Each subcommand lives in its own module of this package and exposes
+`register(subparsers)`; modules whose optional dependencies are missing still register,
+and say what to install when run.
+"""
 
 from __future__ import annotations
 

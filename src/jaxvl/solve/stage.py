@@ -174,6 +174,10 @@ def cpdeform_pose(spec: ToolSpec, x0: np.ndarray, goal_x: np.ndarray, grid: int 
                      "min_sdf": float(min_d[i])}
 
 
+# One compiled forward rollout per (config, tool, shapes), shared by stages and rounds.
+_rollout_jit = jax.jit(rollout, static_argnums=(0, 1))
+
+
 def _check_final(state: SimState, label: str) -> None:
     """NaN in the best trajectory is an error; CFL / domain flags are warnings."""
     soft = ERROR_CFL | ERROR_OUT_OF_DOMAIN
@@ -251,8 +255,7 @@ def solve_stage(
             all_terms.setdefault(k, []).append(v)
         seconds += o.seconds
         skipped += o.skipped
-        final, traj = jax.jit(lambda a, s=state0: rollout(cfg, spec, mat, s, a))(
-            jnp.asarray(o.actions))
+        final, traj = _rollout_jit(cfg, spec, mat, state0, jnp.asarray(o.actions))
         _check_final(final, label)
         traj_x.append(np.asarray(traj.x))
         traj_q.append(np.asarray(traj.tool_q))
