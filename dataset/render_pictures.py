@@ -12,8 +12,8 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent / "src"))
 
-from jaxvl.tasks import list_tasks  # noqa: E402
-from jaxvl.viz import render_task  # noqa: E402
+from jaxvl.tasks import list_tasks
+from jaxvl.viz import render_task
 
 BEGIN, END = "<!-- pictures: begin -->", "<!-- pictures: end -->"
 
