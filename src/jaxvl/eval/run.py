@@ -142,7 +142,8 @@ def run_task(task, method: str = "ours", out: Path | None = None, scfg: SolveCon
         final_k = todo[-1] + 1 if method == "single" else k + 1
         goal_frame = frames[final_k]
         sdir = None if out is None else out / f"stage_{k:02d}"
-        if sdir is not None and (sdir / "result.json").exists():
+        if sdir is not None and (sdir / "result.json").exists() and (
+                sdir / "solution.npz").exists():
             prev = read_json(sdir / "result.json")
             if prev.get("config_hash") == chash:
                 sol = read_npz(sdir / "solution.npz")
