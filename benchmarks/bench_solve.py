@@ -115,7 +115,9 @@ def _run_job(job) -> str:
     """One (task, method) solve in a worker process (results go to disk)."""
     path, method, iters = job
     task = load_task(path)
-    out = RESULTS / "solve" / task.name / method
+    # The two standard budgets keep the plain <task>/<method> directory; any other budget
+    # gets its own, so runs at different budgets never overwrite each other.
+    out = RESULTS / "solve" / task.name / (method if iters in (60, 500) else f"{method}_{iters}it")
     t0 = time.perf_counter()
     s = run_task(task, method, out, SolveConfig(iters=iters, progress=False))
     return (f"{task.name:18s} {method:12s} IoU {s['final']['iou']:.3f} "
@@ -130,6 +132,10 @@ def main(argv=None) -> int:
     ap.add_argument("--iters", type=int, default=None)
     ap.add_argument("--shard", default="1/1", help="i/n: run every n-th (task, method) from i")
     ap.add_argument("--table-only", action="store_true")
+    ap.add_argument("--methods", default=None,
+                    help="comma-separated subset of the methods (default: all of them)")
+    ap.add_argument("--stages", choices=("all", "single", "multi"), default="all",
+                    help="only the single-stage or only the multi-stage tasks")
     ap.add_argument("--jobs", type=int, default=2,
                     help="solves run in parallel processes (small XLA CPU programs are "
                          "latency-bound, so two processes on two cores nearly double throughput)")
@@ -138,10 +144,18 @@ def main(argv=None) -> int:
     iters = args.iters or (500 if full else 60)
     tasks = all_tasks()
     todo = tasks if full else pick_quick(tasks)
+    if args.stages != "all":
+        todo = [t for t in todo if (len(t.stages) == 1) == (args.stages == "single")]
+    wanted = None if args.methods is None else set(args.methods.split(","))
+    unknown = (wanted or set()) - set(SINGLE_METHODS + MULTI_METHODS)
+    if unknown:
+        ap.error(f"unknown method(s) {sorted(unknown)}; "
+                 f"known: {sorted(set(SINGLE_METHODS + MULTI_METHODS))}")
     jobs = []
     for t in todo:
         for m in (SINGLE_METHODS if len(t.stages) == 1 else MULTI_METHODS):
-            jobs.append((t, m))
+            if wanted is None or m in wanted:
+                jobs.append((t, m))
     i, n = (int(v) for v in args.shard.split("/"))
     jobs = jobs[i - 1 :: n]
     t0 = time.perf_counter()
@@ -165,7 +179,10 @@ def main(argv=None) -> int:
     info = {"machine": machine_info(), "mode": "full" if full else "quick", "iters": iters,
             "tasks": sorted(names), "rows": rows, "table": table,
             "seconds": time.perf_counter() - t0, "jax_devices": str(jax.devices())}
-    tag = "full" if full else "quick"
+    # A run at another budget than its mode's default gets its own table, so a reduced
+    # full-set run never overwrites (or is mistaken for) the full-budget one.
+    tag = ("full" if full else "quick") + ("" if args.iters in (None, 500 if full else 60)
+                                           else f"_{iters}it")
     atomic_write_json(RESULTS / f"solve_table_{tag}.json", info)
     header = (f"Solve quality ({tag}: {len(names)} tasks, {iters} Adam iterations per stage, "
               f"task-set CPU scale) on {info['machine']['device']} "

@@ -174,3 +174,41 @@ def test_substeps_match_numpy_reference():
     # The scene really exercised the tool and plasticity.
     assert np.abs(out.v - v).max() > 0.1
     np.testing.assert_allclose(out.tool_q, q1, rtol=1e-12)
+
+
+def _np_walls(cfg, v):
+    """The original's wall pass, node by node in axis order (x, then y, then z)."""
+    n, b, mu = cfg.n_grid, cfg.bound, cfg.floor_friction
+    v = v.copy()
+    for i, j, k in np.ndindex(n, n, n):
+        I = (i, j, k)
+        for d in range(3):
+            if I[d] < b and v[i, j, k, d] < 0:
+                if d == 1 and mu > 0:
+                    vt = v[i, j, k].copy()
+                    vt[1] = 0.0
+                    lit = np.linalg.norm(vt)
+                    scale = max(1.0 + mu * v[i, j, k, 1] / lit, 0.0) if lit > 1e-6 else 0.0
+                    v[i, j, k] = vt * scale
+                else:
+                    v[i, j, k, d] = 0.0
+            if I[d] > n - b and v[i, j, k, d] > 0:
+                v[i, j, k, d] = 0.0
+    return v
+
+
+def test_walls_match_sequential_numpy_including_corners():
+    from jaxvl.sim.mpm import _walls
+
+    rng = np.random.default_rng(8)
+    with jax.enable_x64(True):
+        cfg = sim.SimConfig(n_grid=12, dtype="float64")
+        v = rng.normal(size=(12, 12, 12, 3))
+        v[0, 0, 0] = [0.0, -1.0, 0.0]  # floor node with no tangential velocity
+        got = np.asarray(jax.jit(lambda v: _walls(cfg, v))(jnp.asarray(v)))
+        g = jax.grad(lambda v: jnp.sum(jnp.sin(_walls(cfg, v))))(jnp.asarray(v))
+    want = _np_walls(cfg, v)
+    # Every node is in some band at n = 12 with bound 3 for half the axes' values, corners
+    # included; float64 on both sides, so only round-off may differ.
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
+    assert np.all(np.isfinite(np.asarray(g)))  # the zero-tangential floor node included

@@ -131,45 +131,65 @@ def p2g(cfg: SimConfig, idx, w, fx, v, affine):
     return jax.ops.segment_sum(vals, idx.reshape(-1), num_segments=cfg.n_grid**3)
 
 
+def _walls_rows(cfg: SimConfig, v: list) -> list:
+    """Wall bands on the node velocity rows [vx, vy, vz], each (n, n, n).
+
+    The original, per axis d (x, then y, then z): nodes with I_d < bound lose a negative v_d
+    (the floor, d = y, with Coulomb friction on the tangential part), nodes with
+    I_d > n - bound lose a positive v_d. Written here as one shallow elementwise pass with
+    static band masks, and every mask taken from the incoming velocities: the x walls touch
+    only v_x; the floor reads v_y (which the x walls leave alone) and scales v_x, v_z by
+    k >= 0, which keeps their signs or zeroes them, so the z walls' test on the incoming v_z
+    is the same as the original's test after the floor. (Band slabs written back with
+    dynamic_update_slice cost six full-grid copies in the backward pass, and a chain of
+    masks each read from the previous stage's output made XLA's fused backward recompute
+    the chain again for every mask.)
+    """
+    n, b = cfg.n_grid, cfg.bound
+    idx = np.arange(n)
+
+    def band(d, lo):
+        shape = [1, 1, 1]
+        shape[d] = n
+        return jnp.asarray(((idx < b) if lo else (idx > n - b)).reshape(shape))
+
+    vx, vy, vz = v
+    stop_x = (band(0, True) & (vx < 0.0)) | (band(0, False) & (vx > 0.0))
+    stop_z = (band(2, True) & (vz < 0.0)) | (band(2, False) & (vz > 0.0))
+    floor = band(1, True) & (vy < 0.0)
+    vx = jnp.where(stop_x, 0.0, vx)
+    if cfg.floor_friction > 0.0:
+        # Friction only on the floor band's slab, joined back on by a concatenate (on the
+        # whole grid, the square root's backward made the fused pass several times slower).
+        fx, fy, fz = (_slab(c, 1, 0, b) for c in (vx, vy, vz))
+        sq = fx * fx + fz * fz
+        ok = sq > 1e-12  # safe_norm's cut-off, as in the (M, 3) version
+        lit = jnp.sqrt(jnp.where(ok, sq, 1.0))
+        ratio = fy / jnp.where(ok, lit, 1.0)
+        k = jnp.where(ok, jnp.maximum(1.0 + cfg.floor_friction * ratio, 0.0), 0.0)
+        k = jnp.where(fy < 0.0, k, 1.0)  # the floor band is the whole slab
+        vx = jnp.concatenate([fx * k, _slab(vx, 1, b, n)], axis=1)
+        vz = jnp.concatenate([fz * k, _slab(vz, 1, b, n)], axis=1)
+    vy = jnp.where(floor | (band(1, False) & (vy > 0.0)), 0.0, vy)
+    vz = jnp.where(stop_z, 0.0, vz)
+    return [vx, vy, vz]
+
+
 def _slab(a, axis: int, lo: int, hi: int):
     return jax.lax.slice_in_dim(a, lo, hi, axis=axis)
 
 
 def _walls(cfg: SimConfig, v):
-    """Wall bands on (n, n, n, 3) node velocities, only on the band slabs.
-
-    Per axis d (x, then y, then z, as the original): nodes with I_d < bound lose a negative
-    v_d (the floor, d = y, with Coulomb friction on the tangential part), nodes with
-    I_d > n - bound lose a positive v_d.
-    """
-    n, b = cfg.n_grid, cfg.bound
-    for d in range(3):
-        col = jnp.asarray(np.eye(3, dtype=bool)[d]).reshape(1, 1, 1, 3)
-        # lower band
-        s = _slab(v, d, 0, b)
-        into = s[..., d] < 0.0
-        if d == 1 and cfg.floor_friction > 0.0:
-            vt = jnp.where(col, 0.0, s)
-            lit = safe_norm(vt)
-            ok = lit > 1e-10
-            ratio = s[..., 1] / jnp.where(ok, lit, 1.0)
-            k = jnp.where(ok, jnp.maximum(1.0 + cfg.floor_friction * ratio, 0.0), 0.0)
-            s = jnp.where(into[..., None], vt * k[..., None], s)
-        else:
-            s = jnp.where(into[..., None] & col, 0.0, s)
-        v = jax.lax.dynamic_update_slice_in_dim(v, s, 0, axis=d)
-        # upper band: I_d > n - b
-        s = _slab(v, d, n - b + 1, n)
-        s = jnp.where((s[..., d] > 0.0)[..., None] & col, 0.0, s)
-        v = jax.lax.dynamic_update_slice_in_dim(v, s, n - b + 1, axis=d)
-    return v
+    """`_walls_rows` on (n, n, n, 3) node velocities."""
+    return jnp.stack(_walls_rows(cfg, [v[..., i] for i in range(3)]), axis=-1)
 
 
 def grid_update(cfg: SimConfig, spec: ToolSpec | None, grid, q0, q1):
     """Grid velocities from momentum / mass, gravity, tool contact and walls.
 
     One dense pass (momentum / mass + gravity, empty nodes at 0), then the tool contact on
-    windows around the bodies and the walls on their band slabs only.
+    windows around the bodies (`contact.py`) and the walls as one elementwise pass on
+    component rows (`_walls_rows`).
 
     Args:
         grid: (n_grid^3, 4) momentum and mass per node, from `p2g`.
@@ -183,11 +203,14 @@ def grid_update(cfg: SimConfig, spec: ToolSpec | None, grid, q0, q1):
     mass = grid[:, 3]
     has = mass > _MASS_EPS
     inv_m = jnp.where(has, 1.0 / jnp.where(has, mass, 1.0), 0.0)
-    g = cfg.dt * jnp.asarray(cfg.gravity, dtype)[None, :]
-    v = jnp.where(has[:, None], grid[:, :3] * inv_m[:, None] + g, 0.0).reshape(n, n, n, 3)
+    g = [cfg.dt * float(gc) for gc in cfg.gravity]
+    v = [jnp.where(has, grid[:, c] * inv_m + jnp.asarray(g[c], dtype), 0.0).reshape(n, n, n)
+         for c in range(3)]
     if spec is not None and spec.n_bodies > 0:
-        v = collide_tool(spec, q0, q1, cfg.softness, cfg.dt, v, has.reshape(n, n, n))
-    return _walls(cfg, v).reshape(-1, 3)
+        vv = collide_tool(spec, q0, q1, cfg.softness, cfg.dt, jnp.stack(v, axis=-1),
+                          has.reshape(n, n, n))
+        v = [vv[..., i] for i in range(3)]
+    return jnp.stack(_walls_rows(cfg, v), axis=-1).reshape(-1, 3)
 
 
 def g2p(cfg: SimConfig, idx, w, fx, grid_v):
