@@ -1076,7 +1076,7 @@ def _cut_back(sc):
         """
             dough = get("dough")
             stage(
-                sample("knife", above(backpart(dough))),
+                sample("knife", above(backpart(dough)), pitch() > 1.4),
                 optimize(
                     require(similar(dough, goal("dough"))),
                     keep(touch(backpart(dough)), end=0.8),

@@ -423,6 +423,20 @@ def test_sample_constraints_and_score():
     assert float(jax.jit(spec.score_fn)(x0, q)) == pytest.approx(want, rel=1e-5)
 
 
+def test_an_angle_lower_bound_in_sample_turns_the_tool():
+    text = "stage(sample('knife', above('a'), pitch() > 1.4), optimize(require(away())))"
+    spec = dsl.compile_program(text, SCENE, GOAL).stages[0].sample
+    kinds = [(c.kind, c.value, c.axis) for c in spec.constraints]
+    assert kinds == [("above", None, None), ("turn", pytest.approx(1.4), 1)]
+    x0 = jnp.asarray(SCENE.positions())
+    # The score is the hinge relu(1.4 - |pitch|): 1.4 at rest, 0 once turned by 1.5 either way.
+    q = jnp.asarray(KNIFE_Q)
+    assert spec.score_terms == ("gt",)
+    assert float(spec.score_fn(x0, q)) == pytest.approx(1.4, rel=1e-6)
+    assert float(spec.score_fn(x0, q.at[4].set(1.5))) == 0.0
+    assert float(spec.score_fn(x0, q.at[4].set(-1.5))) == 0.0
+
+
 def test_sample_without_conditions_scores_zero():
     spec = dsl.compile_program("stage(sample('board'), optimize(require(away())))", SCENE,
                                GOAL).stages[0].sample

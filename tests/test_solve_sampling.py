@@ -63,6 +63,17 @@ def test_fixed_angles_and_set_center():
     assert box.lo[0] == box.hi[0] == pytest.approx(0.5, abs=1e-6)
 
 
+def test_turn_opens_the_angle_and_the_sample_is_turned():
+    # "turn the knife so the blade runs left to right": pitch (about the vertical y) >= 1.4.
+    spec = get_tool("knife")
+    cons = (Constraint("above", ALL), Constraint("turn", value=1.4, axis=1))
+    box = pose_box(spec, cons, X)
+    assert box.lo[4] == pytest.approx(1.4) and box.hi[4] == pytest.approx(np.pi / 2)
+    assert box.lo[3] == box.hi[3] == 0.0 and box.lo[5] == box.hi[5] == 0.0  # others at rest
+    r = sample_pose(spec, Spec("knife", cons), X, jax.random.PRNGKey(2))
+    assert r.collision_free and 1.4 <= r.q[4] <= np.pi / 2 + 1e-6
+
+
 def test_unknown_constraint_is_a_clear_error():
     with pytest.raises(ValueError, match="unknown to the sampler"):
         pose_box(get_tool("knife"), (Constraint("levitate"),), X)

@@ -69,7 +69,8 @@ two ``"set_center"`` records (axis 0 and 2: the tool's x and z at the object's c
 the original's rule; the height stays free so the sampler can find a collision-free
 pose, and the l2 score pulls it close); ``vertical()``/``horizontal()`` -> ``"vertical"``/``"horizontal"``;
 an angle bound ``roll() < c`` (also ``lt``/``le``, pitch, yaw) -> ``"fix_roll"`` ...
-with value 0. Every Cond written in ``sample`` (touch, comparisons, away, ...) is a term
+with value 0; ``roll() > c`` (``gt``/``ge``) -> ``"turn"`` (the sampler then draws that
+angle from [c, max(c, pi/2)] off the default pose instead of keeping it at rest). Every Cond written in ``sample`` (touch, comparisons, away, ...) is a term
 of ``score_fn(x0, q)``: its weighted value on the initial scene with the tool at pose q
 (angles relative to the tool's default pose), lower is better, 0 when all hold.
 """
@@ -144,11 +145,12 @@ class PoseConstraint:
 
     Attributes:
         kind: "grasp", "above", "touch", "set_center", "vertical", "horizontal",
-            "fix_roll", "fix_pitch" or "fix_yaw".
+            "fix_roll", "fix_pitch", "fix_yaw" (from ``roll() < c`` ...) or "turn" (from
+            ``roll() > c`` ...: that angle at least c off the default pose).
         mask: (n,) bool, the particles it refers to, or None.
-        value: the angle for fix_* (radians), else None.
-        axis: the coordinate axis for fix_* (0, 1, 2) or set_center (0 = x, 2 = z; None
-            would mean all three).
+        value: the angle for fix_* and turn (radians), else None.
+        axis: the rotation axis for fix_* and turn (0, 1, 2) or the coordinate axis for
+            set_center (0 = x, 2 = z; None would mean all three).
     """
 
     kind: str
@@ -484,6 +486,12 @@ class _StageCompiler:
             if a.op == "angle" and b.op == "const":
                 kind = ("fix_roll", "fix_pitch", "fix_yaw")[a.params[0]]
                 return [PoseConstraint(kind, value=0.0, axis=int(a.params[0]))]
+        if c.op == "hinge" and c.params[0] in ("gt", "ge"):
+            a, b = c.args
+            if a.op == "angle" and b.op == "const":
+                # "turn the tool by at least c": the sampler draws that angle from
+                # [c, max(c, pi / 2)] off the default pose, where the score is 0.
+                return [PoseConstraint("turn", value=float(b.params[0]), axis=int(a.params[0]))]
         return []
 
     def build(self, index: int) -> CompiledStage:

@@ -167,13 +167,17 @@ def pose_box(spec: ToolSpec, constraints, x0: np.ndarray) -> PoseBox:
         elif kind == "horizontal":
             box.fix(3, 0.0)
             box.fix(5, np.pi / 2)
+        elif kind == "turn":
+            i = 3 + int(c.axis)
+            a = float(c.value)
+            box.set_range(i, q0[i] + a, q0[i] + max(a, np.pi / 2))
         elif kind in ("touch", "near"):
             for i in (0, 2):
                 box.set_range(i, clo[i] - 0.05, chi[i] + 0.05)
         else:
             raise ValueError(
                 f"sample constraint {kind!r} is unknown to the sampler; known: grasp, above, "
-                "set_center, set_x/y/z, fix_roll/pitch/yaw, vertical, horizontal, touch"
+                "set_center, set_x/y/z, fix_roll/pitch/yaw, turn, vertical, horizontal, touch"
             )
     for i in range(3):
         box.lo[i], box.hi[i] = np.clip(box.lo[i], _LO, _HI), np.clip(box.hi[i], _LO, _HI)
