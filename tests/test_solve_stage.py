@@ -97,3 +97,43 @@ def test_cpdeform_contact_point_is_where_material_must_move():
     _q, info = cpdeform_pose(get_tool("pusher"), X0, goal, grid=8)
     assert np.all(info["poi"] >= X0.min(0)) and np.all(info["poi"] <= X0.max(0))
     assert info["n_feasible"] > 0 and info["min_sdf"] > 0.015 and info["radius"] > 0.1
+
+
+def test_probe_picks_the_start_that_can_reach_the_goal():
+    # Two starts at the block's height: left of it (a push to the right reaches the goal)
+    # and right of it (it would have to go around). Ten probe iterations tell them apart.
+    from jaxvl.solve.stage import probe_starts
+
+    cfg = dataclasses.replace(CFG, gravity=(0.0, 0.0, 0.0))
+    spec = get_tool("pusher")
+    left = np.float32([0.33, 0.26, 0.5, 0.0, 0.0, 0.0])
+    right = np.float32([0.57, 0.26, 0.5, 0.0, 0.0, 0.0])
+    q, info = probe_starts(cfg, spec, MAT, X0, np.stack([right, left]),
+                           stage_towards_goal().objective, horizon=6, iters=10, lr=0.3)
+    assert info["chosen"] == 1 and np.allclose(q, left)
+    best = info["probe_best_loss"]
+    assert np.all(np.isfinite(best)) and best[1] < best[0]
+
+
+def test_multi_start_solve_records_its_probe(monkeypatch):
+    # With starts=3 the sampler hands over distinct near-best poses, the probe runs on them
+    # and the chosen one is the stage's initial pose.
+    cfg = dataclasses.replace(CFG, gravity=(0.0, 0.0, 0.0))
+    st = stage_towards_goal()
+    st = Stage(st.tool, Sample("pusher", st.sample.constraints[:2]), st.objective)  # x free
+    sol = solve_stage(cfg, MAT, X0, st, GOAL, horizon=6,
+                      scfg=SolveConfig(iters=3, lr=0.3, n_samples=64, progress=False,
+                                       starts=3, probe_iters=2))
+    probe = sol.sample_info["probe"]
+    poses = np.asarray(probe["poses"])
+    assert 2 <= len(poses) <= 3 and len(probe["probe_best_loss"]) == len(poses)
+    centres = poses[:, :3]
+    gaps = [np.linalg.norm(a - b) for i, a in enumerate(centres) for b in centres[i + 1:]]
+    assert min(gaps) >= 0.03 - 1e-6  # distinct starts (start_sep)
+    np.testing.assert_allclose(sol.tool_q0, poses[probe["chosen"]], atol=1e-6)
+    assert probe["chosen"] == int(np.argmin(probe["probe_best_loss"]))
+
+
+def test_starts_must_be_positive():
+    with pytest.raises(ValueError, match="starts and probe_iters must be >= 1"):
+        SolveConfig(starts=0)

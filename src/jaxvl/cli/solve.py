@@ -51,7 +51,8 @@ def run(args) -> int:
     task = load_task(resolve_task_path(args.task))
     out = Path(args.out) if args.out else Path("runs") / task.name / args.method
     scfg = SolveConfig(iters=args.iters, n_samples=args.samples, seed=args.seed,
-                       teleport=args.teleport, progress=not args.quiet)
+                       teleport=args.teleport, progress=not args.quiet,
+                       starts=args.starts, probe_iters=args.probe_iters)
     stages = None if args.stage is None else [args.stage]
     summary = run_task(task, args.method, out, scfg, stages=stages)
     print(format_summary(summary))
@@ -77,6 +78,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--iters", type=int, default=300, help="Adam iterations per stage")
     p.add_argument("--samples", type=int, default=1000, help="tool-pose candidates")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--starts", type=int, default=1,
+                   help="probe this many distinct sampled poses, continue from the best")
+    p.add_argument("--probe-iters", type=int, default=10,
+                   help="Adam iterations of each probe (with --starts > 1)")
     p.add_argument("--teleport", action="store_true", help="skip the approach path")
     p.add_argument("--out", default=None, help="results directory (default runs/TASK/METHOD)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")

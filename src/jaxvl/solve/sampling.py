@@ -62,6 +62,7 @@ class SampleResult:
     min_sdf: float
     n_candidates: int
     n_feasible: int
+    others: np.ndarray | None = None  # (k, pose_dim) runner-up poses (`n_starts` > 1)
 
 
 def _extent(x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -226,10 +227,17 @@ def sample_pose(
     refine_steps: int = 0,
     refine_lr: float = 0.005,
     target_mask: np.ndarray | None = None,
+    n_starts: int = 1,
+    start_tol: float = 0.01,
+    start_sep: float = 0.03,
 ) -> SampleResult:
     """Draw n candidate poses inside the constraints' box, score all in one vmap, keep the best.
 
     `target_mask` (n,) bool: particles to approach when the constraints name none.
+    `n_starts` > 1 also returns up to n_starts - 1 runner-ups in `others`: collision-free
+    candidates whose score is within `start_tol` of the best (the program's conditions hold
+    about as well) and whose centres lie at least `start_sep` from every pose kept before
+    (so they are different starts, not the same one twice), best first.
     """
     x0 = np.asarray(x0, np.float32)
     box = pose_box(spec, sample_spec.constraints, x0)
@@ -248,6 +256,19 @@ def sample_pose(
             s_new, sdf_new = score(jnp.asarray(q_new, jnp.float32))
             if float(s_new) < best and float(sdf_new) >= clearance:
                 q, best, best_sdf = q_new.astype(np.float32), float(s_new), float(sdf_new)
+    others = None
+    if n_starts > 1:
+        cand_np, feasible = np.asarray(cand), np.asarray(min_sdf) >= clearance
+        kept, picked = [q[:3]], []
+        for j in np.argsort(scores, kind="stable"):
+            if len(picked) == n_starts - 1 or scores[j] > best + start_tol:
+                break
+            if feasible[j] and min(np.linalg.norm(cand_np[j, :3] - c) for c in kept) >= start_sep:
+                kept.append(cand_np[j, :3])
+                picked.append(cand_np[j])
+        others = np.zeros((len(picked), spec.pose_dim), np.float32)
+        for r, p in enumerate(picked):
+            others[r] = np.asarray(params_to_pose(spec, jnp.asarray(p)))
     return SampleResult(
         q=np.asarray(params_to_pose(spec, jnp.asarray(q, jnp.float32))),
         score=best,
@@ -255,6 +276,7 @@ def sample_pose(
         min_sdf=best_sdf,
         n_candidates=n,
         n_feasible=int(np.sum(np.asarray(min_sdf) >= clearance)),
+        others=others,
     )
 
 

@@ -74,12 +74,21 @@ class SolveConfig:
     cpdeform_rounds: int = 3
     seed: int = 0
     progress: bool = True
+    # Multi-start (not in the original, which optimised from one sampled pose): the
+    # sampler's best `starts` distinct poses are each optimised for `probe_iters`
+    # iterations in one vmapped run, and the full optimisation starts from the pose whose
+    # probe reached the lowest loss. starts = 1 is the original's single start.
+    starts: int = 1
+    probe_iters: int = 10
 
     def __post_init__(self):
         if self.method not in METHODS:
             raise ValueError(f"method {self.method!r} is unknown; expected one of {list(METHODS)}")
         if self.iters < 1:
             raise ValueError(f"iters must be >= 1, got {self.iters}")
+        if self.starts < 1 or self.probe_iters < 1:
+            raise ValueError(f"starts and probe_iters must be >= 1, got {self.starts} and "
+                             f"{self.probe_iters}")
 
 
 @dataclasses.dataclass
@@ -178,6 +187,56 @@ def cpdeform_pose(spec: ToolSpec, x0: np.ndarray, goal_x: np.ndarray, grid: int 
 _rollout_jit = jax.jit(rollout, static_argnums=(0, 1))
 
 
+def probe_starts(cfg: SimConfig, spec: ToolSpec, mat: Materials, x_start: np.ndarray,
+                 poses: np.ndarray, objective, horizon: int, iters: int, lr: float):
+    """Optimise from each of R start poses for a few iterations; return the best pose.
+
+    The R problems are one vmapped loss whose sum Adam minimises: Adam is elementwise, so
+    that is R independent Adam runs, compiled once. A start whose loss turns non-finite
+    keeps its gradient at zero and its best loss at +inf.
+
+    Args:
+        poses: (R, pose_dim) tool poses.
+
+    Returns:
+        (chosen pose (pose_dim,), info with every start's pose, best probe loss, and the
+        chosen index).
+    """
+    import optax
+
+    x = jnp.asarray(x_start, jnp.float32)
+
+    def loss_one(a, q):
+        _, traj = rollout(cfg, spec, mat, init_state(x, spec, q), a)
+        return objective(traj)[0]
+
+    def total(A, Q):
+        ls = jax.vmap(loss_one)(A, Q)
+        return jnp.sum(jnp.where(jnp.isfinite(ls), ls, 0.0)), ls
+
+    opt = optax.adam(lr)
+
+    @jax.jit
+    def update(A, s, Q):
+        (_, ls), g = jax.value_and_grad(total, has_aux=True)(A, Q)
+        g = jnp.where(jnp.isfinite(g), g, 0.0)
+        u, s = opt.update(g, s, A)
+        return jnp.clip(optax.apply_updates(A, u), -1.0, 1.0), s, ls
+
+    Q = jnp.asarray(poses, jnp.float32)
+    A = jnp.zeros((len(poses), horizon, spec.action_dim), jnp.float32)
+    s = opt.init(A)
+    best = np.full(len(poses), np.inf)
+    for _ in range(iters):
+        A, s, ls = update(A, s, Q)
+        ls = np.asarray(ls, np.float64)
+        best = np.where(np.isfinite(ls), np.minimum(best, ls), best)
+    k = int(np.argmin(best))
+    return np.asarray(poses[k], np.float32), {
+        "poses": np.asarray(poses).tolist(), "probe_best_loss": best.tolist(),
+        "chosen": k, "probe_iters": iters}
+
+
 def _check_final(state: SimState, label: str) -> None:
     """NaN in the best trajectory is an error; CFL / domain flags are warnings."""
     soft = ERROR_CFL | ERROR_OUT_OF_DOMAIN
@@ -219,9 +278,15 @@ def solve_stage(
     if scfg.method in ("ours", "no-optimize"):
         res = sample_pose(spec, compiled_stage.sample, x_start, key, n=scfg.n_samples,
                           refine_steps=scfg.refine_steps,
-                          target_mask=getattr(compiled_stage, "touch_mask", None))
+                          target_mask=getattr(compiled_stage, "touch_mask", None),
+                          n_starts=scfg.starts)
         q0 = res.q
         info = dataclasses.asdict(res)
+        if res.others is not None and len(res.others):
+            probe_obj = compiled_stage.objective if scfg.method == "ours" else emd_objective(goal_x)
+            q0, info["probe"] = probe_starts(
+                cfg, spec, mat, x_start, np.concatenate([res.q[None], res.others]), probe_obj,
+                horizon, scfg.probe_iters, scfg.lr)
     elif scfg.method == "no-sample":
         q0, info = random_pose(spec, x_start, key, n=scfg.n_samples)
     else:
