@@ -30,6 +30,7 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optax
 
 from jaxvl import geom
 from jaxvl.sim import (
@@ -202,8 +203,6 @@ def probe_starts(cfg: SimConfig, spec: ToolSpec, mat: Materials, x_start: np.nda
         (chosen pose (pose_dim,), info with every start's pose, best probe loss, and the
         chosen index).
     """
-    import optax
-
     x = jnp.asarray(x_start, jnp.float32)
 
     def loss_one(a, q):
