@@ -59,10 +59,12 @@ def test_checkpoint_resume_matches_uninterrupted(tmp_path):
     cfg = OptimConfig(iters=60, lr=0.05, checkpoint_every=10, progress=False)
     full = optimize_actions(quad, 4, 3, cfg)
     ck = tmp_path / "ck.npz"
-    optimize_actions(quad, 4, 3, OptimConfig(iters=30, lr=0.05, checkpoint_every=10,
-                                             progress=False), checkpoint=ck)
+    first = optimize_actions(quad, 4, 3, OptimConfig(iters=30, lr=0.05, checkpoint_every=10,
+                                                     progress=False), checkpoint=ck)
     assert int(read_npz(ck)["iteration"]) == 30
     resumed = optimize_actions(quad, 4, 3, cfg, checkpoint=ck)
+    # The time of the first part is carried over, not lost with the restart.
+    assert resumed.seconds >= float(read_npz(ck)["seconds"]) >= first.seconds * 0.99
     # Same arithmetic in the same order: identical up to float32 rounding.
     np.testing.assert_allclose(resumed.actions, full.actions, atol=1e-6)
     np.testing.assert_allclose(resumed.losses, full.losses, rtol=1e-5)

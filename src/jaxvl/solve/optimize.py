@@ -54,7 +54,8 @@ class OptimResult:
         losses: (iters,) loss at each iteration (NaN where skipped).
         terms: name -> (iters,) per-term losses.
         skipped: number of iterations skipped for a non-finite loss or gradient.
-        seconds: wall time of the iterations run in this call (compile included).
+        seconds: wall time of the iterations (compile included), summed over the runs a
+            resumed optimisation was split into.
     """
 
     actions: np.ndarray
@@ -151,6 +152,7 @@ def optimize_actions(
     losses = np.full(cfg.iters, np.nan, np.float64)
     terms: dict[str, np.ndarray] = {}
     best_loss, best_iter, best_actions, skipped, start = np.inf, -1, np.asarray(actions), 0, 0
+    seconds_before = 0.0  # time spent by earlier runs of a resumed optimisation
 
     if checkpoint is not None and Path(checkpoint).exists():
         ck = read_npz(Path(checkpoint))
@@ -168,6 +170,7 @@ def optimize_actions(
                     terms[k[5:]][:n_old] = ck[k][:n_old]
             best_loss, best_iter = float(ck["best_loss"]), int(ck["best_iter"])
             best_actions, skipped = ck["best_actions"], int(ck["skipped"])
+            seconds_before = float(ck["seconds"]) if "seconds" in ck else 0.0
         else:
             warnings.warn(f"checkpoint {checkpoint} is for another problem; starting afresh")
 
@@ -178,7 +181,7 @@ def optimize_actions(
             Path(checkpoint),
             actions=np.asarray(actions), iteration=it_next, lr=cfg.lr, losses=losses,
             best_loss=best_loss, best_iter=best_iter, best_actions=best_actions,
-            skipped=skipped,
+            skipped=skipped, seconds=seconds_before + time.perf_counter() - t0,
             **{f"opt_{i}": np.asarray(v) for i, v in enumerate(jax.tree.leaves(opt_state))},
             **{f"term_{k}": v for k, v in terms.items()},
         )
@@ -217,5 +220,5 @@ def optimize_actions(
         losses=losses,
         terms=terms,
         skipped=skipped,
-        seconds=time.perf_counter() - t0,
+        seconds=seconds_before + time.perf_counter() - t0,
     )
