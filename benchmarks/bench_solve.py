@@ -136,6 +136,7 @@ def main(argv=None) -> int:
                     help="comma-separated subset of the methods (default: all of them)")
     ap.add_argument("--stages", choices=("all", "single", "multi"), default="all",
                     help="only the single-stage or only the multi-stage tasks")
+    ap.add_argument("--tasks", default=None, help="comma-separated subset of the task names")
     ap.add_argument("--jobs", type=int, default=2,
                     help="solves run in parallel processes (small XLA CPU programs are "
                          "latency-bound, so two processes on two cores nearly double throughput)")
@@ -144,6 +145,12 @@ def main(argv=None) -> int:
     iters = args.iters or (500 if full else 60)
     tasks = all_tasks()
     todo = tasks if full else pick_quick(tasks)
+    if args.tasks is not None:
+        names_wanted = args.tasks.split(",")
+        unknown_t = set(names_wanted) - {t.name for t in tasks}
+        if unknown_t:
+            ap.error(f"unknown task(s) {sorted(unknown_t)}")
+        todo = [t for t in tasks if t.name in names_wanted]
     if args.stages != "all":
         todo = [t for t in todo if (len(t.stages) == 1) == (args.stages == "single")]
     wanted = None if args.methods is None else set(args.methods.split(","))
