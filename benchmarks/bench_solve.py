@@ -88,7 +88,8 @@ def build_table(rows: list[dict]) -> tuple[dict, str]:
             table.setdefault(m, {})["overall"] = {
                 "success": float(np.mean([r["success"] for r in allr])),
                 "iou": float(np.mean([r["iou"] for r in allr])), "n": len(allr)}
-            cells.append(f"{table[m]['overall']['success']:.2f} / {table[m]['overall']['iou']:.3f}")
+            cells.append(f"{table[m]['overall']['success']:.2f} / {table[m]['overall']['iou']:.3f}"
+                         f" ({len(allr)})")
         else:
             cells.append("-")
         lines.append(f"| {m} | " + " | ".join(cells) + " |")
@@ -179,7 +180,7 @@ def main(argv=None) -> int:
             with ProcessPoolExecutor(args.jobs, mp_context=mp.get_context("spawn")) as ex:
                 for f in as_completed([ex.submit(_run_job, w) for w in work]):
                     print(f.result(), flush=True)
-    methods = set(SINGLE_METHODS + MULTI_METHODS)
+    methods = set(SINGLE_METHODS + MULTI_METHODS) if wanted is None else wanted
     names = {t.name for t in todo}
     rows = [r for r in collect(tasks, methods) if r["task"] in names and r["iters"] == iters]
     table, md = build_table(rows)
