@@ -146,14 +146,20 @@ def main(argv=None) -> int:
     iters = args.iters or (500 if full else 60)
     tasks = all_tasks()
     todo = tasks if full else pick_quick(tasks)
+    if args.stages != "all":
+        todo = [t for t in todo if (len(t.stages) == 1) == (args.stages == "single")]
+    # The table covers the mode's task set (after --stages) from whatever results exist;
+    # --tasks only picks which of them to (re)solve now, so re-running a few tasks updates
+    # the table instead of replacing it with a table of those few.
+    table_tasks = list(todo)
     if args.tasks is not None:
         names_wanted = args.tasks.split(",")
         unknown_t = set(names_wanted) - {t.name for t in tasks}
         if unknown_t:
             ap.error(f"unknown task(s) {sorted(unknown_t)}")
-        todo = [t for t in tasks if t.name in names_wanted]
-    if args.stages != "all":
-        todo = [t for t in todo if (len(t.stages) == 1) == (args.stages == "single")]
+        todo = [t for t in tasks if t.name in names_wanted
+                and (args.stages == "all" or (len(t.stages) == 1) == (args.stages == "single"))]
+        table_tasks += [t for t in todo if t.name not in {u.name for u in table_tasks}]
     wanted = None if args.methods is None else set(args.methods.split(","))
     unknown = (wanted or set()) - set(SINGLE_METHODS + MULTI_METHODS)
     if unknown:
@@ -181,7 +187,7 @@ def main(argv=None) -> int:
                 for f in as_completed([ex.submit(_run_job, w) for w in work]):
                     print(f.result(), flush=True)
     methods = set(SINGLE_METHODS + MULTI_METHODS) if wanted is None else wanted
-    names = {t.name for t in todo}
+    names = {t.name for t in table_tasks}
     rows = [r for r in collect(tasks, methods) if r["task"] in names and r["iters"] == iters]
     table, md = build_table(rows)
     info = {"machine": machine_info(), "mode": "full" if full else "quick", "iters": iters,

@@ -130,3 +130,52 @@ def test_without_named_objects_the_sampler_approaches_the_touched_object():
     assert r.collision_free
     assert d[target].min() < d[~target].min()  # closer to the touched cube
     assert d[target].min() < 0.02  # and right next to it
+
+
+def _block(lo, hi, step=0.01):
+    axes = [np.arange(a, b + 1e-6, step, dtype=np.float32) for a, b in zip(lo, hi)]
+    return np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
+
+
+@pytest.mark.parametrize("case", ["rope_end", "front_strip"])
+def test_grasp_of_an_attached_part_falls_back_to_the_other_closing_axis(case):
+    # The first guess closes the fingers across the part's thinner side. For a part that
+    # is attached on that side it puts a finger inside the object, as in wind_post (the
+    # rope's right end: as wide as long, so along x, into the rope) and deform_pinch (the
+    # block's front strip: thin in z, so along z, into the block). The sampler must then
+    # close along the other axis and find a collision-free grasp.
+    if case == "rope_end":  # a rope along x, 2 cm thick; its last 3.6 cm are the part
+        x = _block((0.25, 0.10, 0.38), (0.67, 0.14, 0.42))
+        part = x[:, 0] >= 0.634
+        want = "z"
+    else:  # a 12 x 6 x 28 cm block; its front 3 cm are the part
+        x = _block((0.44, 0.10, 0.36), (0.56, 0.16, 0.64))
+        part = x[:, 2] <= 0.39
+        want = "x"
+    spec = get_tool("gripper")
+    from jaxvl.solve.sampling import grasp_axes
+
+    cons = (Constraint("grasp", part),)
+    assert grasp_axes(spec, cons, x)[1] == want  # the guess is the other one, and fails
+    first = pose_box(spec, cons, x)
+    u = np.random.default_rng(0).uniform(size=(200, first.lo.size))
+    d0 = [float(jnp.min(tool_sdf(spec, jnp.asarray(first.lo + (first.hi - first.lo) * ui,
+                                                        jnp.float32), jnp.asarray(x))))
+          for ui in u[:20]]
+    assert max(d0) < 0.0  # the first axis really collides
+    r = sample_pose(spec, Spec("gripper", cons), x, jax.random.PRNGKey(0))
+    assert r.grasp_axis == want and r.collision_free and r.min_sdf >= 0.005
+    assert r.n_candidates == 2000  # both axes were drawn
+    # and the fingers straddle the part: centred on it along the closing axis (within the
+    # grasp box's 15 % of the part's size), their inner faces wider apart than the part
+    i = "xyz".index(want)
+    lo, hi = x[part].min(0), x[part].max(0)
+    assert abs(r.q[i] - 0.5 * (lo[i] + hi[i])) <= 0.15 * (hi[i] - lo[i]) + 1e-6
+    finger = 2 * spec.bodies[0].size[0]
+    assert r.q[6] - finger > hi[i] - lo[i]
+
+
+def test_a_grasp_feasible_on_the_first_axis_draws_only_that_axis():
+    r = sample_pose(get_tool("gripper"), Spec("gripper", (Constraint("grasp", ALL),)), X,
+                    jax.random.PRNGKey(0))
+    assert r.collision_free and r.n_candidates == 1000 and r.grasp_axis == "x"

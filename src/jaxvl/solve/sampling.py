@@ -63,6 +63,7 @@ class SampleResult:
     n_candidates: int
     n_feasible: int
     others: np.ndarray | None = None  # (k, pose_dim) runner-up poses (`n_starts` > 1)
+    grasp_axis: str | None = None  # the world axis the fingers close along (a grasp only)
 
 
 def _extent(x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -112,12 +113,40 @@ def params_to_pose(spec: ToolSpec, p: jax.Array) -> jax.Array:
     return jnp.concatenate([p[0:3] - off, p[3:6], p[0:3] + off, p[3:6]])
 
 
-def pose_box(spec: ToolSpec, constraints, x0: np.ndarray) -> PoseBox:
+def _grasp_size(constraints, x0: np.ndarray) -> np.ndarray | None:
+    for c in constraints:
+        if c.kind == "grasp":
+            px = x0 if c.mask is None else x0[np.asarray(c.mask, bool)]
+            if len(px):
+                lo, hi, _ = _extent(px)
+                return hi - lo
+    return None
+
+
+def grasp_axes(spec: ToolSpec, constraints, x0: np.ndarray) -> list[str | None]:
+    """The fingers' closing axes to try for a `grasp`, preferred first; [None] if no grasp.
+
+    The preferred axis is across the part's thinner horizontal side. It is only a guess:
+    a part attached to the rest of its object along that axis (a rope's end, the front
+    strip of a block) cannot be straddled there, because one finger would sit inside the
+    object. So the other horizontal axis is the fallback when the first yields no
+    collision-free candidate.
+    """
+    size = _grasp_size(constraints, x0)
+    if size is None or not _is_gripper_like(spec):
+        return [None]
+    first = "z" if size[2] < size[0] * 0.8 else "x"
+    return [first, "x" if first == "z" else "z"]
+
+
+def pose_box(spec: ToolSpec, constraints, x0: np.ndarray, grasp_axis: str | None = None) -> PoseBox:
     """Bounds of the tool pose implied by the sample spec's constraints.
 
     With no constraint, the tool's centre ranges over the particles' bounding box
     widened by 0.1 (above the floor, below 0.9), rotation is the tool's rest rotation,
-    and the gap (two-body tools) ranges from closed to wide open.
+    and the gap (two-body tools) ranges from closed to wide open. `grasp_axis` ("x" or
+    "z") is the world axis a gripper's fingers close along for a `grasp`; None takes
+    the first of `grasp_axes`.
     """
     d = param_dim(spec)
     q0 = default_params(spec)
@@ -145,11 +174,16 @@ def pose_box(spec: ToolSpec, constraints, x0: np.ndarray) -> PoseBox:
             box.set_range(1, max(clo[1] + 0.25 * size[1], th[1] * 0.5 + 0.01), ccen[1] + 0.25 * size[1])
             if _is_gripper_like(spec):
                 finger = 2 * np.asarray(spec.bodies[0].size)[0]
-                box.set_range(6, max(size[0], size[2]) + finger + 0.01, max(size[0], size[2]) + finger + 0.06)
-                if size[2] < size[0] * 0.8:  # thinner along z: close the fingers along z
+                axis = grasp_axis or ("z" if size[2] < size[0] * 0.8 else "x")
+                if axis not in ("x", "z"):
+                    raise ValueError(f"grasp_axis must be 'x' or 'z', not {axis!r}")
+                if axis == "z":  # local x (the fingers' axis) turned onto world z
                     box.fix(5, 0.0)
                     box.fix(4, np.pi / 2)
-                    box.set_range(6, size[2] + finger + 0.01, size[2] + finger + 0.06)
+                # Across the fingers: the part's z size, or (closing along x) its larger
+                # horizontal size, so a part wider in z than in x still fits between them.
+                across = size[2] if axis == "z" else max(size[0], size[2])
+                box.set_range(6, across + finger + 0.01, across + finger + 0.06)
         elif kind == "above":
             for i in (0, 2):
                 box.set_range(i, ccen[i] - 0.3 * size[i], ccen[i] + 0.3 * size[i])
@@ -240,13 +274,25 @@ def sample_pose(
     (so they are different starts, not the same one twice), best first.
     """
     x0 = np.asarray(x0, np.float32)
-    box = pose_box(spec, sample_spec.constraints, x0)
-    lo, hi = jnp.asarray(box.lo, jnp.float32), jnp.asarray(box.hi, jnp.float32)
-    u = jax.random.uniform(key, (n, param_dim(spec)), jnp.float32)
-    cand = lo[None, :] + (hi - lo)[None, :] * u
     score = make_score_fn(spec, sample_spec, jnp.asarray(x0), clearance, target_mask)
-    scores, min_sdf = jax.jit(jax.vmap(score))(cand)
-    scores = np.asarray(scores)
+    score_all = jax.jit(jax.vmap(score))
+    tried = None
+    # A grasp tries its closing axes in turn (see `grasp_axes`); every other spec has one box.
+    for a, axis in enumerate(grasp_axes(spec, sample_spec.constraints, x0)):
+        box_a = pose_box(spec, sample_spec.constraints, x0, grasp_axis=axis)
+        lo, hi = jnp.asarray(box_a.lo, jnp.float32), jnp.asarray(box_a.hi, jnp.float32)
+        u = jax.random.uniform(key if a == 0 else jax.random.fold_in(key, a),
+                               (n, param_dim(spec)), jnp.float32)
+        cand_a = lo[None, :] + (hi - lo)[None, :] * u
+        scores_a, sdf_a = score_all(cand_a)
+        scores_a = np.asarray(scores_a)
+        feasible_a = bool(np.any(np.asarray(sdf_a) >= clearance))
+        if tried is None or feasible_a or np.nanmin(scores_a) < np.nanmin(tried[2]):
+            box, cand, scores, min_sdf, axis_used = box_a, cand_a, scores_a, sdf_a, axis
+            tried = (box, cand, scores)
+        if feasible_a:
+            break
+    n_tried = n * (a + 1)
     i = int(np.nanargmin(scores))
     q, best, best_sdf = np.asarray(cand[i]), float(scores[i]), float(min_sdf[i])
     if refine_steps:
@@ -274,9 +320,10 @@ def sample_pose(
         score=best,
         collision_free=best_sdf >= clearance,
         min_sdf=best_sdf,
-        n_candidates=n,
+        n_candidates=n_tried,
         n_feasible=int(np.sum(np.asarray(min_sdf) >= clearance)),
         others=others,
+        grasp_axis=axis_used,
     )
 
 
@@ -317,5 +364,5 @@ def approach_path(
     return waypoints, ok
 
 
-__all__ = ["PoseBox", "SampleResult", "approach_path", "default_params", "param_dim",
+__all__ = ["PoseBox", "SampleResult", "approach_path", "default_params", "grasp_axes", "param_dim",
            "params_to_pose", "pose_box", "sample_pose"]
