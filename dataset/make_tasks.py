@@ -962,7 +962,7 @@ def _wrap_rope(sc):
         prog("""
             mat = get("mat")
             stage(
-                sample("double pushers", touch(mat)),
+                sample("double pushers", grasp(mat), pitch() < 0.1),
                 optimize(
                     require(similar(mat, goal("mat"))),
                     require(similar(get("rope"), goal("rope"))),
@@ -991,7 +991,7 @@ def _wrap_core(sc):
         prog("""
             shell = get("shell")
             stage(
-                sample("double pushers", touch(shell)),
+                sample("double pushers", grasp(shell), pitch() > 1.4),
                 optimize(
                     require(similar(shell, goal("shell"))),
                     keep(touch(shell), end=0.8),
@@ -1268,6 +1268,8 @@ def _push_stage(name, dx, dz, instruction, part_fn=None, part_desc=None, fixed=N
 def _squeeze_stage(name, axis, amount, instruction):
     def make(sc):
         q0, segs = squeeze_plan(sc, name, axis=axis, amount=amount)
+        # the plates face each other around the object along `axis`, as the instruction says
+        turn = "pitch() < 0.1" if axis == "x" else "pitch() > 1.4"
         return StagePlan(
             "double_pushers",
             q0,
@@ -1276,7 +1278,7 @@ def _squeeze_stage(name, axis, amount, instruction):
             prog(f"""
                 {name} = get("{name}")
                 stage(
-                    sample("double pushers", touch({name})),
+                    sample("double pushers", grasp({name}), {turn}),
                     optimize(
                         require(similar({name}, goal("{name}"))),
                         keep(touch({name}), end=0.8)

@@ -179,3 +179,26 @@ def test_a_grasp_feasible_on_the_first_axis_draws_only_that_axis():
     r = sample_pose(get_tool("gripper"), Spec("gripper", (Constraint("grasp", ALL),)), X,
                     jax.random.PRNGKey(0))
     assert r.collision_free and r.n_candidates == 1000 and r.grasp_axis == "x"
+
+
+@pytest.mark.parametrize("turned", [False, True])
+def test_double_pushers_grasp_takes_the_closing_axis_from_an_explicit_pitch(turned):
+    # fold_wrap_rope says "on the left and right of the mat" (pitch() < 0.1) and
+    # fold_wrap_core "in front of and behind" (pitch() > 1.4). The program's angle, not
+    # the thin-side guess, must decide the axis, and the gap must span the part along it.
+    x = _block((0.32, 0.10, 0.43), (0.68, 0.13, 0.57))  # a mat, long along x
+    spec = get_tool("double_pushers")
+    from jaxvl.solve.sampling import grasp_axes
+
+    pitch = (Constraint("turn", value=1.4, axis=1) if turned else Constraint("fix_pitch", value=0.0))
+    cons = (Constraint("grasp", np.ones(len(x), bool)), pitch)
+    want = "z" if turned else "x"
+    assert grasp_axes(spec, cons, x) == [want]
+    r = sample_pose(spec, Spec("double_pushers", cons), x, jax.random.PRNGKey(0))
+    assert r.collision_free and r.grasp_axis == want and r.n_candidates == 1000
+    k = "xyz".index(want)
+    lo, hi = x.min(0), x.max(0)
+    a, b = sorted([r.q[k], r.q[6 + k]])  # the two plates' centres along the closing axis
+    assert a < lo[k] and b > hi[k]  # one on each side of the mat
+    # ...and close to it: within the grasp's 1-6 cm of slack plus a plate's half thickness
+    assert lo[k] - a < 0.06 + 0.02 and b - hi[k] < 0.06 + 0.02

@@ -130,11 +130,20 @@ def grasp_axes(spec: ToolSpec, constraints, x0: np.ndarray) -> list[str | None]:
     a part attached to the rest of its object along that axis (a rope's end, the front
     strip of a block) cannot be straddled there, because one finger would sit inside the
     object. So the other horizontal axis is the fallback when the first yields no
-    collision-free candidate.
+    collision-free candidate. A program that fixes or turns the pitch chooses the axis
+    itself, and only that one is tried.
     """
     size = _grasp_size(constraints, x0)
     if size is None or not _is_gripper_like(spec):
         return [None]
+    # An explicit angle about the vertical (pitch, Euler index 4) in the same sample
+    # decides: `pitch() < c` keeps the fingers' axis on x, `pitch() > c` (c >= pi/4)
+    # turns it onto z. The gap is then sized across the part along that axis.
+    for c in constraints:
+        if c.kind == "fix_pitch":
+            return ["z" if abs(float(c.value or 0.0)) >= np.pi / 4 else "x"]
+        if c.kind == "turn" and int(c.axis) == 1 and float(c.value) >= np.pi / 4:
+            return ["z"]
     first = "z" if size[2] < size[0] * 0.8 else "x"
     return [first, "x" if first == "z" else "z"]
 
@@ -174,7 +183,7 @@ def pose_box(spec: ToolSpec, constraints, x0: np.ndarray, grasp_axis: str | None
             box.set_range(1, max(clo[1] + 0.25 * size[1], th[1] * 0.5 + 0.01), ccen[1] + 0.25 * size[1])
             if _is_gripper_like(spec):
                 finger = 2 * np.asarray(spec.bodies[0].size)[0]
-                axis = grasp_axis or ("z" if size[2] < size[0] * 0.8 else "x")
+                axis = grasp_axis or grasp_axes(spec, constraints, x0)[0]
                 if axis not in ("x", "z"):
                     raise ValueError(f"grasp_axis must be 'x' or 'z', not {axis!r}")
                 if axis == "z":  # local x (the fingers' axis) turned onto world z
