@@ -49,3 +49,51 @@ def test_single_baseline_uses_only_the_final_goal(task, tmp_path):
     assert s["config"]["method"] == "single"
     # The metrics of 'single' are against the last key frame.
     assert 0.0 <= s["final"]["iou"] <= 1.0
+
+
+def test_an_edited_program_re_solves_its_stage_and_every_later_one(task, tmp_path, monkeypatch):
+    # A finished stage is reused only for the same config, program, start state and goal.
+    # Editing stage 0's program must re-solve stage 0, and stage 1 too (its start state
+    # is stage 0's new result); editing only stage 1 must re-solve only stage 1; an
+    # unchanged task re-solves nothing. Checkpoints of the old problem are dropped.
+    import dataclasses
+
+    from jaxvl.eval import run as run_mod
+
+    scfg = SolveConfig(iters=2, n_samples=32, progress=False)
+    run_task(task, "ours", tmp_path, scfg)
+    solved = []
+    real = run_mod.solve_stage
+
+    def spy(*a, label="", **k):
+        solved.append(label)
+        sol = real(*a, label=label, **k)
+        if label.endswith("stage 0"):  # a re-solved stage 0 that came out differently
+            sol = dataclasses.replace(sol, x_final=sol.x_final + np.float32(1e-3))
+        return sol
+
+    monkeypatch.setattr(run_mod, "solve_stage", spy)
+    run_task(task, "ours", tmp_path, scfg)
+    assert solved == []
+
+    def edit(t, k, prog):
+        stages = list(t.stages)
+        stages[k] = dataclasses.replace(stages[k], program=prog)
+        return dataclasses.replace(t, stages=stages)
+
+    # the push without its touch term (a bit-identical final state of stage 0 would rightly
+    # leave stage 1's key as it was, so the spy shifts it: stage 1 must see the change)
+    push2 = ("stage(sample('pusher', touch('cube')), optimize("
+             "require(similar('cube', goal('cube')))))")
+    old_ck = tmp_path / "stage_00" / "checkpoint_0.npz"
+    mtime = old_ck.stat().st_mtime_ns
+    s = run_task(edit(task, 0, push2), "ours", tmp_path, scfg)
+    assert solved == ["two stage 0", "two stage 1"]
+    assert old_ck.stat().st_mtime_ns != mtime  # rewritten by the new solve, not resumed
+    keys = [st["stage_key"] for st in s["stages"]]
+
+    solved.clear()
+    press2 = PRESS.replace("keep(touch('cube')), ", "")
+    s2 = run_task(edit(edit(task, 0, push2), 1, press2), "ours", tmp_path, scfg)
+    assert solved == ["two stage 1"]
+    assert s2["stages"][0]["stage_key"] == keys[0] and s2["stages"][1]["stage_key"] != keys[1]

@@ -7,9 +7,12 @@ Results layout (every file written atomically):
     OUT/stage_K/solution.npz   best actions, per-term loss curves, final positions
     OUT/stage_K/checkpoint_R.npz  the optimiser's checkpoint while it runs
 
-A finished stage (its result.json present and made with the same config) is not
-solved again; an unfinished one resumes from its checkpoint. So a run killed at
-any point continues where it stopped when the same command is run again.
+A finished stage (its result.json present, made with the same config, and with the
+same `stage_key`: the stage's program and settings, its start state and its goal) is
+not solved again; an unfinished one resumes from its checkpoint, unless the checkpoint
+was left by another stage key. So a run killed at any point continues where it stopped
+when the same command is run again, and an edited program or a re-solved earlier stage
+is never answered with a stale result.
 
 Task-level methods beside the stage-level ones of `jaxvl.solve`: "single" (one
 optimisation with the final key frame as the only goal, no intermediate key frames,
@@ -79,6 +82,32 @@ def _config_hash(d: dict) -> str:
     return hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
+def _array_digest(x) -> str:
+    a = np.ascontiguousarray(np.asarray(x, np.float32))
+    return hashlib.sha256(a.tobytes() + str(a.shape).encode()).hexdigest()[:16]
+
+
+def stage_key(chash: str, stage, x_start, goal_x) -> str:
+    """What a stage's stored result depends on: the run's config, the stage's own record
+    (program, tool, horizon, threshold, checks), its start state and its goal.
+
+    The start state comes from the previous stage's result, so a re-solved stage 0 makes
+    every later stage's key change too; an edited program does the same for its stage.
+    """
+    return _config_hash({"config": chash, "stage": dataclasses.asdict(stage),
+                         "x_start": _array_digest(x_start), "goal": _array_digest(goal_x)})
+
+
+def _stale_checkpoints(sdir: Path, key: str) -> None:
+    """Delete checkpoints left in sdir by a run of another problem (another stage key)."""
+    kfile = sdir / "stage_key.json"
+    old = read_json(kfile).get("stage_key") if kfile.exists() else None
+    if old != key:
+        for f in list(sdir.glob("checkpoint_*.npz")) + list(sdir.glob("sub*/checkpoint_*.npz")):
+            f.unlink()
+        atomic_write_json(kfile, {"stage_key": key})
+
+
 def _compile(stage, scene, goal_scene):
     from jaxvl.dsl import compile_program
 
@@ -141,15 +170,20 @@ def run_task(task, method: str = "ours", out: Path | None = None, scfg: SolveCon
         st = task.stages[k]
         final_k = todo[-1] + 1 if method == "single" else k + 1
         goal_frame = frames[final_k]
+        skey = stage_key(chash, st, x_cur,
+                         frames[-1].positions() if method == "final-only" else goal_frame.positions())
         sdir = None if out is None else out / f"stage_{k:02d}"
         if sdir is not None and (sdir / "result.json").exists() and (
                 sdir / "solution.npz").exists():
             prev = read_json(sdir / "result.json")
-            if prev.get("config_hash") == chash:
+            if prev.get("config_hash") == chash and prev.get("stage_key") == skey:
                 sol = read_npz(sdir / "solution.npz")
                 x_cur, prev_q = sol["x_final"], sol["tool_q_final"]
                 summary["stages"].append(prev)
                 continue
+        if sdir is not None:
+            sdir.mkdir(parents=True, exist_ok=True)
+            _stale_checkpoints(sdir, skey)
         scene = frames[k].with_positions(x_cur)
         program = _compile(st, scene, goal_frame)
         compiled = list(program.stages)
@@ -174,7 +208,7 @@ def run_task(task, method: str = "ours", out: Path | None = None, scfg: SolveCon
         m = stage_metrics(x_stage0, x_cur, goal_frame.positions(), object_ids, st
                           if method != "single" else task.stages[todo[-1]], n_grid=cfg.n_grid)
         result = {
-            "stage": k, "config_hash": chash, "metrics": m.as_dict(),
+            "stage": k, "config_hash": chash, "stage_key": skey, "metrics": m.as_dict(),
             "tool": [s.tool for s in sols], "tool_q0": [s.tool_q0 for s in sols],
             "best_loss": [s.best_loss for s in sols], "skipped": sum(s.skipped for s in sols),
             "seconds": sum(s.seconds for s in sols),
