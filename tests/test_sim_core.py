@@ -104,6 +104,28 @@ def test_gripper_poses_and_sdf():
     np.testing.assert_allclose(q2, q + jnp.asarray([0.015, 0, 0, 0, 0, 0, -0.015]), atol=1e-7)
 
 
+def test_gripper_gap_stops_where_fingers_touch():
+    g = sim.get_tool("gripper")
+    # The fingers are 0.06 wide along the closing axis: they touch at a gap of 0.06.
+    assert g.min_gap == pytest.approx(0.06)
+    assert sim.get_tool("knife").min_gap is None
+    q = jnp.asarray([0.5, 0.3, 0.5, 0.0, 0.0, 0.0, 0.08])
+    close = jnp.asarray([0, 0, 0, 0, 0, 0, -1.0])
+    q1 = sim.apply_action(g, q, close)  # 0.08 - 0.015 = 0.065: above the stop, unchanged
+    np.testing.assert_allclose(q1[6], 0.065, atol=1e-7)
+    q2 = sim.apply_action(g, q1, close)  # 0.05 would overlap: held at 0.06
+    np.testing.assert_allclose(q2[6], 0.06, atol=1e-7)
+    # Held closed, the two finger boxes do not overlap: no point is inside both.
+    pts = jnp.stack(jnp.meshgrid(*[jnp.linspace(0.4, 0.6, 41)] * 3, indexing="ij"), -1)
+    d = sim.tool_sdf(g, q2, pts.reshape(-1, 3))
+    assert float(jnp.min(jnp.maximum(d[0], d[1]))) >= -1e-6
+    # At the stop the gap's gradient is zero (a hard stop); above it the action moves it.
+    grad = jax.grad(lambda a: sim.apply_action(g, q1, a)[6])(close)
+    assert float(grad[6]) == 0.0
+    grad = jax.grad(lambda a: sim.apply_action(g, q, a)[6])(close)
+    assert float(grad[6]) == pytest.approx(0.015)
+
+
 def test_rolling_pin_and_pair():
     rp = sim.get_tool("rolling_pin")
     q = jnp.asarray(rp.default_pose)

@@ -21,8 +21,14 @@ Pose layouts (`ToolSpec.layout`):
 Rotations are XYZ Euler angles, R = Rz @ Ry @ Rx (`jaxvl.geom.euler_to_matrix`). An action
 a in [-1, 1]^action_dim changes the pose by `action_scale * a` per env step (0.015 for
 translations and the gap, 0.05 rad for rotations, as the original), spread linearly over
-the substeps by the simulator. `apply_action` does not clip: keep actions in [-1, 1] (the
-solver clamps them, as the original's optimiser did).
+the substeps by the simulator. `apply_action` does not clip actions: keep them in [-1, 1]
+(the solver clamps them, as the original's optimiser did).
+
+The gripper's gap stops at `ToolSpec.min_gap`, where the fingers touch (twice a finger's
+half width along the closing axis). The original left the gap unbounded, and optimised
+grasps closed the fingers into and through each other (negative gaps), gripping by
+interpenetration; a physical gripper cannot. Past the stop the gap's gradient is zero, as
+at any hard stop. The double pushers' plates are independent poses and are not bounded.
 """
 
 from __future__ import annotations
@@ -96,6 +102,13 @@ class ToolSpec:
     @property
     def n_bodies(self) -> int:
         return len(self.bodies)
+
+    @property
+    def min_gap(self) -> float | None:
+        """Gripper: the gap at which the fingers touch (2 x finger half width); else None."""
+        if self.layout != "gripper":
+            return None
+        return 2.0 * float(self.bodies[0].size[0])
 
 
 def _rigid(name, body, friction, pose=(0.5, 0.3, 0.5, 0.0, 0.0, 0.0)):
@@ -206,6 +219,10 @@ def tool_sdf(spec: ToolSpec, q: jax.Array, points: jax.Array) -> jax.Array:
 
 
 def apply_action(spec: ToolSpec, q: jax.Array, action: jax.Array) -> jax.Array:
-    """Pose after one env step: q + action_scale * action. q: (pose_dim,); action: (action_dim,)."""
+    """Pose after one env step: q + action_scale * action, the gripper's gap held at or
+    above `spec.min_gap`. q: (pose_dim,); action: (action_dim,)."""
     scale = jnp.asarray(spec.action_scale, q.dtype)
-    return q + scale * action.astype(q.dtype)
+    q_next = q + scale * action.astype(q.dtype)
+    if spec.layout == "gripper":
+        q_next = q_next.at[6].set(jnp.maximum(q_next[6], jnp.asarray(spec.min_gap, q.dtype)))
+    return q_next

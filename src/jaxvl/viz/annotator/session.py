@@ -432,6 +432,8 @@ class AnnotatorSession:
             raise ValueError(f"tool {spec.name!r} takes {spec.action_dim}-vector actions")
         q = np.asarray(self.scene.tool_q, np.float64) + int(steps) * np.asarray(
             spec.action_scale) * a
+        if spec.min_gap is not None:  # the fingers stop where they touch, as in the simulator
+            q[6] = max(q[6], spec.min_gap)
         self.set_tool_pose(q)
 
     # ------------------------------------------------------------------ physics
