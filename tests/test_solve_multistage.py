@@ -97,3 +97,18 @@ def test_an_edited_program_re_solves_its_stage_and_every_later_one(task, tmp_pat
     s2 = run_task(edit(edit(task, 0, push2), 1, press2), "ours", tmp_path, scfg)
     assert solved == ["two stage 1"]
     assert s2["stages"][0]["stage_key"] == keys[0] and s2["stages"][1]["stage_key"] != keys[1]
+
+
+def test_stage_key_follows_the_tool(task, monkeypatch):
+    """A changed tool (here the pusher's friction) changes the key of the stages using it."""
+    from jaxvl import sim
+    from jaxvl.eval.run import stage_key
+
+    x0, goal = task.keyframes[0].positions(), task.keyframes[1].positions()
+    push, press = task.stages
+    k_push, k_press = stage_key("c", push, x0, goal), stage_key("c", press, x0, goal)
+    assert k_push == stage_key("c", push, x0, goal)  # deterministic
+    monkeypatch.setitem(sim.TOOLS, "pusher", sim.TOOLS["pusher"].replace(friction=0.5))
+    assert stage_key("c", push, x0, goal) != k_push
+    assert stage_key("c", press, x0, goal) == k_press  # the board is unchanged
+    assert stage_key("c", push, x0 + 1e-3, goal) != stage_key("c", push, x0, goal)

@@ -33,7 +33,7 @@ import jax
 import numpy as np
 
 from jaxvl.eval.metrics import stage_metrics
-from jaxvl.sim import SimConfig
+from jaxvl.sim import TOOLS, SimConfig, get_tool
 from jaxvl.solve.io import atomic_write_json, atomic_write_npz, read_json, read_npz
 from jaxvl.solve.stage import METHODS, SolveConfig, emd_objective, solve_stage
 
@@ -87,15 +87,25 @@ def _array_digest(x) -> str:
     return hashlib.sha256(a.tobytes() + str(a.shape).encode()).hexdigest()[:16]
 
 
-def stage_key(chash: str, stage, x_start, goal_x) -> str:
+def _tool_record(name: str) -> dict:
+    """A tool's physical description: its static spec and the gripper's stop."""
+    spec = TOOLS[name]
+    return {"spec": repr(spec), "min_gap": spec.min_gap}
+
+
+def stage_key(chash: str, stage, x_start, goal_x, tools=None) -> str:
     """What a stage's stored result depends on: the run's config, the stage's own record
-    (program, tool, horizon, threshold, checks), its start state and its goal.
+    (program, tool, horizon, threshold, checks), its start state, its goal, and the
+    physical description of the tools it may use (`tools`, default the stage's tool).
 
     The start state comes from the previous stage's result, so a re-solved stage 0 makes
-    every later stage's key change too; an edited program does the same for its stage.
+    every later stage's key change too; an edited program does the same for its stage, and
+    a changed tool (a new size, friction or stop) for every stage that uses it.
     """
+    tools = [get_tool(stage.tool).name] if tools is None else sorted(tools)
     return _config_hash({"config": chash, "stage": dataclasses.asdict(stage),
-                         "x_start": _array_digest(x_start), "goal": _array_digest(goal_x)})
+                         "x_start": _array_digest(x_start), "goal": _array_digest(goal_x),
+                         "tools": [_tool_record(t) for t in tools]})
 
 
 def _stale_checkpoints(sdir: Path, key: str) -> None:
