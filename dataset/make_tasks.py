@@ -1048,15 +1048,19 @@ def _():
 def _cut_left(sc):
     lo, hi = extent(sc, "dough")
     return _cut_stage(
-        "Cut off the left part of the dough with the knife: cut down at about a third from "
-        "its left end, then push the cut piece to the left so the two pieces come apart.",
+        "Cut off the left part of the dough with the knife: cut straight down at about a third "
+        "from its left end, then push the cut piece to the left so the two pieces come apart.",
         """
             dough = get("dough")
             stage(
-                sample("knife", above(leftpart(dough))),
+                sample("knife", above(leftpart(dough)), x("knife") > x(com(leftpart(dough)))),
                 optimize(
                     require(similar(dough, goal("dough"))),
-                    keep(touch(leftpart(dough)), end=0.8)
+                    require(y("knife") < y(max(pcd(dough))), end=0.4),
+                    keep(x("knife") > x(com(leftpart(dough))), end=0.4),
+                    keep(touch(leftpart(dough)), end=0.8),
+                    keep(roll() < 0.1),
+                    keep(yaw() < 0.1)
                 )
             )
         """,
@@ -1103,10 +1107,14 @@ def _cut_three(sc):
         """
             dough = get("dough")
             stage(
-                sample("knife", above(leftpart(dough)), vertical()),
+                sample("knife", above(leftpart(dough)), vertical(),
+                       x("knife") > x(com(leftpart(dough)))),
                 optimize(
                     require(similar(dough, goal("dough"))),
-                    keep(touch(dough), end=0.9),
+                    require(y("knife") < y(max(pcd(dough))), end=0.25),
+                    require(y("knife") > y(max(pcd(dough))) + 0.1, end=0.45),
+                    require(x("knife") > x(com(leftpart(rightpart(dough)))), end=0.65),
+                    require(y("knife") < y(max(pcd(dough))), end=0.9),
                     keep(yaw() < 0.1)
                 )
             )
