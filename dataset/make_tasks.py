@@ -856,12 +856,14 @@ def _wind_post(sc):
         "post in place.",
         prog("""
             rope = get("rope")
+            post = get("post")
             stage(
                 sample("gripper", grasp(rightend(rope))),
                 optimize(
+                    require(z(com(rightend(rope))) > z(max(pcd(post))), end=0.5),
                     require(similar(rope, goal("rope"))),
                     keep(touch(rightend(rope)), end=0.8),
-                    keep(fix_place(get("post"))),
+                    keep(fix_place(post)),
                     keep(no_break(rope))
                 )
             )
