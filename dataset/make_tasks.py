@@ -794,6 +794,7 @@ def _wind_cross(sc):
             stage(
                 sample("gripper", grasp(rightend(rope))),
                 optimize(
+                    require(z(com(rightend(rope))) < z(min(pcd(leftpart(rope)))), end=0.4),
                     require(lt(z(com(rightend(rope))), z(min(pcd(leftpart(rope))))), end=0.8),
                     require(similar(rope, goal("rope"))),
                     keep(touch(rightend(rope)), end=0.8),
