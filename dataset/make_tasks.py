@@ -61,6 +61,14 @@ CHUNK = 10  # env steps per jitted rollout call; horizons are multiples of it
 THRESHOLD_FRACTION = 0.5
 SETTLE_SPEED = 0.3  # unit-cube lengths / s: 0.0006 per env step, a fiftieth of a cell
 SETTLE_MAX = 30  # at most this many settling env steps after a demonstration
+# A saved key frame must be at rest as the solver loads it (v = 0, F = I, the tool where
+# the frame has it): over REST_STEPS env steps no object's centre may move more than
+# REST_TOL. The speed test of the settling loop alone passed a cube caught at the top of
+# a bounce (speed 0 there), mid-air in the goal. 0.02 is under half of the 0.054 an
+# unsupported object falls in those steps, and over the ~0.01 a soft object supported as
+# it should be still sags when reloaded with F = I.
+REST_STEPS = 30
+REST_TOL = 0.02
 # Regenerated positions must match the committed ones to this: 1/16 of a cell. Reruns on
 # one CPU agree to ~1e-4 - 5e-4 after 300+ contact-rich env steps (XLA's multi-threaded
 # scatter-add does not fix the float32 summation order, and grasps amplify the rounding);
@@ -193,7 +201,30 @@ def simulate(scene: Scene, plan: StagePlan) -> tuple[Scene, int]:
     end = scene.with_positions(np.asarray(state.x)).replace(
         tool=spec.name, tool_q=np.asarray(state.tool_q, np.float32)
     )
+    moved = rest_motion(end, plan.tool)
+    worst = max(moved, key=moved.get)
+    if moved[worst] > REST_TOL:
+        raise ValueError(
+            f"the goal is not at rest: loaded with v = 0, the {worst!r} moves "
+            f"{moved[worst]:.4f} in {REST_STEPS} env steps (tolerance {REST_TOL})"
+        )
     return end, horizon
+
+
+def rest_motion(frame: Scene, tool: str) -> dict:
+    """How far each object's centre moves in REST_STEPS env steps when `frame` is loaded
+    as the solver loads a key frame (v = 0, F = I) with the tool held still."""
+    spec = get_tool(tool)
+    state = init_state(jnp.asarray(frame.positions()), spec, jnp.asarray(frame.tool_q))
+    still = jnp.zeros((CHUNK, spec.action_dim), jnp.float32)
+    fn = _rollout_fn(tool)
+    for _ in range(REST_STEPS // CHUNK):
+        state, _ = fn(frame.materials(), state, still)
+    x0, x1, oid = frame.positions(), np.asarray(state.x), frame.object_ids()
+    return {
+        o.name: float(np.linalg.norm(x1[oid == i].mean(0) - x0[oid == i].mean(0)))
+        for i, o in enumerate(frame.objects)
+    }
 
 
 def _pad(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -232,7 +263,10 @@ def build(plan: TaskPlan) -> Task:
     for make_stage in plan.stages:
         sp = make_stage(frames[-1])
         # each stage starts at rest, as a loaded key frame does (v = 0, F = I)
-        end, horizon = simulate(frames[-1].replace(tool=None, tool_q=None), sp)
+        try:
+            end, horizon = simulate(frames[-1].replace(tool=None, tool_q=None), sp)
+        except ValueError as e:
+            raise ValueError(f"task {plan.name} stage {len(stages)} ({sp.tool}): {e}") from None
         i0 = _iou(frames[-1], end)
         thr = round(i0 + THRESHOLD_FRACTION * (1.0 - i0), 2)
         stages.append(
@@ -303,6 +337,11 @@ def moves(speed: float = SPEED, **d) -> list:
 # separate object contact; B-spline stencils reach 1.5 cells), so a carried object must
 # pass 3.5 cells above an obstacle.
 CLEARANCE = 3.5 / 32
+# A carried object is lowered the last LAND_SLOW at LAND_SPEED and held LAND_HOLD steps
+# before the fingers open. Put down at full speed, a rubber cube hits its support at ~6
+# units/s, the fingers hold it compressed, and opening them releases the rebound: it flew
+# 0.3 above a box (move_stack) and lifted a stiff base along with it (multi_tower).
+LAND_SLOW, LAND_SPEED, LAND_HOLD = 0.04, 0.2, 3
 
 
 def wait(n: int) -> list:
@@ -344,7 +383,11 @@ def grip_plan(
     drop = lift if drop is None else drop
     if land is not None:
         drop = float(lo[1]) + lift - land
-    segs = moves(gap=-close) + moves(y=lift) + moves(x=dx, z=dz) + moves(y=-drop)
+    segs = moves(gap=-close) + moves(y=lift) + moves(x=dx, z=dz)
+    if drop > LAND_SLOW:  # short drops (a rope end put back down) cannot bounce
+        segs += moves(y=-(drop - LAND_SLOW)) + moves(LAND_SPEED, y=-LAND_SLOW) + wait(LAND_HOLD)
+    else:
+        segs += moves(y=-drop)
     # open by more than two grid cells on each side: closer, the grid still couples the
     # object to the fingers; then give a placed object time to drop
     segs += moves(gap=close + 0.13) + wait(3 if land is None else 6)
@@ -1742,6 +1785,9 @@ The format is described in `jaxvl/tasks/format.py` (`task.json` + one `.npz` per
   (1.3 cells thick) leaves the cut pieces closer than that, so most cuts carry none.
 - Horizons count the demonstration's env steps plus up to 30 settling steps (the goal is
   saved when the scene has come to rest), rounded up to a multiple of 10.
+- Every goal is checked to be at rest as the solver loads it (velocities 0, the tool held
+  still): in 30 env steps no object's centre moves more than 0.02. Carried objects are put
+  down slowly, so none is saved mid-bounce.
 - Scale: particles at 2.5e5 per unit volume (`jaxvl.scene.DENSITY["cpu"]`); pass
   `scale="paper"` to the builders for the original's 1.25e6 (10k per 0.2^3).
 
