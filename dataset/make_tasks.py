@@ -49,6 +49,7 @@ from jaxvl import scene as S
 from jaxvl.scene import Scene, SceneObject
 from jaxvl.sim import SimConfig, check_state, get_tool, init_state, rollout, tool_sdf
 from jaxvl.tasks import CATEGORIES, Stage, Task, load_task, save_task, sim_dict, tasks_equal
+from jaxvl.tasks.rest import REST_STEPS, REST_TOL, rest_motion
 
 ROOT = Path(__file__).resolve().parent / "tasks"
 CFG = SimConfig.reduced()
@@ -61,14 +62,8 @@ CHUNK = 10  # env steps per jitted rollout call; horizons are multiples of it
 THRESHOLD_FRACTION = 0.5
 SETTLE_SPEED = 0.3  # unit-cube lengths / s: 0.0006 per env step, a fiftieth of a cell
 SETTLE_MAX = 30  # at most this many settling env steps after a demonstration
-# A saved key frame must be at rest as the solver loads it (v = 0, F = I, the tool where
-# the frame has it): over REST_STEPS env steps no object's centre may move more than
-# REST_TOL. The speed test of the settling loop alone passed a cube caught at the top of
-# a bounce (speed 0 there), mid-air in the goal. 0.02 is under half of the 0.054 an
-# unsupported object falls in those steps, and over the ~0.01 a soft object supported as
-# it should be still sags when reloaded with F = I.
-REST_STEPS = 30
-REST_TOL = 0.02
+# Every saved goal must be at rest as the solver loads it (`jaxvl.tasks.rest`): the speed
+# test of the settling loop alone passed a cube caught at the top of a bounce.
 # Regenerated positions must match the committed ones to this: 1/16 of a cell. Reruns on
 # one CPU agree to ~1e-4 - 5e-4 after 300+ contact-rich env steps (XLA's multi-threaded
 # scatter-add does not fix the float32 summation order, and grasps amplify the rounding);
@@ -201,7 +196,7 @@ def simulate(scene: Scene, plan: StagePlan) -> tuple[Scene, int]:
     end = scene.with_positions(np.asarray(state.x)).replace(
         tool=spec.name, tool_q=np.asarray(state.tool_q, np.float32)
     )
-    moved = rest_motion(end, plan.tool)
+    moved = rest_motion(end, plan.tool, SIM_CFG)
     worst = max(moved, key=moved.get)
     if moved[worst] > REST_TOL:
         raise ValueError(
@@ -209,22 +204,6 @@ def simulate(scene: Scene, plan: StagePlan) -> tuple[Scene, int]:
             f"{moved[worst]:.4f} in {REST_STEPS} env steps (tolerance {REST_TOL})"
         )
     return end, horizon
-
-
-def rest_motion(frame: Scene, tool: str) -> dict:
-    """How far each object's centre moves in REST_STEPS env steps when `frame` is loaded
-    as the solver loads a key frame (v = 0, F = I) with the tool held still."""
-    spec = get_tool(tool)
-    state = init_state(jnp.asarray(frame.positions()), spec, jnp.asarray(frame.tool_q))
-    still = jnp.zeros((CHUNK, spec.action_dim), jnp.float32)
-    fn = _rollout_fn(tool)
-    for _ in range(REST_STEPS // CHUNK):
-        state, _ = fn(frame.materials(), state, still)
-    x0, x1, oid = frame.positions(), np.asarray(state.x), frame.object_ids()
-    return {
-        o.name: float(np.linalg.norm(x1[oid == i].mean(0) - x0[oid == i].mean(0)))
-        for i, o in enumerate(frame.objects)
-    }
 
 
 def _pad(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

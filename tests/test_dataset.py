@@ -119,27 +119,30 @@ def test_goals_pass_their_own_stage_checks(tasks):
 
 
 def test_rest_check_tells_a_falling_object_from_a_resting_one(mt):
-    """The generator's rest check (every saved goal must be at rest as the solver loads
-    it): a cube two cells above the floor falls freely through REST_STEPS env steps
-    (0.5 g t^2 = 0.054 at g = 30, t = 0.06 s, short of the floor), over twice REST_TOL;
-    the same cube resting on the floor moves less than REST_TOL."""
+    """The rest check (every saved goal must be at rest as the solver loads it): a cube
+    two cells above the floor falls freely through REST_STEPS env steps (0.5 g t^2 =
+    0.054 at g = 30, t = 0.06 s, short of the floor), over twice REST_TOL; the same cube
+    resting on the floor moves less than REST_TOL."""
     from jaxvl import scene as S
     from jaxvl.scene import Scene
+    from jaxvl.tasks.rest import REST_TOL, rest_motion
 
     far = np.float32([0.9, 0.5, 0.9, 0.0, 0.0, 0.0])  # a pusher pose away from the cube
     resting = Scene([mt.rest_on(S.cube("cube", (0.5, 0.3, 0.5), 0.07))], "pusher", far)
     lifted = resting.with_positions(resting.positions() + np.float32([0.0, 2.0 / 32, 0.0]))
-    assert mt.rest_motion(resting, "pusher")["cube"] < mt.REST_TOL
-    assert mt.rest_motion(lifted, "pusher")["cube"] > 2 * mt.REST_TOL
+    assert rest_motion(resting, "pusher", mt.SIM_CFG)["cube"] < REST_TOL
+    assert rest_motion(lifted, "pusher", mt.SIM_CFG)["cube"] > 2 * REST_TOL
 
 
-def test_gripper_goals_are_at_rest(tasks, mt):
+def test_gripper_goals_are_at_rest(tasks):
     """Every goal a gripper stage puts something down in is at rest: the placed object
     sits on its support, not mid-bounce (move_stack's cube and multi_tower's base once
     were: put down at full speed, they were launched when the fingers opened)."""
+    from jaxvl.tasks.rest import REST_TOL, rest_motion
+
     for name, t in tasks.items():
         for k, s in enumerate(t.stages):
             if s.tool != "gripper":
                 continue
-            moved = mt.rest_motion(t.keyframes[k + 1], s.tool)
-            assert max(moved.values()) <= mt.REST_TOL, (name, k, moved)
+            moved = rest_motion(t.keyframes[k + 1], s.tool, t.sim_config())
+            assert max(moved.values()) <= REST_TOL, (name, k, moved)

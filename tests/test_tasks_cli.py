@@ -47,3 +47,25 @@ def test_validate_ok_and_failures(root, tmp_path, capsys):
     assert main(["tasks", "validate", str(prog)]) == 1
     assert "teapot" in capsys.readouterr().out
     assert main(["tasks", "validate", "--no-programs", str(prog)]) == 0
+
+
+def test_validate_rest_fails_a_goal_in_mid_air(tmp_path, capsys):
+    """`--rest` simulates every goal briefly: the shipped move_stack passes; the same task
+    with its goal's cube two cells above the box (where a bounce once left it) fails,
+    naming the key frame and the object."""
+    from pathlib import Path
+
+    from jaxvl.tasks import load_task
+
+    src = Path(__file__).resolve().parents[1] / "dataset" / "tasks" / "move_stack"
+    assert main(["tasks", "validate", "--rest", str(src)]) == 0
+    capsys.readouterr()
+    t = load_task(src)
+    goal = t.keyframes[1]
+    x = goal.positions().copy()
+    x[goal.object_ids() == [o.name for o in goal.objects].index("cube"), 1] += 2.0 / 32
+    t.keyframes[1] = goal.with_positions(x)
+    save_task(t, tmp_path / "floating")
+    assert main(["tasks", "validate", "--rest", str(tmp_path / "floating")]) == 1
+    out = capsys.readouterr().out
+    assert "FAIL" in out and "key frame 1" in out and "not at rest" in out and "'cube'" in out

@@ -2,11 +2,14 @@
 
     jaxvl tasks list [--root DIR]         # name, category, stages, tools, particles
     jaxvl tasks validate PATH [PATH ...]  # load each task (and check its programs)
+    jaxvl tasks validate --rest PATH      # ... and simulate: is every goal at rest?
 
 `validate` accepts task directories or a directory of tasks; it loads every task with
 `jaxvl.tasks.load_task` (which checks the whole format) and, unless `--no-programs`,
 checks each stage's reference program with the DSL against the stage's key frames.
-Exit status 1 if any task fails.
+`--rest` also loads every goal key frame as the solver does and simulates it briefly
+(`jaxvl.tasks.rest`): a frame saved while an object was still moving (mid-bounce, mid-fall)
+fails. Exit status 1 if any task fails.
 """
 
 from __future__ import annotations
@@ -81,6 +84,10 @@ def _cmd_validate(args) -> int:
             failed += 1
             continue
         problems = [] if args.no_programs else check_programs(t)
+        if args.rest:
+            from jaxvl.tasks.rest import check_rest
+
+            problems += check_rest(t)
         if problems:
             print(f"FAIL {p}: " + "; ".join(problems))
             failed += 1
@@ -100,6 +107,10 @@ def register(subparsers) -> None:
     pv.add_argument("paths", nargs="+", help="task directories, or directories of tasks")
     pv.add_argument(
         "--no-programs", action="store_true", help="skip checking the reference programs"
+    )
+    pv.add_argument(
+        "--rest", action="store_true",
+        help="also simulate each goal key frame briefly: fail where an object still moves",
     )
     pv.set_defaults(func=_cmd_validate)
     p.set_defaults(func=lambda args: (p.print_help(), 0)[1])
