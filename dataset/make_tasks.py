@@ -1767,6 +1767,12 @@ The format is described in `jaxvl/tasks/format.py` (`task.json` + one `.npz` per
 - Every goal is checked to be at rest as the solver loads it (velocities 0, the tool held
   still): in 30 env steps no object's centre moves more than 0.02. Carried objects are put
   down slowly, so none is saved mid-bounce.
+- Known flaws: `jaxvl tasks validate dataset/tasks` warns on three stages whose goal has
+  moved an object the program keeps in place (`fix_place`): `wind_post` (the post moves
+  0.099: the rope, pulled around it, drags it; moving the post or shortening the pull
+  left it moving 0.03-0.12), `multi_rope_u` stage 2 (the rope, 0.053) and `multi_tower`
+  stage 1 (the red cube, 0.035, pushed as the green one is put on it). The solver is asked
+  for both, and gets as near to both as it can.
 - Scale: particles at 2.5e5 per unit volume (`jaxvl.scene.DENSITY["cpu"]`); pass
   `scale="paper"` to the builders for the original's 1.25e6 (10k per 0.2^3).
 

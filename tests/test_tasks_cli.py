@@ -69,3 +69,25 @@ def test_validate_rest_fails_a_goal_in_mid_air(tmp_path, capsys):
     assert main(["tasks", "validate", "--rest", str(tmp_path / "floating")]) == 1
     out = capsys.readouterr().out
     assert "FAIL" in out and "key frame 1" in out and "not at rest" in out and "'cube'" in out
+
+
+def test_validate_warns_where_a_program_contradicts_its_goal(tmp_path, capsys):
+    """move_stack's program keeps the box in place (fix_place(box)) and its goal does:
+    no warning. Move the box in the goal by 0.05 and validate warns, naming the stage and
+    the object, without failing (the task still loads and its programs check)."""
+    from pathlib import Path
+
+    from jaxvl.cli.tasks import check_fixed_objects
+    from jaxvl.tasks import load_task
+
+    src = Path(__file__).resolve().parents[1] / "dataset" / "tasks" / "move_stack"
+    t = load_task(src)
+    assert check_fixed_objects(t) == []
+    goal = t.keyframes[1]
+    x = goal.positions().copy()
+    x[goal.object_ids() == [o.name for o in goal.objects].index("box"), 0] += 0.05
+    t.keyframes[1] = goal.with_positions(x)
+    save_task(t, tmp_path / "moved")
+    assert main(["tasks", "validate", str(tmp_path / "moved")]) == 0
+    out = capsys.readouterr().out
+    assert "warn" in out and "stage 0" in out and "'box'" in out and "0.050" in out

@@ -9,13 +9,16 @@
 checks each stage's reference program with the DSL against the stage's key frames.
 `--rest` also loads every goal key frame as the solver does and simulates it briefly
 (`jaxvl.tasks.rest`): a frame saved while an object was still moving (mid-bounce, mid-fall)
-fails. Exit status 1 if any task fails.
+fails. It warns (without failing) where a stage's program keeps an object in place
+(`fix_place`) that the stage's own goal has moved. Exit status 1 if any task fails.
 """
 
 from __future__ import annotations
 
 import sys
 from pathlib import Path
+
+import numpy as np
 
 _REPO_TASKS = Path(__file__).resolve().parents[3] / "dataset" / "tasks"
 
@@ -46,6 +49,81 @@ def check_programs(task) -> list[str]:
         except dsl.DSLError as e:
             problems.append(f"stage {k}: {e}")
     return problems
+
+
+# An object the program keeps in place (fix_place) whose centre moves more than this
+# between the stage's key frames (two thirds of a cell at the task set's 32^3 grid) is a
+# program that contradicts its goal.
+FIXED_TOL = 0.02
+
+
+def _calls(node):
+    from jaxvl.dsl import nodes as N
+
+    if isinstance(node, N.Call):
+        yield node
+        for a in node.args:
+            yield from _calls(a)
+        for k in node.keywords:
+            yield from _calls(k.value)
+    elif isinstance(node, N.BinOp):
+        yield from _calls(node.left)
+        yield from _calls(node.right)
+    elif isinstance(node, N.Neg):
+        yield from _calls(node.operand)
+
+
+def check_fixed_objects(task, tol: float = FIXED_TOL) -> list[str]:
+    """Stages whose program keeps an object in place (`fix_place`) while the stage's own
+    goal key frame has it moved: one line per such object. Objects are named in the
+    program as `get("...")`, a variable bound to one, or `others("...")`; other forms are
+    skipped. Programs that do not parse are left to `check_programs`."""
+    from jaxvl import dsl
+    from jaxvl.dsl import nodes as N
+    from jaxvl.dsl.resolve import resolve
+
+    out = []
+    for k, stage in enumerate(task.stages):
+        try:
+            prog = dsl.parse(stage.program)
+        except dsl.DSLError:
+            continue
+        start, goal = task.keyframes[k], task.keyframes[k + 1]
+        names = {o.name for o in start.objects}
+        env, exprs = {}, []
+        for st in prog.statements:
+            e = st.value if isinstance(st, N.Assign) else st.expr
+            if isinstance(st, N.Assign) and isinstance(e, N.Call) and e.func == "get" and \
+                    e.args and isinstance(e.args[0], N.String):
+                env[st.name] = e.args[0].value
+            exprs.append(e)
+        for e in exprs:
+            for c in _calls(e):
+                if c.func != "fix_place" or not c.args:
+                    continue
+                a = c.args[0]
+                try:
+                    if isinstance(a, N.Name) and a.id in env:
+                        idx = resolve(env[a.id], start)
+                    elif isinstance(a, N.Call) and a.func in ("get", "others") and a.args \
+                            and isinstance(a.args[0], N.String):
+                        idx = resolve(a.args[0].value, start)
+                        if a.func == "others":
+                            idx = tuple(i for i in range(len(names)) if i not in idx)
+                    else:
+                        continue
+                except dsl.DSLError:
+                    continue
+                oid = start.object_ids()
+                for i in idx:
+                    m = oid == i
+                    d = float(np.linalg.norm(goal.positions()[m].mean(0)
+                                             - start.positions()[m].mean(0)))
+                    if d > tol:
+                        out.append(f"stage {k}: the program keeps {start.objects[i].name!r} "
+                                   f"in place (fix_place), but its goal has it moved {d:.3f} "
+                                   f"(tolerance {tol})")
+    return out
 
 
 def _cmd_list(args) -> int:
@@ -93,6 +171,8 @@ def _cmd_validate(args) -> int:
             failed += 1
         else:
             print(f"ok   {p} ({t.category}, {len(t.stages)} stages, {t.n_particles} particles)")
+        for w in check_fixed_objects(t):
+            print(f"warn {p}: {w}")
     return 1 if failed else 0
 
 
