@@ -544,7 +544,7 @@ def _carve(sc):
         prog("""
             dough = get("dough")
             stage(
-                sample("pusher", above(backpart(dough))),
+                sample("pusher", above(leftpart(backpart(dough)))),
                 optimize(
                     require(similar(dough, goal("dough"))),
                     keep(touch(backpart(dough)), end=0.5),
@@ -927,7 +927,7 @@ def _drape_rope(sc):
         prog("""
             mat = get("mat")
             stage(
-                sample("board", gt(y("board"), y(max(pcd(mat))))),
+                sample("board", above(mat)),
                 optimize(
                     require(similar(mat, goal("mat"))),
                     keep(touch(mat), end=0.7),
