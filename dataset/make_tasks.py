@@ -571,7 +571,7 @@ def _press(sc):
         prog("""
             ball = get("ball")
             stage(
-                sample("board", gt(y("board"), y(max(pcd(ball))))),
+                sample("board", above(ball)),
                 optimize(
                     require(similar(ball, goal("ball"))),
                     keep(touch(ball), end=0.6),
@@ -1161,7 +1161,7 @@ def _():
 def _press_stage(name, depth, instruction, tool="board", at=None, no_break=False):
     def make(sc):
         q0, segs = press_plan(sc, name, tool=tool, depth=depth, at=at)
-        sample = f'gt(y("{tool}"), y(max(pcd({name}))))' if tool == "board" else f"above({name})"
+        sample = f"above({name})"
         tool_word = "board" if tool == "board" else "pusher"
         extra = f"\n                    keep(no_break({name}))," if no_break else ""
         return StagePlan(
