@@ -1163,7 +1163,7 @@ def _press_stage(name, depth, instruction, tool="board", at=None, no_break=False
         q0, segs = press_plan(sc, name, tool=tool, depth=depth, at=at)
         sample = f"above({name})"
         tool_word = "board" if tool == "board" else "pusher"
-        extra = f"\n                    keep(no_break({name}))," if no_break else ""
+        extra = f"\n                        keep(no_break({name}))," if no_break else ""
         return StagePlan(
             tool,
             q0,
@@ -1277,7 +1277,14 @@ def _push_stage(name, dx, dz, instruction, part_fn=None, part_desc=None, fixed=N
         target = name if part_fn is None else part_fn(sc)
         q0, segs = push_plan(sc, target, dx=dx, dz=dz)
         obj = name if part_desc is None else part_desc
-        fix = f'\n                    keep(fix_place(get("{fixed}"))),' if fixed else ""
+        fix = f'\n                        keep(fix_place(get("{fixed}"))),' if fixed else ""
+        # the side the push comes from, as the instruction says (the sampler cannot know it)
+        if abs(dz) >= abs(dx):
+            side = (f'lt(z("pusher"), z(min(pcd({obj}))))' if dz > 0
+                    else f'gt(z("pusher"), z(max(pcd({obj}))))')
+        else:
+            side = (f'lt(x("pusher"), x(min(pcd({obj}))))' if dx > 0
+                    else f'gt(x("pusher"), x(max(pcd({obj}))))')
         return StagePlan(
             "pusher",
             q0,
@@ -1286,7 +1293,7 @@ def _push_stage(name, dx, dz, instruction, part_fn=None, part_desc=None, fixed=N
             prog(f"""
                 {name} = get("{name}")
                 stage(
-                    sample("pusher", touch({obj})),
+                    sample("pusher", touch({obj}), {side}),
                     optimize(
                         require(similar({name}, goal("{name}"))),{fix}
                         keep(touch({obj}), end=0.8)
