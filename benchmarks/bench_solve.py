@@ -30,6 +30,7 @@ sys.path.insert(0, str(ROOT / "src"))
 from jaxvl.eval.run import machine_info, run_task
 from jaxvl.solve.io import _atomic_bytes, atomic_write_json
 from jaxvl.solve.stage import SolveConfig
+from jaxvl.solve.warmstart import INITS
 from jaxvl.tasks import load_task
 
 RESULTS = ROOT / "benchmarks" / "results"
@@ -37,6 +38,7 @@ TASKS = ROOT / "dataset" / "tasks"
 CATEGORIES = ("Deform", "Move", "Wind", "Fold", "Cut")
 SINGLE_METHODS = ("ours", "no-sample", "no-optimize", "cpdeform")
 MULTI_METHODS = ("ours", "single", "final-only", "no-sample")
+GRASP_LABEL = "+grasp"  # rows solved with SolveConfig(init="grasp"): "ours+grasp"
 
 
 def all_tasks() -> list:
@@ -66,8 +68,8 @@ def build_table(rows: list[dict]) -> tuple[dict, str]:
     cats = [c for c in CATEGORIES if any(c.lower() == r["category"].lower() for r in rows)]
     if any(r["stages"] > 1 for r in rows):
         cats.append("Multi-stage")
-    methods = [m for m in SINGLE_METHODS + MULTI_METHODS if m in agg]
-    methods = list(dict.fromkeys(methods))
+    order = [v for m in SINGLE_METHODS + MULTI_METHODS for v in (m, m + GRASP_LABEL)]
+    methods = list(dict.fromkeys(m for m in order if m in agg))
     table = {}
     lines = ["| method | " + " | ".join(cats) + " | overall |", "|---" * (len(cats) + 2) + "|"]
     for m in methods:
@@ -104,7 +106,8 @@ def collect(tasks, methods) -> list[dict]:
         t = by_name.get(s["task"])
         if t is None or s["method"] not in methods:
             continue
-        rows.append({"task": s["task"], "category": t.category, "method": s["method"],
+        label = s["method"] + (GRASP_LABEL if s["config"]["solve"].get("init") == "grasp" else "")
+        rows.append({"task": s["task"], "category": t.category, "method": label,
                      "stages": len(t.stages), "success": bool(s["final"]["success"]),
                      "iou": float(s["final"]["iou"]),
                      "iters": s["config"]["solve"]["iters"],
@@ -114,13 +117,15 @@ def collect(tasks, methods) -> list[dict]:
 
 def _run_job(job) -> str:
     """One (task, method) solve in a worker process (results go to disk)."""
-    path, method, iters = job
+    path, method, iters, init = job
     task = load_task(path)
     # The two standard budgets keep the plain <task>/<method> directory; any other budget
-    # gets its own, so runs at different budgets never overwrite each other.
-    out = RESULTS / "solve" / task.name / (method if iters in (60, 500) else f"{method}_{iters}it")
+    # gets its own, and so does a warm start other than zeros (<method>-<init>), so runs
+    # at different settings never overwrite each other.
+    name = method if init == "zero" else f"{method}-{init}"
+    out = RESULTS / "solve" / task.name / (name if iters in (60, 500) else f"{name}_{iters}it")
     t0 = time.perf_counter()
-    s = run_task(task, method, out, SolveConfig(iters=iters, progress=False))
+    s = run_task(task, method, out, SolveConfig(iters=iters, progress=False, init=init))
     return (f"{task.name:18s} {method:12s} IoU {s['final']['iou']:.3f} "
             f"success {s['final']['success']!s:5s} {time.perf_counter() - t0:6.0f} s")
 
@@ -138,6 +143,9 @@ def main(argv=None) -> int:
     ap.add_argument("--stages", choices=("all", "single", "multi"), default="all",
                     help="only the single-stage or only the multi-stage tasks")
     ap.add_argument("--tasks", default=None, help="comma-separated subset of the task names")
+    ap.add_argument("--init", choices=INITS, default="zero",
+                    help="the optimiser's first actions (see jaxvl.solve.warmstart); a run "
+                         "with 'grasp' keeps its own results and its own table rows")
     ap.add_argument("--jobs", type=int, default=2,
                     help="solves run in parallel processes (small XLA CPU programs are "
                          "latency-bound, so two processes on two cores nearly double throughput)")
@@ -174,7 +182,7 @@ def main(argv=None) -> int:
     jobs = jobs[i - 1 :: n]
     t0 = time.perf_counter()
     if not args.table_only:
-        work = [(str(TASKS / t.name), m, iters) for t, m in jobs]
+        work = [(str(TASKS / t.name), m, iters, args.init) for t, m in jobs]
         print(f"{len(work)} solves, {iters} iterations each, {args.jobs} process(es)", flush=True)
         if args.jobs <= 1:
             for w in work:

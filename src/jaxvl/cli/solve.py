@@ -52,7 +52,7 @@ def run(args) -> int:
     out = Path(args.out) if args.out else Path("runs") / task.name / args.method
     scfg = SolveConfig(iters=args.iters, n_samples=args.samples, seed=args.seed,
                        teleport=args.teleport, progress=not args.quiet,
-                       starts=args.starts, probe_iters=args.probe_iters)
+                       starts=args.starts, probe_iters=args.probe_iters, init=args.init)
     stages = None if args.stage is None else [args.stage]
     summary = run_task(task, args.method, out, scfg, stages=stages)
     print(format_summary(summary))
@@ -82,6 +82,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="probe this many distinct sampled poses, continue from the best")
     p.add_argument("--probe-iters", type=int, default=10,
                    help="Adam iterations of each probe (with --starts > 1)")
+    p.add_argument("--init", choices=("zero", "grasp"), default="zero",
+                   help="the optimiser's first actions: zeros (the original's) or, for "
+                        "gripper stages that sample a grasp, a scripted pick-and-place")
     p.add_argument("--teleport", action="store_true", help="skip the approach path")
     p.add_argument("--out", default=None, help="results directory (default runs/TASK/METHOD)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")

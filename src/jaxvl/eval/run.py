@@ -78,6 +78,20 @@ def sim_config_of(task, override: dict | None = None) -> SimConfig:
     return cfg
 
 
+# SolveConfig fields added after results were first stored: recorded (and hashed) only
+# when they differ from their default, so stored results of the default stay valid.
+_RECORD_IF_SET = {"init": "zero"}
+
+
+def solve_record(scfg: SolveConfig) -> dict:
+    """The solver settings as stored in a result's config (and hashed into its key)."""
+    d = dataclasses.asdict(scfg)
+    for k, default in _RECORD_IF_SET.items():
+        if d.get(k) == default:
+            d.pop(k)
+    return d
+
+
 def _config_hash(d: dict) -> str:
     return hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
@@ -158,7 +172,7 @@ def run_task(task, method: str = "ours", out: Path | None = None, scfg: SolveCon
     for k in todo:
         if not 0 <= k < n_stages:
             raise ValueError(f"task {task.name!r} has stages 0..{n_stages - 1}; asked for {k}")
-    config = {"method": method, "solve": dataclasses.asdict(scfg), "sim": dataclasses.asdict(cfg),
+    config = {"method": method, "solve": solve_record(scfg), "sim": dataclasses.asdict(cfg),
               "stages": todo}
     chash = _config_hash(config)
     out = None if out is None else Path(out)

@@ -57,6 +57,7 @@ from jaxvl.solve.sampling import (
     pose_box,
     sample_pose,
 )
+from jaxvl.solve.warmstart import INITS, initial_actions
 
 METHODS = ("ours", "no-sample", "no-optimize", "cpdeform")
 EMD_WEIGHT = 10.0  # the original's weight of `similar`
@@ -81,6 +82,9 @@ class SolveConfig:
     # probe reached the lowest loss. starts = 1 is the original's single start.
     starts: int = 1
     probe_iters: int = 10
+    # The optimiser's first actions: "zero" (the original's) or "grasp" (a scripted
+    # pick-and-place for gripper stages that sample a grasp; see `jaxvl.solve.warmstart`).
+    init: str = "zero"
 
     def __post_init__(self):
         if self.method not in METHODS:
@@ -90,6 +94,8 @@ class SolveConfig:
         if self.starts < 1 or self.probe_iters < 1:
             raise ValueError(f"starts and probe_iters must be >= 1, got {self.starts} and "
                              f"{self.probe_iters}")
+        if self.init not in INITS:
+            raise ValueError(f"init {self.init!r} is unknown; expected one of {list(INITS)}")
 
 
 @dataclasses.dataclass
@@ -298,6 +304,16 @@ def solve_stage(
     else:
         approach, approach_ok = approach_path(spec, prev_tool_q, q0, x_start)
 
+    # The grasp script starts where the program's sample(...) put the fingers, so only the
+    # methods that use that pose get it; the others start from zeros as before.
+    if scfg.init != "zero" and scfg.method not in ("ours", "no-optimize"):
+        init, init_info = None, {"init": "zero", "why": f"{scfg.method} does not start at the "
+                                                        f"program's sampled pose"}
+    else:
+        init, init_info = initial_actions(scfg.init, spec, compiled_stage.sample, q0, x_start,
+                                          goal_x, horizon)
+    if init_info:
+        info["init"] = init_info
     ocfg = OptimConfig(iters=scfg.iters, lr=scfg.lr, progress=scfg.progress)
     rounds = scfg.cpdeform_rounds if scfg.method == "cpdeform" else 1
     x_cur, q_cur = x_start, np.asarray(q0, np.float32)
@@ -312,7 +328,7 @@ def solve_stage(
         o = optimize_actions(
             loss_fn, horizon, spec.action_dim,
             dataclasses.replace(ocfg, iters=per_round if rounds > 1 else scfg.iters),
-            checkpoint=ck, label=f"{label}" + (f" round {r}" if rounds > 1 else ""),
+            init=init if r == 0 else None, checkpoint=ck, label=f"{label}" + (f" round {r}" if rounds > 1 else ""),
         )
         all_losses.append(o.losses)
         for k, v in o.terms.items():

@@ -1,0 +1,178 @@
+"""The grasp warm start: the script's arithmetic, its physics on a real task, its wiring
+into the solver, and that adding it left every stored result's key unchanged."""
+
+import dataclasses
+import json
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxvl.solve.stage as stage_mod
+from jaxvl.eval.metrics import scene_iou
+from jaxvl.eval.run import _compile, _config_hash, sim_config_of, solve_record
+from jaxvl.sim import get_tool, init_state, rollout
+from jaxvl.solve.sampling import sample_pose
+from jaxvl.solve.stage import SolveConfig, solve_stage
+from jaxvl.solve.warmstart import (
+    GRASP_SQUEEZE,
+    OPEN,
+    grasp_actions,
+    grasp_mask,
+    initial_actions,
+)
+from jaxvl.tasks import load_task
+
+REPO = Path(__file__).resolve().parents[1]
+GRIPPER = get_tool("gripper")
+T = GRIPPER.action_scale[0]
+
+
+def _box(lo, hi, n=6):
+    g = np.stack(np.meshgrid(*[np.linspace(a, b, n) for a, b in zip(lo, hi)], indexing="ij"), -1)
+    return g.reshape(-1, 3).astype(np.float32)
+
+
+def _scene():
+    part = _box((0.40, 0.00, 0.45), (0.46, 0.08, 0.55))   # 0.06 wide in x, 0.10 in z
+    other = _box((0.60, 0.00, 0.40), (0.70, 0.12, 0.50))  # something taller elsewhere
+    x = np.concatenate([part, other])
+    mask = np.arange(len(x)) < len(part)
+    goal = x.copy()
+    goal[mask] += np.array([0.20, 0.05, -0.10], np.float32)
+    return x, goal, mask
+
+
+def test_script_distances_add_up():
+    x, goal, mask = _scene()
+    q0 = np.array([0.43, 0.08, 0.50, 0.0, 0.0, 0.0, 0.06 + 0.06 + 0.03], np.float32)
+    a, info = grasp_actions(GRIPPER, q0, x, goal, mask, horizon=200)
+    assert a.shape == (200, 7) and np.abs(a).max() <= 1.0 and not info["cut"]
+    assert np.abs(a[:, 3:6]).max() == 0.0  # no rotation is scripted
+    # the fingers close first, and only they move then
+    k = info["close_steps"]
+    assert k > 0 and np.all(a[:k, 6] < 0) and np.abs(a[:k, :6]).max() == 0.0
+    # closing axis is x (no rotation): touching = part width 0.06 + two finger half widths
+    np.testing.assert_allclose(info["gap_target"], 0.06 + 0.06 - GRASP_SQUEEZE, atol=1e-5)
+    # float32 actions: the sums below hold to float32 rounding over ~100 steps (1e-5)
+    np.testing.assert_allclose(a[:k, 6].sum() * T, info["gap_target"] - q0[6], atol=1e-5)
+    np.testing.assert_allclose(a[k:, 6].sum() * T, OPEN, atol=1e-5)
+    d = goal[mask].mean(0) - x[mask].mean(0)
+    np.testing.assert_allclose(a[:, [0, 2]].sum(0) * T, d[[0, 2]], atol=1e-5)
+    np.testing.assert_allclose(a[:, 1].sum() * T, goal[mask][:, 1].min() - x[mask][:, 1].min(),
+                               atol=1e-5)
+    # the lift clears the taller object (0.12) by 0.04 before any sideways move
+    y = q0[1] + np.cumsum(a[:, 1]) * T
+    first_xz = int(np.argmax(np.abs(a[:, 0]) > 0))
+    lifted_bottom = x[mask][:, 1].min() + (y[first_xz - 1] - q0[1])
+    np.testing.assert_allclose(lifted_bottom, 0.12 + 0.04, atol=1e-5)
+    # and the carry ends before the descent starts
+    assert np.all(a[first_xz:, 1][np.abs(a[first_xz:, 0]) > 0] == 0)
+
+
+def test_closing_axis_follows_the_pose_and_short_horizons_cut():
+    x, goal, mask = _scene()
+    turned = np.array([0.43, 0.08, 0.50, 0.0, -np.pi / 2, 0.0, 0.25], np.float32)
+    _, info = grasp_actions(GRIPPER, turned, x, goal, mask, horizon=200)
+    # fingers along z: the part is 0.10 deep there
+    np.testing.assert_allclose(info["gap_target"], 0.10 + 0.06 - GRASP_SQUEEZE, atol=1e-5)
+    a, info = grasp_actions(GRIPPER, turned, x, goal, mask, horizon=10)
+    assert a.shape == (10, 7) and info["cut"] and info["script_steps"] > 10
+
+
+def test_dispatch_and_errors():
+    x, goal, _ = _scene()
+    q0 = np.array([0.43, 0.08, 0.50, 0, 0, 0, 0.15], np.float32)
+    spec = _compile(*_pick_place_stage()[1:]).stages[0].sample
+    assert initial_actions("zero", GRIPPER, spec, q0, x, goal, 5) == (None, {})
+    a, info = initial_actions("grasp", get_tool("pusher"), spec, q0[:6], x, goal, 5)
+    assert a is None and "gripper" in info["why"]
+    no_grasp = dataclasses.replace(spec, constraints=())
+    a, info = initial_actions("grasp", GRIPPER, no_grasp, q0, x, goal, 5)
+    assert a is None and "grasps nothing" in info["why"]
+    with pytest.raises(ValueError, match="init 'push' is unknown"):
+        initial_actions("push", GRIPPER, spec, q0, x, goal, 5)
+    with pytest.raises(ValueError, match="init 'push' is unknown"):
+        SolveConfig(init="push")
+    with pytest.raises(ValueError, match="at least one grasped particle"):
+        grasp_actions(GRIPPER, q0, x, goal, np.zeros(len(x), bool), 5)
+
+
+def _pick_place_stage():
+    task = load_task(REPO / "dataset" / "tasks" / "move_pick_place")
+    return task, task.stages[0], task.keyframes[0], task.keyframes[1]
+
+
+def test_script_alone_carries_the_cube_to_its_goal():
+    """On a shipped task, the scripted pick-and-place (no optimisation) puts the cube where
+    the goal has it: a test of the script and of the simulator's grip together."""
+    task, st, f0, f1 = _pick_place_stage()
+    cfg = sim_config_of(task)
+    cs = _compile(st, f0, f1).stages[0]
+    spec = get_tool(cs.tool)
+    x0, g = f0.positions(), f1.positions()
+    q0 = np.asarray(sample_pose(spec, cs.sample, x0, jax.random.PRNGKey(0), n=256).q)
+    mask = grasp_mask(cs.sample)
+    a, _ = grasp_actions(spec, q0, x0, g, mask, st.horizon)
+    final, _ = jax.jit(lambda a: rollout(cfg, spec, f0.materials(),
+                                         init_state(jnp.asarray(x0), spec, jnp.asarray(q0)), a)
+                       )(jnp.asarray(a))
+    x1 = np.asarray(final.x)
+    start = np.linalg.norm(x0[mask].mean(0) - g[mask].mean(0))
+    end = np.linalg.norm(x1[mask].mean(0) - g[mask].mean(0))
+    # 0.22 to carry; the script lands it 0.013 away. 0.03 is one grid cell (1/32): a
+    # cube that slipped, was flung (as at full speed) or bounced misses by far more.
+    assert start > 0.2 and end < 0.03
+    # IoU 0.34 at the start, 0.89 after the script (the stage's threshold is 0.60)
+    assert scene_iou(x1, g, cfg.n_grid) > 0.8
+    # the other objects stay put
+    assert np.abs(x1[~mask] - x0[~mask]).max() < 0.01
+
+
+class _Stop(Exception):
+    pass
+
+
+@pytest.mark.parametrize("method,expect_script", [("ours", True), ("cpdeform", False)])
+def test_solver_hands_the_script_to_the_optimiser(monkeypatch, method, expect_script):
+    task, st, f0, f1 = _pick_place_stage()
+    cs = _compile(st, f0, f1).stages[0]
+    seen = {}
+
+    def fake_optimize(loss_fn, horizon, adim, cfg, *, init=None, **kw):
+        seen["init"] = init
+        raise _Stop
+
+    monkeypatch.setattr(stage_mod, "optimize_actions", fake_optimize)
+    scfg = SolveConfig(method=method, init="grasp", n_samples=64, progress=False, teleport=True)
+    with pytest.raises(_Stop):
+        solve_stage(sim_config_of(task), f0.materials(), f0.positions(), cs, f1.positions(),
+                    st.horizon, scfg)
+    if expect_script:
+        q0 = np.asarray(sample_pose(get_tool("gripper"), cs.sample, f0.positions(),
+                                    jax.random.PRNGKey(0), n=64).q)
+        want, _ = grasp_actions(get_tool("gripper"), q0, f0.positions(), f1.positions(),
+                                grasp_mask(cs.sample), st.horizon)
+        np.testing.assert_array_equal(seen["init"], want)
+    else:  # CPDeform does not start at the program's grasp pose
+        assert seen["init"] is None
+
+
+def test_stored_results_keep_their_keys():
+    """The init field is recorded only when set, so a stored result's solver record (and
+    with it the config hash its stages are keyed by) is reproduced by today's code."""
+    assert "init" not in solve_record(SolveConfig())
+    assert solve_record(SolveConfig(init="grasp"))["init"] == "grasp"
+    stored = sorted((REPO / "benchmarks" / "results" / "solve").glob("*/ours*/summary.json"))
+    checked = 0
+    for f in stored:
+        s = json.loads(f.read_text())
+        rec = s["config"]["solve"]
+        if set(SolveConfig.__dataclass_fields__) - set(rec) - {"init"}:
+            continue  # stored before `starts` existed: keyed differently anyway
+        assert solve_record(SolveConfig(**rec)) == rec, f
+        assert _config_hash(s["config"]) == s["config_hash"], f
+        checked += 1
+    assert checked >= 3  # the multi-stage results at least
