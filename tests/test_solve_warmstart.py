@@ -17,7 +17,9 @@ from jaxvl.sim import get_tool, init_state, rollout
 from jaxvl.solve.sampling import sample_pose
 from jaxvl.solve.stage import SolveConfig, solve_stage
 from jaxvl.solve.warmstart import (
+    FINGER_CLEAR,
     GRASP_SQUEEZE,
+    GRASP_VERSION,
     OPEN,
     grasp_actions,
     grasp_mask,
@@ -48,7 +50,9 @@ def _scene():
 def test_script_distances_add_up():
     x, goal, mask = _scene()
     q0 = np.array([0.43, 0.08, 0.50, 0.0, 0.0, 0.0, 0.06 + 0.06 + 0.03], np.float32)
-    a, info = grasp_actions(GRIPPER, q0, x, goal, mask, horizon=200)
+    # carried = everything: nothing for the fingers to land on, the part goes to its goal
+    a, info = grasp_actions(GRIPPER, q0, x, goal, mask, horizon=200,
+                            carried=np.ones(len(x), bool))
     assert a.shape == (200, 7) and np.abs(a).max() <= 1.0 and not info["cut"]
     assert np.abs(a[:, 3:6]).max() == 0.0  # no rotation is scripted
     # the fingers close first, and only they move then
@@ -70,6 +74,32 @@ def test_script_distances_add_up():
     np.testing.assert_allclose(lifted_bottom, 0.12 + 0.04, atol=1e-5)
     # and the carry ends before the descent starts
     assert np.all(a[first_xz:, 1][np.abs(a[first_xz:, 0]) > 0] == 0)
+
+
+def test_descent_stops_above_what_the_fingers_would_land_on():
+    """A cube put on a wider box: the fingers reach below the cube, so the descent must end
+    with their bottoms FINGER_CLEAR above the box top, not at the cube's goal height."""
+    part = _box((0.40, 0.00, 0.45), (0.46, 0.06, 0.51))
+    box = _box((0.55, 0.00, 0.38), (0.75, 0.12, 0.58), n=8)
+    x = np.concatenate([part, box])
+    mask = np.arange(len(x)) < len(part)
+    goal = x.copy()
+    goal[mask] += np.array([0.22, 0.12, 0.0], np.float32)  # on top of the box
+    q0 = np.array([0.43, 0.076, 0.48, 0, 0, 0, 0.15], np.float32)  # finger bottoms at -0.004
+    a, info = grasp_actions(GRIPPER, q0, x, goal, mask, horizon=200)
+    # lifted 0.16 (clear of the 0.12 box by 0.04); down to the box would be 0.04
+    np.testing.assert_allclose(info["drop"], info["lift"] - 0.12 - 0.004 - FINGER_CLEAR,
+                               atol=1e-6)
+    y_end = q0[1] + a[:, 1].sum() * T
+    finger_bottom = y_end - GRIPPER.bodies[0].size[1]
+    np.testing.assert_allclose(finger_bottom, 0.12 + FINGER_CLEAR, atol=1e-5)
+    # the cube is then held 0.014 above its goal height (0.004 + FINGER_CLEAR), not pressed
+    np.testing.assert_allclose(y_end - q0[1], 0.12 + 0.004 + FINGER_CLEAR, atol=1e-5)
+    # with the box far from where the fingers end, the cube goes all the way down
+    far = x.copy()
+    far[~mask, 2] += 0.5
+    a2, _ = grasp_actions(GRIPPER, q0, far, goal, mask, horizon=200)
+    np.testing.assert_allclose(a2[:, 1].sum() * T, 0.12, atol=1e-5)
 
 
 def test_closing_axis_follows_the_pose_and_short_horizons_cut():
@@ -115,7 +145,7 @@ def test_script_alone_carries_the_cube_to_its_goal():
     x0, g = f0.positions(), f1.positions()
     q0 = np.asarray(sample_pose(spec, cs.sample, x0, jax.random.PRNGKey(0), n=256).q)
     mask = grasp_mask(cs.sample)
-    a, _ = grasp_actions(spec, q0, x0, g, mask, st.horizon)
+    a, _ = grasp_actions(spec, q0, x0, g, mask, st.horizon, cs.touch_mask)
     final, _ = jax.jit(lambda a: rollout(cfg, spec, f0.materials(),
                                          init_state(jnp.asarray(x0), spec, jnp.asarray(q0)), a)
                        )(jnp.asarray(a))
@@ -154,7 +184,7 @@ def test_solver_hands_the_script_to_the_optimiser(monkeypatch, method, expect_sc
         q0 = np.asarray(sample_pose(get_tool("gripper"), cs.sample, f0.positions(),
                                     jax.random.PRNGKey(0), n=64).q)
         want, _ = grasp_actions(get_tool("gripper"), q0, f0.positions(), f1.positions(),
-                                grasp_mask(cs.sample), st.horizon)
+                                grasp_mask(cs.sample), st.horizon, cs.touch_mask)
         np.testing.assert_array_equal(seen["init"], want)
     else:  # CPDeform does not start at the program's grasp pose
         assert seen["init"] is None
@@ -165,6 +195,7 @@ def test_stored_results_keep_their_keys():
     with it the config hash its stages are keyed by) is reproduced by today's code."""
     assert "init" not in solve_record(SolveConfig())
     assert solve_record(SolveConfig(init="grasp"))["init"] == "grasp"
+    assert solve_record(SolveConfig(init="grasp"))["init_version"] == GRASP_VERSION
     stored = sorted((REPO / "benchmarks" / "results" / "solve").glob("*/ours*/summary.json"))
     checked = 0
     for f in stored:
@@ -172,7 +203,8 @@ def test_stored_results_keep_their_keys():
         rec = s["config"]["solve"]
         if set(SolveConfig.__dataclass_fields__) - set(rec) - {"init"}:
             continue  # stored before `starts` existed: keyed differently anyway
-        assert solve_record(SolveConfig(**rec)) == rec, f
+        fields = {k: v for k, v in rec.items() if k != "init_version"}
+        assert solve_record(SolveConfig(**fields)) == rec, f
         assert _config_hash(s["config"]) == s["config_hash"], f
         checked += 1
     assert checked >= 3  # the multi-stage results at least

@@ -36,6 +36,7 @@ from jaxvl.eval.metrics import stage_metrics
 from jaxvl.sim import TOOLS, SimConfig, get_tool
 from jaxvl.solve.io import atomic_write_json, atomic_write_npz, read_json, read_npz
 from jaxvl.solve.stage import METHODS, SolveConfig, emd_objective, solve_stage
+from jaxvl.solve.warmstart import GRASP_VERSION
 
 TASK_METHODS = METHODS + ("single", "final-only")
 
@@ -89,6 +90,8 @@ def solve_record(scfg: SolveConfig) -> dict:
     for k, default in _RECORD_IF_SET.items():
         if d.get(k) == default:
             d.pop(k)
+    if d.get("init") == "grasp":  # a changed script must not reuse the old one's results
+        d["init_version"] = GRASP_VERSION
     return d
 
 

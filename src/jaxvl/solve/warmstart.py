@@ -26,9 +26,14 @@ from jaxvl.geom.sdf import euler_to_matrix
 from jaxvl.sim import ToolSpec
 
 INITS = ("zero", "grasp")
+# Bumped whenever the script changes: results record it, so a changed script re-solves.
+# v1 lowered the part onto its goal height whatever the fingers met on the way; on
+# move_stack the fingers, which reach below the cube, pressed into the box it was put on.
+GRASP_VERSION = 2
 GRASP_SQUEEZE = 0.03  # final gap this far inside touching the part (as the demonstrations)
 LIFT_CLEAR = 0.04     # the part's bottom this far above the highest other particle
 LIFT_MIN = 0.05       # lift at least this much
+FINGER_CLEAR = 0.01   # the descent stops this far above what the fingers would land on
 OPEN = 0.04           # open the fingers by this much at the end
 # Speeds as fractions of full speed, as the task set's demonstrations move: a faster carry
 # flings a rubber cube out of the fingers when they stop, a faster landing bounces it.
@@ -56,7 +61,8 @@ def _segment(dim: int, dist: float, adim: int, scale: float, speed: float = 1.0)
 
 
 def grasp_actions(spec: ToolSpec, q0: np.ndarray, x_start: np.ndarray, goal_x: np.ndarray,
-                  mask: np.ndarray, horizon: int) -> tuple[np.ndarray, dict]:
+                  mask: np.ndarray, horizon: int, carried: np.ndarray | None = None
+                  ) -> tuple[np.ndarray, dict]:
     """A scripted pick-and-place of the masked particles, as (horizon, 7) actions.
 
     Args:
@@ -65,6 +71,10 @@ def grasp_actions(spec: ToolSpec, q0: np.ndarray, x_start: np.ndarray, goal_x: n
         x_start, goal_x: (n, 3) particles at the stage start and in its goal.
         mask: (n,) bool, the grasped particles.
         horizon: env steps.
+        carried: (n,) bool, the particles that move with the grasp (default: mask; pass
+            the whole object when a part of it is grasped). The fingers may land only on
+            particles outside it: the descent stops FINGER_CLEAR above the highest of those
+            under the fingers' footprint at the goal.
 
     Returns:
         (actions in [-1, 1], info: the script's steps and distances). A script longer than
@@ -81,9 +91,12 @@ def grasp_actions(spec: ToolSpec, q0: np.ndarray, x_start: np.ndarray, goal_x: n
     part, goal, rest = x[mask], g[mask], x[~mask]
     t_scale, g_scale = float(spec.action_scale[0]), float(spec.action_scale[6])
 
-    axis = np.asarray(euler_to_matrix(q0[3:6]), np.float64)[:, 0]  # the fingers' closing axis
+    rot = np.asarray(euler_to_matrix(q0[3:6]), np.float64)
+    axis = rot[:, 0]  # the fingers' closing axis
     proj = part @ axis
-    half_x = float(spec.bodies[0].size[0])
+    half = np.asarray(spec.bodies[0].size, np.float64)  # a finger's half extents
+    half_x = float(half[0])
+    ext = np.abs(rot) @ half  # a finger's world-axis half extents
     touching = float(proj.max() - proj.min()) + 2 * half_x
     gap_target = max(touching - GRASP_SQUEEZE, float(spec.min_gap))
 
@@ -99,7 +112,19 @@ def grasp_actions(spec: ToolSpec, q0: np.ndarray, x_start: np.ndarray, goal_x: n
         a[0], a[2] = d[0] / (n_xz * t_scale), d[2] / (n_xz * t_scale)
         steps.append(a)
     drop = part[:, 1].min() + lift - goal[:, 1].min()
-    slow = min(LAND_SLOW, max(drop, 0.0))
+    carried = mask if carried is None else (np.asarray(carried, bool) | mask)
+    support = x[~carried]
+    if len(support):
+        # the fingers' footprint where they end: gap_target / 2 out along the closing
+        # axis either side of the carried pose, plus a finger's own half extent
+        end = q0[[0, 2]] + d[[0, 2]]
+        reach = np.abs(axis[[0, 2]]) * gap_target / 2 + ext[[0, 2]]
+        near = np.all(np.abs(support[:, [0, 2]] - end) <= reach, axis=1)
+        if near.any():
+            bottom = q0[1] + lift - ext[1]  # the fingers' bottom once lifted
+            drop = min(drop, bottom - (support[near, 1].max() + FINGER_CLEAR))
+    drop = max(drop, 0.0)
+    slow = min(LAND_SLOW, drop)
     steps += _segment(1, -(drop - slow), 7, t_scale, SPEED)
     steps += _segment(1, -slow, 7, t_scale, LAND_SPEED) + [np.zeros(7)] * LAND_HOLD
     steps += _segment(6, OPEN, 7, g_scale, OPEN_SPEED)
@@ -108,18 +133,21 @@ def grasp_actions(spec: ToolSpec, q0: np.ndarray, x_start: np.ndarray, goal_x: n
     used = min(len(steps), horizon)
     if used:
         out[:used] = np.asarray(steps[:used], np.float32)
-    info = {"init": "grasp", "script_steps": len(steps), "horizon": horizon,
+    info = {"init": "grasp", "version": GRASP_VERSION, "script_steps": len(steps),
+            "horizon": horizon, "drop": float(drop),
             "cut": len(steps) > horizon, "close_steps": n_close,
             "gap_target": gap_target, "lift": float(lift), "carry": [float(d[0]), float(d[2])]}
     return np.clip(out, -1.0, 1.0), info
 
 
 def initial_actions(init: str, spec: ToolSpec, sample_spec, q0, x_start, goal_x,
-                    horizon: int) -> tuple[np.ndarray | None, dict]:
+                    horizon: int, carried: np.ndarray | None = None
+                    ) -> tuple[np.ndarray | None, dict]:
     """The optimiser's first actions for `SolveConfig.init` (None: zeros, the original).
 
     "grasp" applies to gripper stages whose `sample(...)` grasps an object; every other
-    stage starts from zeros, and the info says why.
+    stage starts from zeros, and the info says why. `carried`: see `grasp_actions` (the
+    solver passes the objects the program's touch() terms name).
     """
     if init not in INITS:
         raise ValueError(f"init {init!r} is unknown; expected one of {list(INITS)}")
@@ -131,4 +159,4 @@ def initial_actions(init: str, spec: ToolSpec, sample_spec, q0, x_start, goal_x,
     mask = grasp_mask(sample_spec)
     if mask is None:
         return None, {"init": "zero", "why": "sample(...) grasps nothing"}
-    return grasp_actions(spec, q0, x_start, goal_x, mask, horizon)
+    return grasp_actions(spec, q0, x_start, goal_x, mask, horizon, carried)
