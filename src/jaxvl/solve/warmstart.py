@@ -13,9 +13,15 @@ Why: from zero actions the gradient has to discover, all at once, that the finge
 close before a lift moves anything, and that the lift must come before the carry. On
 `multi_dumpling`'s gripper stage (put the filling on the flattened dough) 60 Adam
 iterations from zeros ended further from the goal than the stage began (IoU 0.544 to
-0.437, best loss 3.9); from this start they reached 0.792 (best loss 0.53). The script
-uses only what the stage already knows: the sampled pose, the grasped particles, their
-goal positions and the other particles' heights. The optimiser then owns every action.
+0.437, best loss 3.9); from this start they reached 0.805. The script uses only what the
+stage already knows: the sampled pose, the grasped particles, their goal positions and
+the other particles' heights. The optimiser then owns every action.
+
+It is off by default because it is not better everywhere: at 100 iterations it helps
+`move_over_wall`, `move_pick_place` and `wind_cross` and hurts `move_stack` (the fingers
+end less than a grid cell above the box, and the optimum moves the box) and `wind_post`
+(the rope end's goal is beside the post, so the descent stops above it). The README has
+the table.
 """
 
 from __future__ import annotations
@@ -27,8 +33,7 @@ from jaxvl.sim import ToolSpec
 
 INITS = ("zero", "grasp")
 # Bumped whenever the script changes: results record it, so a changed script re-solves.
-# v1 lowered the part onto its goal height whatever the fingers met on the way; on
-# move_stack the fingers, which reach below the cube, pressed into the box it was put on.
+# v1 lowered the part to its goal height whatever lay under the fingers.
 GRASP_VERSION = 2
 GRASP_SQUEEZE = 0.03  # final gap this far inside touching the part (as the demonstrations)
 LIFT_CLEAR = 0.04     # the part's bottom this far above the highest other particle
