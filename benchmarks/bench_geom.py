@@ -12,7 +12,8 @@ ott-jax dense needs several n x n float32 matrices (1 GiB each at 16k), so it is
 above --ott-max (8192 by default).
 
 Usage: python benchmarks/bench_geom.py [--quick] [--sizes 2048,4096] [--repeats 3]
-Writes benchmarks/results/geom.json and prints a table.
+Writes benchmarks/results/geom.json (geom_quick.json with --quick, so `make bench` never
+replaces the full sizes) and prints a table.
 """
 
 from __future__ import annotations
@@ -187,7 +188,8 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--sizes", default=None, help="comma-separated cloud sizes")
     ap.add_argument("--repeats", type=int, default=None)
     ap.add_argument("--ott-max", type=int, default=8192, help="largest n run with ott-jax")
-    ap.add_argument("--out", default=str(HERE / "results" / "geom.json"))
+    ap.add_argument("--out", default=None,
+                    help="default benchmarks/results/geom.json, geom_quick.json with --quick")
     ap.add_argument("--worker", choices=["emd", "kernels"], help=argparse.SUPPRESS)
     ap.add_argument("--impl", choices=["ours", "ott"], help=argparse.SUPPRESS)
     ap.add_argument("--n", type=int, help=argparse.SUPPRESS)
@@ -239,16 +241,19 @@ def main(argv: list[str] | None = None) -> dict:
         "machine": _machine(),
         "load_average_before": load_before,
         "load_average_after": os.getloadavg(),
-        "note": "shared 2-core CPU: other processes were running; times are medians",
+        "note": (f"times are medians of {repeats}; the load average (1, 5, 15 min) before and "
+                 f"after says how busy the machine was"),
         "settings": {"p": 1, "blur": BLUR, "dtype": "float32", "ours_tol": 1e-3,
                      "ott_threshold": 1e-3, "repeats": repeats},
         "emd": rows,
         "kernels": kernels,
     }
     _print_table(result)
-    out = Path(a.out)
+    out = Path(a.out or HERE / "results" / ("geom_quick.json" if a.quick else "geom.json"))
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(result, indent=2))
+    tmp = out.with_suffix(".tmp")
+    tmp.write_text(json.dumps(result, indent=2))
+    tmp.replace(out)  # atomic: a killed run leaves the last full result
     print(f"wrote {out}")
     return result
 

@@ -115,15 +115,24 @@ def collect(tasks, methods) -> list[dict]:
     return rows
 
 
+def result_dir(task: str, method: str, iters: int, init: str = "zero") -> Path:
+    """Where one (task, method, budget, warm start) solve keeps its results.
+
+    The quick budget (60 iterations) keeps the plain <task>/<method> directory; every
+    other budget, the paper's 500 included, gets <method>_<iters>it, and a warm start other
+    than zeros <method>-<init>, so runs at different settings never overwrite each other
+    (a 500-iteration `--full` run once shared the quick table's directories on the five
+    quick tasks and would have replaced their results).
+    """
+    name = method if init == "zero" else f"{method}-{init}"
+    return RESULTS / "solve" / task / (name if iters == 60 else f"{name}_{iters}it")
+
+
 def _run_job(job) -> str:
     """One (task, method) solve in a worker process (results go to disk)."""
     path, method, iters, init = job
     task = load_task(path)
-    # The two standard budgets keep the plain <task>/<method> directory; any other budget
-    # gets its own, and so does a warm start other than zeros (<method>-<init>), so runs
-    # at different settings never overwrite each other.
-    name = method if init == "zero" else f"{method}-{init}"
-    out = RESULTS / "solve" / task.name / (name if iters in (60, 500) else f"{name}_{iters}it")
+    out = result_dir(task.name, method, iters, init)
     t0 = time.perf_counter()
     s = run_task(task, method, out, SolveConfig(iters=iters, progress=False, init=init))
     return (f"{task.name:18s} {method:12s} IoU {s['final']['iou']:.3f} "

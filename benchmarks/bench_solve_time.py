@@ -5,12 +5,18 @@ the EMD objective, 300 iterations (the paper: 10 minutes on an RTX 2080). CPU sc
 task set's config (32^3, 10 substeps) with ~1k particles and 30 env steps. Each is measured
 as the steady-state time of the jit-compiled update (median of a few iterations, compile
 apart) and extrapolated to 300 iterations. On a GPU the same script runs unchanged.
-Writes benchmarks/results/solve_time.json.
+
+Writes benchmarks/results/solve_time.json, merging: each row records the device it ran on,
+and a run replaces only the rows of the scales and the device it measured, so a GPU run
+adds its rows beside the CPU ones and `--quick` (`make bench`: on a CPU the paper scale,
+about 3 minutes, is left out) keeps the last full run's paper-scale row.
 """
 
 from __future__ import annotations
 
 import argparse
+import datetime
+import json
 import sys
 import time
 from pathlib import Path
@@ -70,25 +76,51 @@ def measure(name: str, cfg: SimConfig, n_side: int, horizon: int, iters: int) ->
             "finite": bool(ok), "loss": float(loss)}
 
 
+OUT = ROOT / "benchmarks" / "results" / "solve_time.json"
+
+
+def _device_of(row: dict, legacy: dict) -> tuple:
+    m = row.get("machine", legacy)
+    return (m.get("platform"), m.get("device"))
+
+
+def merge_rows(old: dict | None, new_rows: list[dict]) -> list[dict]:
+    """new_rows, plus the old rows of any (scale, device) that new_rows did not measure.
+    Rows from before rows carried their machine take the file's top-level one."""
+    legacy = (old or {}).get("machine", {})
+    measured = {(r["scale"],) + _device_of(r, legacy) for r in new_rows}
+    kept = []
+    for r in (old or {}).get("rows", []):
+        if (r["scale"],) + _device_of(r, legacy) not in measured:
+            kept.append(r if "machine" in r else {**r, "machine": legacy})
+    return kept + new_rows
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--skip-paper", action="store_true", help="CPU scale only")
+    ap.add_argument("--quick", action="store_true",
+                    help="on a CPU, CPU scale only (the paper scale takes minutes there)")
     args = ap.parse_args(argv)
+    machine = machine_info()
+    stamp = {"machine": machine,
+             "measured": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")}
     cpu_cfg = SimConfig.reduced(checkpoint_substeps=False)
-    rows = [measure("cpu", cpu_cfg, 10, 30, 5)]
-    if not args.skip_paper:
+    rows = [{**measure("cpu", cpu_cfg, 10, 30, 5), **stamp}]
+    if not (args.skip_paper or (args.quick and machine["platform"] == "cpu")):
         paper_cfg = SimConfig()  # 64^3, dt 1e-4, 20 substeps, nested checkpointing
-        rows.append(measure("paper", paper_cfg, 22, 80, 2))
-    info = {"machine": machine_info(), "rows": rows}
-    atomic_write_json(ROOT / "benchmarks" / "results" / "solve_time.json", info)
+        rows.append({**measure("paper", paper_cfg, 22, 80, 2), **stamp})
+    old = json.loads(OUT.read_text()) if OUT.exists() else None
+    info = {"machine": machine, "rows": merge_rows(old, rows)}
+    atomic_write_json(OUT, info)
     print(f"solver iteration time on {info['machine']['device']} "
           f"({info['machine']['cpu_count']} cores)")
-    print(f"{'scale':6s} {'N':>6s} {'grid':>5s} {'steps':>5s} {'sub':>4s} {'compile s':>9s} "
-          f"{'iter s':>8s} {'300 iters':>10s}")
-    for r in rows:
-        print(f"{r['scale']:6s} {r['particles']:6d} {r['n_grid']:5d} {r['env_steps']:5d} "
-              f"{r['substeps']:4d} {r['compile_s']:9.1f} {r['iteration_s']:8.2f} "
-              f"{r['extrapolated_300_iters_s'] / 60:8.1f} min")
+    print(f"{'device':8s} {'scale':6s} {'N':>6s} {'grid':>5s} {'steps':>5s} {'sub':>4s} "
+          f"{'compile s':>9s} {'iter s':>8s} {'300 iters':>10s}")
+    for r in info["rows"]:
+        print(f"{r['machine']['device']:8s} {r['scale']:6s} {r['particles']:6d} "
+              f"{r['n_grid']:5d} {r['env_steps']:5d} {r['substeps']:4d} {r['compile_s']:9.1f} "
+              f"{r['iteration_s']:8.2f} {r['extrapolated_300_iters_s'] / 60:8.1f} min")
     return 0
 
 

@@ -15,7 +15,7 @@ SCRIPTS = [
     ("bench_sim.py", [], []),
     ("bench_geom.py", ["--quick"], []),
     ("bench_sampler.py", [], []),
-    ("bench_solve_time.py", [], []),
+    ("bench_solve_time.py", ["--quick"], []),
     ("bench_solve.py", ["--quick"], ["--full"]),
 ]
 

@@ -54,3 +54,36 @@ def test_collect_labels_warm_started_runs(bench, tmp_path, monkeypatch):
     monkeypatch.setattr(bench, "RESULTS", tmp_path)
     rows = bench.collect([T("t1"), T("other")], {"ours"})
     assert sorted(r["method"] for r in rows) == ["ours", "ours+grasp"]  # cpdeform not asked
+
+
+def test_budgets_and_warm_starts_never_share_a_directory(bench):
+    dirs = {bench.result_dir("t", m, it, init)
+            for m in ("ours", "cpdeform") for it in (60, 100, 500) for init in ("zero", "grasp")}
+    assert len(dirs) == 12
+    assert bench.result_dir("t", "ours", 60).name == "ours"  # the stored quick results' place
+    assert bench.result_dir("t", "ours", 500).name == "ours_500it"
+    assert bench.result_dir("t", "ours", 100, "grasp").name == "ours-grasp_100it"
+
+
+def test_solve_time_rows_merge_by_scale_and_device():
+    """A quick CPU run keeps the last paper-scale row; a GPU run adds its rows beside the CPU
+    ones instead of replacing them; a row of the same scale and device is replaced."""
+    spec = importlib.util.spec_from_file_location(
+        "bench_solve_time", REPO / "benchmarks" / "bench_solve_time.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    cpu = {"platform": "cpu", "device": "cpu"}
+    gpu = {"platform": "gpu", "device": "NVIDIA H100"}
+    # the stored file's layout before rows carried their machine
+    old = {"machine": cpu, "rows": [{"scale": "cpu", "iteration_s": 1.2},
+                                    {"scale": "paper", "iteration_s": 52.0}]}
+    quick = mod.merge_rows(old, [{"scale": "cpu", "iteration_s": 1.1, "machine": cpu}])
+    assert [(r["scale"], r["iteration_s"]) for r in quick] == [("paper", 52.0), ("cpu", 1.1)]
+    assert quick[0]["machine"] == cpu  # the legacy row takes the file's machine
+    on_gpu = mod.merge_rows({"machine": cpu, "rows": quick},
+                            [{"scale": s, "iteration_s": 0.1, "machine": gpu}
+                             for s in ("cpu", "paper")])
+    assert len(on_gpu) == 4
+    assert {(r["machine"]["device"], r["scale"]) for r in on_gpu} == {
+        ("cpu", "cpu"), ("cpu", "paper"), ("NVIDIA H100", "cpu"), ("NVIDIA H100", "paper")}
+    assert mod.merge_rows(None, quick) == quick
