@@ -203,9 +203,11 @@ def main(argv=None) -> int:
             with ProcessPoolExecutor(args.jobs, mp_context=mp.get_context("spawn")) as ex:
                 for f in as_completed([ex.submit(_run_job, w) for w in work]):
                     print(f.result(), flush=True)
-    methods = set(SINGLE_METHODS + MULTI_METHODS) if wanted is None else wanted
+    # Like --tasks, --methods picks what to solve now, not what the table shows: the table
+    # keeps every method's stored results, so re-solving one method updates its row only.
     names = {t.name for t in table_tasks}
-    rows = [r for r in collect(tasks, methods) if r["task"] in names and r["iters"] == iters]
+    rows = [r for r in collect(tasks, set(SINGLE_METHODS + MULTI_METHODS))
+            if r["task"] in names and r["iters"] == iters]
     table, md = build_table(rows)
     info = {"machine": machine_info(), "mode": "full" if full else "quick", "iters": iters,
             "tasks": sorted(names), "rows": rows, "table": table,

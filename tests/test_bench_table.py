@@ -87,3 +87,19 @@ def test_solve_time_rows_merge_by_scale_and_device():
     assert {(r["machine"]["device"], r["scale"]) for r in on_gpu} == {
         ("cpu", "cpu"), ("cpu", "paper"), ("NVIDIA H100", "cpu"), ("NVIDIA H100", "paper")}
     assert mod.merge_rows(None, quick) == quick
+
+
+def test_a_run_of_one_method_keeps_the_others_in_the_table(bench, tmp_path, monkeypatch):
+    """--methods picks what to solve, not what the table shows (it once dropped every row
+    but the re-solved method's from the stored table)."""
+    for method in ("ours", "cpdeform"):
+        d = tmp_path / "solve" / "move_push" / f"{method}_100it"
+        d.mkdir(parents=True)
+        (d / "summary.json").write_text(json.dumps({
+            "task": "move_push", "method": method, "config": {"solve": {"iters": 100}},
+            "final": {"success": method == "ours", "iou": 0.9, "seconds": 1.0}}))
+    monkeypatch.setattr(bench, "RESULTS", tmp_path)
+    assert bench.main(["--full", "--iters", "100", "--stages", "single", "--methods", "ours",
+                       "--table-only"]) == 0
+    table = json.loads((tmp_path / "solve_table_full_100it.json").read_text())["table"]
+    assert table["ours"]["Move"]["success"] == 1.0 and table["cpdeform"]["Move"]["success"] == 0.0

@@ -20,7 +20,10 @@ from jaxvl.solve.warmstart import (
     FINGER_CLEAR,
     GRASP_SQUEEZE,
     GRASP_VERSION,
+    LIFT_CLEAR,
+    NODE_REACH,
     OPEN,
+    RELEASE_MAX,
     grasp_actions,
     grasp_mask,
     initial_actions,
@@ -30,6 +33,7 @@ from jaxvl.tasks import load_task
 REPO = Path(__file__).resolve().parents[1]
 GRIPPER = get_tool("gripper")
 T = GRIPPER.action_scale[0]
+DX = 1.0 / 32  # the task set's CPU-scale cell
 
 
 def _box(lo, hi, n=6):
@@ -102,6 +106,72 @@ def test_descent_stops_above_what_the_fingers_would_land_on():
     np.testing.assert_allclose(a2[:, 1].sum() * T, 0.12, atol=1e-5)
 
 
+def _on_box(finger_drop):
+    """A cube to put on a wider box, the fingers reaching finger_drop below the cube."""
+    part = _box((0.40, 0.00, 0.45), (0.46, 0.06, 0.51))
+    box = _box((0.55, 0.00, 0.38), (0.75, 0.12, 0.58), n=8)
+    x = np.concatenate([part, box])
+    mask = np.arange(len(x)) < len(part)
+    goal = x.copy()
+    goal[mask] += np.array([0.22, 0.12, 0.0], np.float32)
+    q0 = np.array([0.43, GRIPPER.bodies[0].size[1] - finger_drop, 0.48, 0, 0, 0, 0.15],
+                  np.float32)
+    return x, goal, mask, q0
+
+
+def _grasping(mask):
+    """The pick-and-place task's compiled sample spec, grasping `mask` instead."""
+    spec = _compile(*_pick_place_stage()[1:]).stages[0].sample
+    cons = tuple(dataclasses.replace(c, mask=mask) if c.kind == "grasp" else c
+                 for c in spec.constraints)
+    return dataclasses.replace(spec, constraints=cons)
+
+
+def test_clearances_count_the_grid_cells_a_finger_shares():
+    """With the cell size given, the fingers stay NODE_REACH cells further from what they
+    pass over and land on (within 1.5 cells a particle shares grid nodes with them)."""
+    x, goal, mask, q0 = _on_box(0.004)
+    reach = NODE_REACH * DX
+    a, info = grasp_actions(GRIPPER, q0, x, goal, mask, horizon=200, dx=DX)
+    y = q0[1] + np.cumsum(a[:, 1]) * T
+    finger_bottom = y - GRIPPER.bodies[0].size[1]
+    first_xz = int(np.argmax(np.abs(a[:, 0]) > 0))
+    # the lift clears the box by LIFT_CLEAR + the reach, measured from the fingers' bottoms
+    # (0.004 below the cube's), so they cannot sweep through it on the way over
+    np.testing.assert_allclose(finger_bottom[first_xz - 1], 0.12 + LIFT_CLEAR + reach, atol=1e-5)
+    np.testing.assert_allclose(finger_bottom[-1], 0.12 + FINGER_CLEAR + reach, atol=1e-5)
+    # the box particles under either finger's box (at x 0.65 -+ 0.045, z 0.48), widened by
+    # the reach: the box is wider than that in z (0.38-0.58), so not all of it
+    box = x[~mask]
+    under = np.zeros(len(box), bool)
+    for cx in (0.65 - info["gap_target"] / 2, 0.65 + info["gap_target"] / 2):
+        under |= (np.abs(box[:, 0] - cx) <= 0.03 + reach) & (np.abs(box[:, 2] - 0.48) <= 0.03 + reach)
+    assert 0 < info["blocked_by"] == under.sum() < len(box)
+    # the cube is let go 0.004 + 0.01 + 0.047 = 0.061 above its goal: within RELEASE_MAX
+    np.testing.assert_allclose(info["release_above"], 0.004 + FINGER_CLEAR + reach, atol=1e-5)
+    got, got_info = initial_actions("grasp", GRIPPER, _grasping(mask), q0, x, goal, 200, dx=DX)
+    np.testing.assert_array_equal(got, a)
+    assert got_info == info
+
+
+def test_a_script_that_cannot_land_the_part_is_not_used():
+    """Fingers reaching 0.05 below the cube would let it go 0.107 above its goal (more than
+    RELEASE_MAX cells, 0.094): the stage starts from zeros and says why. So does a script
+    longer than the horizon, which would never open the fingers."""
+    x, goal, mask, q0 = _on_box(0.05)
+    spec = _grasping(mask)
+    a, info = initial_actions("grasp", GRIPPER, spec, q0, x, goal, 200, dx=DX)
+    assert a is None and info["init"] == "zero" and "land on something" in info["why"]
+    assert info["script"]["release_above"] > RELEASE_MAX * DX
+    a, info = initial_actions("grasp", GRIPPER, spec, q0, x, goal, 20, dx=DX)
+    assert a is None and "steps, the stage has 20" in info["why"]
+    # the box moved away: nothing under the fingers, the cube goes down to its goal
+    far = x.copy()
+    far[~mask, 2] += 0.5
+    a, info = initial_actions("grasp", GRIPPER, spec, q0, far, goal, 200, dx=DX)
+    assert a is not None and info["blocked_by"] == 0 and abs(info["release_above"]) < 1e-6
+
+
 def test_closing_axis_follows_the_pose_and_short_horizons_cut():
     x, goal, mask = _scene()
     turned = np.array([0.43, 0.08, 0.50, 0.0, -np.pi / 2, 0.0, 0.25], np.float32)
@@ -116,14 +186,14 @@ def test_dispatch_and_errors():
     x, goal, _ = _scene()
     q0 = np.array([0.43, 0.08, 0.50, 0, 0, 0, 0.15], np.float32)
     spec = _compile(*_pick_place_stage()[1:]).stages[0].sample
-    assert initial_actions("zero", GRIPPER, spec, q0, x, goal, 5) == (None, {})
-    a, info = initial_actions("grasp", get_tool("pusher"), spec, q0[:6], x, goal, 5)
+    assert initial_actions("zero", GRIPPER, spec, q0, x, goal, 5, dx=DX) == (None, {})
+    a, info = initial_actions("grasp", get_tool("pusher"), spec, q0[:6], x, goal, 5, dx=DX)
     assert a is None and "gripper" in info["why"]
     no_grasp = dataclasses.replace(spec, constraints=())
-    a, info = initial_actions("grasp", GRIPPER, no_grasp, q0, x, goal, 5)
+    a, info = initial_actions("grasp", GRIPPER, no_grasp, q0, x, goal, 5, dx=DX)
     assert a is None and "grasps nothing" in info["why"]
     with pytest.raises(ValueError, match="init 'push' is unknown"):
-        initial_actions("push", GRIPPER, spec, q0, x, goal, 5)
+        initial_actions("push", GRIPPER, spec, q0, x, goal, 5, dx=DX)
     with pytest.raises(ValueError, match="init 'push' is unknown"):
         SolveConfig(init="push")
     with pytest.raises(ValueError, match="at least one grasped particle"):
@@ -145,15 +215,17 @@ def test_script_alone_carries_the_cube_to_its_goal():
     x0, g = f0.positions(), f1.positions()
     q0 = np.asarray(sample_pose(spec, cs.sample, x0, jax.random.PRNGKey(0), n=256).q)
     mask = grasp_mask(cs.sample)
-    a, _ = grasp_actions(spec, q0, x0, g, mask, st.horizon, cs.touch_mask)
+    a, info = grasp_actions(spec, q0, x0, g, mask, st.horizon, cs.touch_mask, dx=cfg.dx)
+    assert not info["cut"] and info["blocked_by"] == 0
     final, _ = jax.jit(lambda a: rollout(cfg, spec, f0.materials(),
                                          init_state(jnp.asarray(x0), spec, jnp.asarray(q0)), a)
                        )(jnp.asarray(a))
     x1 = np.asarray(final.x)
     start = np.linalg.norm(x0[mask].mean(0) - g[mask].mean(0))
     end = np.linalg.norm(x1[mask].mean(0) - g[mask].mean(0))
-    # 0.22 to carry; the script lands it 0.013 away. 0.03 is one grid cell (1/32): a
-    # cube that slipped, was flung (as at full speed) or bounced misses by far more.
+    # 0.22 to carry; the script (79 of the 80 steps) lands it 0.012 away. 0.03 is one grid
+    # cell (1/32): a cube that slipped, was flung (as at full speed) or bounced misses by
+    # far more.
     assert start > 0.2 and end < 0.03
     # IoU 0.34 at the start, 0.89 after the script (the stage's threshold is 0.60)
     assert scene_iou(x1, g, cfg.n_grid) > 0.8
@@ -184,7 +256,8 @@ def test_solver_hands_the_script_to_the_optimiser(monkeypatch, method, expect_sc
         q0 = np.asarray(sample_pose(get_tool("gripper"), cs.sample, f0.positions(),
                                     jax.random.PRNGKey(0), n=64).q)
         want, _ = grasp_actions(get_tool("gripper"), q0, f0.positions(), f1.positions(),
-                                grasp_mask(cs.sample), st.horizon, cs.touch_mask)
+                                grasp_mask(cs.sample), st.horizon, cs.touch_mask,
+                                dx=sim_config_of(task).dx)
         np.testing.assert_array_equal(seen["init"], want)
     else:  # CPDeform does not start at the program's grasp pose
         assert seen["init"] is None

@@ -312,7 +312,8 @@ def solve_stage(
     else:
         init, init_info = initial_actions(scfg.init, spec, compiled_stage.sample, q0, x_start,
                                           goal_x, horizon,
-                                          getattr(compiled_stage, "touch_mask", None))
+                                          getattr(compiled_stage, "touch_mask", None),
+                                          dx=cfg.dx)
     if init_info:
         info["init"] = init_info
     ocfg = OptimConfig(iters=scfg.iters, lr=scfg.lr, progress=scfg.progress)

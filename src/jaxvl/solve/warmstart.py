@@ -17,11 +17,15 @@ iterations from zeros ended further from the goal than the stage began (IoU 0.54
 stage already knows: the sampled pose, the grasped particles, their goal positions and
 the other particles' heights. The optimiser then owns every action.
 
-It is off by default because it is not better everywhere: at 100 iterations it helps
-`move_over_wall`, `move_pick_place` and `wind_cross` and hurts `move_stack` (the fingers
-end less than a grid cell above the box, and the optimum moves the box) and `wind_post`
-(the rope end's goal is beside the post, so the descent stops above it). The README has
-the table.
+It is off by default because it is not better everywhere. Version 2 helped
+`move_over_wall`, `move_pick_place` and `wind_cross` at 100 iterations and hurt
+`move_stack` (the fingers ended less than a grid cell above the box, and the optimum
+moved the box) and `wind_post` (the rope end's goal is beside the post, so the descent
+stopped above it and dropped the end from 0.14). Version 3 answers both: every
+clearance counts the grid (a body within 1.5 cells of a finger shares grid nodes with it,
+so in MPM it is touched), the lift clears the fingers' bottoms as well as the part's,
+and a script that cannot bring the part within `RELEASE_MAX` of its goal height is not
+used at all (zeros, with the reason in the info). The README has the table.
 """
 
 from __future__ import annotations
@@ -33,12 +37,25 @@ from jaxvl.sim import ToolSpec
 
 INITS = ("zero", "grasp")
 # Bumped whenever the script changes: results record it, so a changed script re-solves.
-# v1 lowered the part to its goal height whatever lay under the fingers.
-GRASP_VERSION = 2
+# v1 lowered the part to its goal height whatever lay under the fingers; v2 stopped the
+# descent FINGER_CLEAR above what lay under them, in metres only, and lifted only the
+# part's bottom clear of the rest.
+GRASP_VERSION = 3
 GRASP_SQUEEZE = 0.03  # final gap this far inside touching the part (as the demonstrations)
-LIFT_CLEAR = 0.04     # the part's bottom this far above the highest other particle
+LIFT_CLEAR = 0.04     # the part and the fingers this far (plus NODE_REACH cells) above the
+                      # highest other particle
 LIFT_MIN = 0.05       # lift at least this much
-FINGER_CLEAR = 0.01   # the descent stops this far above what the fingers would land on
+FINGER_CLEAR = 0.01   # the descent stops this far (plus NODE_REACH cells) above what the
+                      # fingers would land on
+# MLS-MPM's quadratic B-spline reaches 1.5 cells: a particle within that of a grid node the
+# fingers move is moved by them, so every clearance gets this many cells on top.
+NODE_REACH = 1.5
+# A part the fingers cannot bring nearer its goal height than this many cells is not
+# scripted: dropped from higher it lands anywhere. Set between the cases seen at 32^3:
+# multi_dumpling's filling and multi_tower's second block are let go 0.075 and 0.083 above
+# their goals (onto dough a finger may graze), wind_post's rope end 0.21 beside a post and
+# deform_pinch's pinched part 0.17 (the rest of the dough is under the fingers).
+RELEASE_MAX = 3.0
 OPEN = 0.04           # open the fingers by this much at the end
 # Speeds as fractions of full speed, as the task set's demonstrations move: a faster carry
 # flings a rubber cube out of the fingers when they stop, a faster landing bounces it.
@@ -66,8 +83,8 @@ def _segment(dim: int, dist: float, adim: int, scale: float, speed: float = 1.0)
 
 
 def grasp_actions(spec: ToolSpec, q0: np.ndarray, x_start: np.ndarray, goal_x: np.ndarray,
-                  mask: np.ndarray, horizon: int, carried: np.ndarray | None = None
-                  ) -> tuple[np.ndarray, dict]:
+                  mask: np.ndarray, horizon: int, carried: np.ndarray | None = None,
+                  dx: float | None = None) -> tuple[np.ndarray, dict]:
     """A scripted pick-and-place of the masked particles, as (horizon, 7) actions.
 
     Args:
@@ -78,12 +95,15 @@ def grasp_actions(spec: ToolSpec, q0: np.ndarray, x_start: np.ndarray, goal_x: n
         horizon: env steps.
         carried: (n,) bool, the particles that move with the grasp (default: mask; pass
             the whole object when a part of it is grasped). The fingers may land only on
-            particles outside it: the descent stops FINGER_CLEAR above the highest of those
-            under the fingers' footprint at the goal.
+            particles outside it: the descent stops FINGER_CLEAR (plus the grid reach)
+            above the highest of those under either finger's box at the goal.
+        dx: the simulation's cell size. Every clearance gets NODE_REACH cells on top, since
+            a particle that near a finger shares grid nodes with it. None: metres only.
 
     Returns:
-        (actions in [-1, 1], info: the script's steps and distances). A script longer than
-        the horizon is cut at the horizon.
+        (actions in [-1, 1], info: the script's steps and distances; "release_above" is
+        how far above its goal height the part is let go). A script longer than the
+        horizon is cut at the horizon.
     """
     if spec.layout != "gripper":
         raise ValueError(f"the grasp warm start is for the gripper, not {spec.name!r}")
@@ -95,6 +115,7 @@ def grasp_actions(spec: ToolSpec, q0: np.ndarray, x_start: np.ndarray, goal_x: n
     g = np.asarray(goal_x, np.float64)
     part, goal, rest = x[mask], g[mask], x[~mask]
     t_scale, g_scale = float(spec.action_scale[0]), float(spec.action_scale[6])
+    reach = 0.0 if dx is None else NODE_REACH * float(dx)
 
     rot = np.asarray(euler_to_matrix(q0[3:6]), np.float64)
     axis = rot[:, 0]  # the fingers' closing axis
@@ -107,8 +128,14 @@ def grasp_actions(spec: ToolSpec, q0: np.ndarray, x_start: np.ndarray, goal_x: n
 
     steps = _segment(6, gap_target - q0[6], 7, g_scale)
     n_close = len(steps)
-    top = max(rest[:, 1].max() if len(rest) else 0.0, goal[:, 1].min())
-    lift = max(LIFT_MIN, top + LIFT_CLEAR - part[:, 1].min())
+    # Lift the lower of the part's bottom and the fingers' bottoms clear of everything
+    # else (fingers reaching below a held cube would otherwise sweep through what it passes
+    # over), and the part's bottom clear of its goal height.
+    part_bottom, finger_bottom = float(part[:, 1].min()), float(q0[1] - ext[1])
+    low = min(part_bottom, finger_bottom) if len(rest) else part_bottom
+    lift = max(LIFT_MIN, goal[:, 1].min() + LIFT_CLEAR - part_bottom)
+    if len(rest):
+        lift = max(lift, float(rest[:, 1].max()) + LIFT_CLEAR + reach - low)
     steps += _segment(1, lift, 7, t_scale, SPEED)
     d = goal.mean(0) - part.mean(0)
     n_xz = int(np.ceil(max(abs(d[0]), abs(d[2])) / (t_scale * SPEED)))
@@ -116,18 +143,23 @@ def grasp_actions(spec: ToolSpec, q0: np.ndarray, x_start: np.ndarray, goal_x: n
         a = np.zeros(7)
         a[0], a[2] = d[0] / (n_xz * t_scale), d[2] / (n_xz * t_scale)
         steps.append(a)
-    drop = part[:, 1].min() + lift - goal[:, 1].min()
+    drop = part_bottom + lift - goal[:, 1].min()
     carried = mask if carried is None else (np.asarray(carried, bool) | mask)
     support = x[~carried]
+    blocked_by = 0
     if len(support):
-        # the fingers' footprint where they end: gap_target / 2 out along the closing
-        # axis either side of the carried pose, plus a finger's own half extent
+        # each finger's box where the script ends it, widened by the grid reach: the
+        # fingers sit gap_target / 2 out along the closing axis either side of the pose
         end = q0[[0, 2]] + d[[0, 2]]
-        reach = np.abs(axis[[0, 2]]) * gap_target / 2 + ext[[0, 2]]
-        near = np.all(np.abs(support[:, [0, 2]] - end) <= reach, axis=1)
+        near = np.zeros(len(support), bool)
+        for side in (-1.0, 1.0):
+            centre = end + side * axis[[0, 2]] * gap_target / 2
+            near |= np.all(np.abs(support[:, [0, 2]] - centre) <= ext[[0, 2]] + reach, axis=1)
         if near.any():
-            bottom = q0[1] + lift - ext[1]  # the fingers' bottom once lifted
-            drop = min(drop, bottom - (support[near, 1].max() + FINGER_CLEAR))
+            bottom = finger_bottom + lift  # the fingers' bottom once lifted
+            stop = bottom - (support[near, 1].max() + FINGER_CLEAR + reach)
+            if stop < drop:
+                drop, blocked_by = stop, int(near.sum())
     drop = max(drop, 0.0)
     slow = min(LAND_SLOW, drop)
     steps += _segment(1, -(drop - slow), 7, t_scale, SPEED)
@@ -139,20 +171,23 @@ def grasp_actions(spec: ToolSpec, q0: np.ndarray, x_start: np.ndarray, goal_x: n
     if used:
         out[:used] = np.asarray(steps[:used], np.float32)
     info = {"init": "grasp", "version": GRASP_VERSION, "script_steps": len(steps),
-            "horizon": horizon, "drop": float(drop),
+            "horizon": horizon, "drop": float(drop), "blocked_by": blocked_by,
+            "release_above": float(part_bottom + lift - drop - goal[:, 1].min()),
             "cut": len(steps) > horizon, "close_steps": n_close,
             "gap_target": gap_target, "lift": float(lift), "carry": [float(d[0]), float(d[2])]}
     return np.clip(out, -1.0, 1.0), info
 
 
 def initial_actions(init: str, spec: ToolSpec, sample_spec, q0, x_start, goal_x,
-                    horizon: int, carried: np.ndarray | None = None
-                    ) -> tuple[np.ndarray | None, dict]:
+                    horizon: int, carried: np.ndarray | None = None, *,
+                    dx: float) -> tuple[np.ndarray | None, dict]:
     """The optimiser's first actions for `SolveConfig.init` (None: zeros, the original).
 
-    "grasp" applies to gripper stages whose `sample(...)` grasps an object; every other
-    stage starts from zeros, and the info says why. `carried`: see `grasp_actions` (the
-    solver passes the objects the program's touch() terms name).
+    "grasp" applies to gripper stages whose `sample(...)` grasps an object and whose script
+    can finish: it must fit the horizon and let the part go within RELEASE_MAX cells of
+    its goal height. Every other stage starts from zeros, and the info says why.
+    `carried`, `dx`: see `grasp_actions` (the solver passes the objects the program's
+    touch() terms name and the simulation's cell size).
     """
     if init not in INITS:
         raise ValueError(f"init {init!r} is unknown; expected one of {list(INITS)}")
@@ -164,4 +199,15 @@ def initial_actions(init: str, spec: ToolSpec, sample_spec, q0, x_start, goal_x,
     mask = grasp_mask(sample_spec)
     if mask is None:
         return None, {"init": "zero", "why": "sample(...) grasps nothing"}
-    return grasp_actions(spec, q0, x_start, goal_x, mask, horizon, carried)
+    actions, info = grasp_actions(spec, q0, x_start, goal_x, mask, horizon, carried, dx)
+    if info["cut"]:
+        return None, {"init": "zero", "why": f"the grasp script needs {info['script_steps']} "
+                                             f"steps, the stage has {horizon}", "script": info}
+    limit = RELEASE_MAX * dx
+    if info["release_above"] > limit:
+        return None, {"init": "zero", "why": f"the fingers would land on something "
+                                             f"({info['blocked_by']} particles) and let the "
+                                             f"part go {info['release_above']:.3f} above its "
+                                             f"goal height (more than {limit:.3f})",
+                      "script": info}
+    return actions, info
