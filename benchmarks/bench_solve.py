@@ -111,30 +111,46 @@ def collect(tasks, methods) -> list[dict]:
                      "stages": len(t.stages), "success": bool(s["final"]["success"]),
                      "iou": float(s["final"]["iou"]),
                      "iters": s["config"]["solve"]["iters"],
+                     "max_iters": s["config"]["solve"].get("max_iters"),
+                     # Iterations actually run, summed over stages (None for results
+                     # stored before they were recorded).
+                     "iters_run": (sum(sum(st["iters_run"]) for st in s.get("stages", []))
+                                   if s.get("stages") and all("iters_run" in st
+                                                              for st in s["stages"]) else None),
                      "seconds": s["final"]["seconds"]})
     return rows
 
 
-def result_dir(task: str, method: str, iters: int, init: str = "zero") -> Path:
+def budget_tag(iters: int, max_iters: int | None = None) -> str:
+    """A budget's name: "500it", or "60to300it" for at least 60 and at most 300 iterations
+    a stage, stopping once the stage's key frame is reached (`SolveConfig.max_iters`)."""
+    return f"{iters}it" if max_iters is None else f"{iters}to{max_iters}it"
+
+
+def result_dir(task: str, method: str, iters: int, init: str = "zero",
+               max_iters: int | None = None) -> Path:
     """Where one (task, method, budget, warm start) solve keeps its results.
 
     The quick budget (60 iterations) keeps the plain <task>/<method> directory; every
     other budget, the paper's 500 included, gets <method>_<iters>it, and a warm start other
     than zeros <method>-<init>, so runs at different settings never overwrite each other
     (a 500-iteration `--full` run once shared the quick table's directories on the five
-    quick tasks and would have replaced their results).
+    quick tasks and would have replaced their results). A budget that stops on reaching
+    the key frame is <method>_<iters>to<max_iters>it.
     """
     name = method if init == "zero" else f"{method}-{init}"
-    return RESULTS / "solve" / task / (name if iters == 60 else f"{name}_{iters}it")
+    plain = iters == 60 and max_iters is None
+    return RESULTS / "solve" / task / (name if plain else f"{name}_{budget_tag(iters, max_iters)}")
 
 
 def _run_job(job) -> str:
     """One (task, method) solve in a worker process (results go to disk)."""
-    path, method, iters, init = job
+    path, method, iters, init, max_iters = job
     task = load_task(path)
-    out = result_dir(task.name, method, iters, init)
+    out = result_dir(task.name, method, iters, init, max_iters)
     t0 = time.perf_counter()
-    s = run_task(task, method, out, SolveConfig(iters=iters, progress=False, init=init))
+    s = run_task(task, method, out, SolveConfig(iters=iters, progress=False, init=init,
+                                                max_iters=max_iters))
     return (f"{task.name:18s} {method:12s} IoU {s['final']['iou']:.3f} "
             f"success {s['final']['success']!s:5s} {time.perf_counter() - t0:6.0f} s")
 
@@ -145,6 +161,9 @@ def main(argv=None) -> int:
     mode.add_argument("--quick", action="store_true")
     mode.add_argument("--full", action="store_true")
     ap.add_argument("--iters", type=int, default=None)
+    ap.add_argument("--max-iters", type=int, default=None,
+                    help="let a stage that has not reached its key frame after --iters go on "
+                         "to this many iterations (it stops once it has); own results/table")
     ap.add_argument("--shard", default="1/1", help="i/n: run every n-th (task, method) from i")
     ap.add_argument("--table-only", action="store_true")
     ap.add_argument("--methods", default=None,
@@ -161,6 +180,8 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     full = args.full
     iters = args.iters or (500 if full else 60)
+    if args.max_iters is not None and args.max_iters < iters:
+        ap.error(f"--max-iters {args.max_iters} is below --iters {iters}")
     tasks = all_tasks()
     todo = tasks if full else pick_quick(tasks)
     if args.stages != "all":
@@ -191,8 +212,9 @@ def main(argv=None) -> int:
     jobs = jobs[i - 1 :: n]
     t0 = time.perf_counter()
     if not args.table_only:
-        work = [(str(TASKS / t.name), m, iters, args.init) for t, m in jobs]
-        print(f"{len(work)} solves, {iters} iterations each, {args.jobs} process(es)", flush=True)
+        work = [(str(TASKS / t.name), m, iters, args.init, args.max_iters) for t, m in jobs]
+        print(f"{len(work)} solves, {budget_tag(iters, args.max_iters)} each, "
+              f"{args.jobs} process(es)", flush=True)
         if args.jobs <= 1:
             for w in work:
                 print(_run_job(w), flush=True)
@@ -207,17 +229,21 @@ def main(argv=None) -> int:
     # keeps every method's stored results, so re-solving one method updates its row only.
     names = {t.name for t in table_tasks}
     rows = [r for r in collect(tasks, set(SINGLE_METHODS + MULTI_METHODS))
-            if r["task"] in names and r["iters"] == iters]
+            if r["task"] in names and r["iters"] == iters and r["max_iters"] == args.max_iters]
     table, md = build_table(rows)
     info = {"machine": machine_info(), "mode": "full" if full else "quick", "iters": iters,
+            "max_iters": args.max_iters,
             "tasks": sorted(names), "rows": rows, "table": table,
             "seconds": time.perf_counter() - t0, "jax_devices": str(jax.devices())}
     # A run at another budget than its mode's default gets its own table, so a reduced
     # full-set run never overwrites (or is mistaken for) the full-budget one.
-    tag = ("full" if full else "quick") + ("" if args.iters in (None, 500 if full else 60)
-                                           else f"_{iters}it")
+    default_budget = args.iters in (None, 500 if full else 60) and args.max_iters is None
+    tag = ("full" if full else "quick") + ("" if default_budget
+                                           else f"_{budget_tag(iters, args.max_iters)}")
     atomic_write_json(RESULTS / f"solve_table_{tag}.json", info)
-    header = (f"Solve quality ({tag}: {len(names)} tasks, {iters} Adam iterations per stage, "
+    budget = (f"{iters} Adam iterations per stage" if args.max_iters is None else
+              f"{iters} to {args.max_iters} Adam iterations per stage, stopping at the key frame")
+    header = (f"Solve quality ({tag}: {len(names)} tasks, {budget}, "
               f"task-set CPU scale) on {info['machine']['device']} "
               f"({info['machine']['cpu_count']} cores); cells: success rate / mean final IoU (runs)\n\n")
     _atomic_bytes(RESULTS / f"solve_table_{tag}.md", (header + md + "\n").encode())

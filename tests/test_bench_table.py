@@ -63,6 +63,9 @@ def test_budgets_and_warm_starts_never_share_a_directory(bench):
     assert bench.result_dir("t", "ours", 60).name == "ours"  # the stored quick results' place
     assert bench.result_dir("t", "ours", 500).name == "ours_500it"
     assert bench.result_dir("t", "ours", 100, "grasp").name == "ours-grasp_100it"
+    # A budget that stops at the key frame is its own, even at the quick table's 60.
+    assert bench.result_dir("t", "ours", 60, max_iters=300).name == "ours_60to300it"
+    assert bench.result_dir("t", "ours", 60, max_iters=300) != bench.result_dir("t", "ours", 60)
 
 
 def test_solve_time_rows_merge_by_scale_and_device():

@@ -80,3 +80,45 @@ def test_atomic_json_roundtrip_and_nan(tmp_path):
     atomic_write_json(p, {"x": np.float32(1.5), "bad": float("nan"), "arr": np.arange(3)})
     assert read_json(p) == {"x": 1.5, "bad": None, "arr": [0, 1, 2]}
     assert [q.name for q in p.parent.iterdir()] == ["r.json"]  # no temp file left behind
+
+
+def test_stop_ends_the_run_once_it_passes_and_never_before_min_iters(tmp_path):
+    """`stop` is first asked at min_iters, then every check_every iterations; the run ends
+    at the first ask it passes, the curves are cut there, and the stopped run is over when
+    it is resumed (even with a larger budget)."""
+    asked = []
+
+    def reached(a):  # passes once the best actions are within 0.05 of the quadratic's optimum
+        asked.append(float(np.sum((a - np.asarray(TARGET)) ** 2)))
+        return asked[-1] < 0.05
+
+    cfg = OptimConfig(iters=300, lr=0.05, progress=False, checkpoint_every=7)
+    ck = tmp_path / "ck.npz"
+    r = optimize_actions(quad, 4, 3, cfg, stop=reached, min_iters=10, check_every=5,
+                         checkpoint=ck)
+    assert r.stopped and asked[-1] < 0.05 and all(d >= 0.05 for d in asked[:-1])
+    # Asked at 10, 15, 20, ...: the run length is 10 + 5 (asks - 1).
+    assert r.iters_run == 10 + 5 * (len(asked) - 1) < 300
+    assert r.losses.shape == (r.iters_run,) and r.terms["d"].shape == (r.iters_run,)
+    assert np.all(np.isfinite(r.losses))
+    # The same run without a stop goes on: its curve begins with the stopped one's.
+    full = optimize_actions(quad, 4, 3, cfg)
+    assert full.iters_run == 300 and not full.stopped
+    np.testing.assert_allclose(full.losses[: r.iters_run], r.losses, rtol=1e-5)
+    # The checkpoint was written at the stop, and a resume does not run past it.
+    assert int(read_npz(ck)["iteration"]) == r.iters_run and bool(read_npz(ck)["stopped"])
+    again = optimize_actions(quad, 4, 3, OptimConfig(iters=400, lr=0.05, progress=False),
+                             stop=reached, min_iters=10, check_every=5, checkpoint=ck)
+    assert again.stopped and again.iters_run == r.iters_run
+    np.testing.assert_array_equal(again.actions, r.actions)
+
+
+def test_stop_that_never_passes_runs_the_whole_budget():
+    n = []
+    r = optimize_actions(quad, 4, 3, OptimConfig(iters=50, lr=0.05, progress=False),
+                         stop=lambda a: n.append(1) is not None, min_iters=20, check_every=10)
+    # Asked at 20, 30, 40 (never at the last iteration, after which the run ends anyway).
+    assert len(n) == 3 and r.iters_run == 50 and not r.stopped
+    with pytest.raises(ValueError, match="check_every"):
+        optimize_actions(quad, 4, 3, OptimConfig(iters=5, progress=False), stop=lambda a: True,
+                         check_every=0)

@@ -10,6 +10,7 @@ from jaxvl.eval import run as run_mod
 from jaxvl.eval.run import run_task
 from jaxvl.scene import Scene
 from jaxvl.scene.builders import cube
+from jaxvl.solve.io import read_npz
 from jaxvl.solve.stage import SolveConfig
 from jaxvl.tasks import Stage, Task, load_task, save_task
 
@@ -86,3 +87,34 @@ def test_bad_stage_and_method_are_clear_errors(tiny_task):
         run_task(task, "magic", None)
     with pytest.raises(SystemExit, match="no task at"):
         cli_main(["solve", "no/such/task"])
+
+
+@pytest.mark.parametrize("threshold, iters_run, stopped", [(0.05, 3, True), (1.01, 9, False)])
+def test_max_iters_goes_on_until_the_key_frame_is_reached(tiny_task, tmp_path, threshold,
+                                                          iters_run, stopped):
+    """With max_iters the stage's own success test decides: a stage whose threshold its
+    first `iters` already meet stops there; one that cannot be met (IoU > 1) runs all of
+    max_iters. The config records the budget, so a plain run's results are not reused."""
+    import dataclasses
+
+    task = load_task(tiny_task)
+    task = dataclasses.replace(task, stages=[dataclasses.replace(task.stages[0],
+                                                                 threshold=threshold)])
+    scfg = SolveConfig(iters=3, n_samples=64, progress=False, max_iters=9, check_every=3)
+    s = run_task(task, "ours", tmp_path / "o", scfg)
+    st = s["stages"][0]
+    assert st["iters_run"] == [iters_run] and st["stopped"] == [stopped]
+    assert st["metrics"]["success"] == stopped
+    assert s["config"]["solve"]["max_iters"] == 9
+    sol = read_npz(tmp_path / "o" / "stage_00" / "solution.npz")
+    assert sol["losses_0"].shape == (iters_run,)
+    # The default budget is not recorded, so results stored before max_iters existed
+    # keep their config hash.
+    assert "max_iters" not in run_mod.solve_record(SolveConfig(iters=3))
+
+
+def test_max_iters_below_iters_is_a_clear_error(tiny_task):
+    with pytest.raises(ValueError, match="max_iters"):
+        SolveConfig(iters=10, max_iters=5)
+    with pytest.raises(SystemExit, match="max_iters .5. must be >= iters .10."):
+        cli_main(["solve", str(tiny_task), "--iters", "10", "--max-iters", "5"])

@@ -24,7 +24,8 @@ def resolve_task_path(name: str) -> Path:
 
 
 def format_summary(summary: dict) -> str:
-    rows = [("stage", "tool", "IoU start", "IoU end", "success", "broken", "pieces", "loss", "s")]
+    rows = [("stage", "tool", "IoU start", "IoU end", "success", "broken", "pieces", "loss",
+             "iters", "s")]
     for s in summary["stages"]:
         m = s["metrics"]
         rows.append((
@@ -32,7 +33,8 @@ def format_summary(summary: dict) -> str:
             "yes" if m["success"] else "no",
             "-" if m["broken"] is None else ("yes" if m["broken"] else "no"),
             "-" if m["pieces"] is None else str(m["pieces"]),
-            " ".join(f"{v:.4g}" for v in s["best_loss"]), f"{s['seconds']:.0f}",
+            " ".join(f"{v:.4g}" for v in s["best_loss"]),
+            "+".join(str(n) for n in s.get("iters_run", [])) or "-", f"{s['seconds']:.0f}",
         ))
     w = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
     lines = ["  ".join(c.ljust(w[i]) for i, c in enumerate(r)) for r in rows]
@@ -50,9 +52,13 @@ def run(args) -> int:
 
     task = load_task(resolve_task_path(args.task))
     out = Path(args.out) if args.out else Path("runs") / task.name / args.method
-    scfg = SolveConfig(iters=args.iters, n_samples=args.samples, seed=args.seed,
-                       teleport=args.teleport, progress=not args.quiet,
-                       starts=args.starts, probe_iters=args.probe_iters, init=args.init)
+    try:
+        scfg = SolveConfig(iters=args.iters, n_samples=args.samples, seed=args.seed,
+                           teleport=args.teleport, progress=not args.quiet,
+                           starts=args.starts, probe_iters=args.probe_iters, init=args.init,
+                           max_iters=args.max_iters, check_every=args.check_every)
+    except ValueError as e:
+        raise SystemExit(f"jaxvl solve: {e}") from None
     stages = None if args.stage is None else [args.stage]
     summary = run_task(task, args.method, out, scfg, stages=stages)
     print(format_summary(summary))
@@ -76,6 +82,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--stage", type=int, default=None, help="solve only this stage (0-based)")
     p.add_argument("--method", default="ours", choices=TASK_METHODS)
     p.add_argument("--iters", type=int, default=300, help="Adam iterations per stage")
+    p.add_argument("--max-iters", type=int, default=None,
+                   help="keep optimising a stage that has not reached its key frame after "
+                        "--iters, up to this many iterations; a stage stops as soon as it "
+                        "has (checked every --check-every iterations)")
+    p.add_argument("--check-every", type=int, default=20,
+                   help="iterations between two checks of the key frame (with --max-iters)")
     p.add_argument("--samples", type=int, default=1000, help="tool-pose candidates")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--starts", type=int, default=1,

@@ -81,7 +81,7 @@ def sim_config_of(task, override: dict | None = None) -> SimConfig:
 
 # SolveConfig fields added after results were first stored: recorded (and hashed) only
 # when they differ from their default, so stored results of the default stay valid.
-_RECORD_IF_SET = {"init": "zero"}
+_RECORD_IF_SET = {"init": "zero", "max_iters": None, "check_every": 20}
 
 
 def solve_record(scfg: SolveConfig) -> dict:
@@ -219,26 +219,39 @@ def run_task(task, method: str = "ours", out: Path | None = None, scfg: SolveCon
         if method == "final-only":
             goal_x = frames[-1].positions()
         x_stage0 = x_cur
+        metric_stage = st if method != "single" else task.stages[todo[-1]]
+        stage_goal = goal_frame.positions()
+
+        def reached(x, x_stage0=x_stage0, metric_stage=metric_stage, stage_goal=stage_goal):
+            """The stage's own success test (what its result will be judged by)."""
+            return stage_metrics(x_stage0, x, stage_goal, object_ids, metric_stage,
+                                 n_grid=cfg.n_grid).success
+
         sols = []
         for j, cs in enumerate(compiled):
             if j > 0:
                 cs = _recompile(program, j, frames[k].with_positions(x_cur), goal_frame)
             if method in ("single", "final-only"):
                 cs = dataclasses.replace(cs, objective=emd_objective(goal_x))
+            # Only the last sub-stage ends where the key frame is judged; earlier ones run
+            # their `iters` as before.
             sol = solve_stage(
                 cfg, mat, x_cur, cs, goal_x, horizon, scfg, prev_tool_q=prev_q,
                 checkpoint_dir=sdir if j == 0 else (None if sdir is None else sdir / f"sub{j}"),
                 label=f"{task.name} stage {k}" + (f".{j}" if len(compiled) > 1 else ""),
+                reached=reached if j == len(compiled) - 1 else None,
             )
             x_cur, prev_q = sol.x_final, sol.tool_q_final
             sols.append(sol)
-        m = stage_metrics(x_stage0, x_cur, goal_frame.positions(), object_ids, st
-                          if method != "single" else task.stages[todo[-1]], n_grid=cfg.n_grid)
+        m = stage_metrics(x_stage0, x_cur, goal_frame.positions(), object_ids, metric_stage,
+                          n_grid=cfg.n_grid)
         result = {
             "stage": k, "config_hash": chash, "stage_key": skey, "metrics": m.as_dict(),
             "tool": [s.tool for s in sols], "tool_q0": [s.tool_q0 for s in sols],
             "best_loss": [s.best_loss for s in sols], "skipped": sum(s.skipped for s in sols),
             "seconds": sum(s.seconds for s in sols),
+            "iters_run": [s.iters_run for s in sols],
+            "stopped": [s.stopped for s in sols],
             "approach_ok": all(s.approach_ok for s in sols),
             "approach": [[w for w in s.approach] for s in sols],
             "sample": [s.sample_info for s in sols],

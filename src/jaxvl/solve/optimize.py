@@ -11,6 +11,12 @@ never become the best result. The best-loss actions are kept, not the last ones.
 A checkpoint (actions, optimiser state, history, best) is written atomically every
 `checkpoint_every` iterations; `optimize_actions` resumes from it when it exists and
 was written for the same problem shape and learning rate.
+
+Stopping early (not in the original, which always ran its fixed budget): given a `stop`
+test, `cfg.iters` is the most iterations; from `min_iters` on, every `check_every`
+iterations the best actions so far are handed to `stop`, and the run ends when it says
+so. The solver's test is "this stage's key frame is reached", so a stage that has not
+reached it keeps the optimiser going and one that has gives the time back.
 """
 
 from __future__ import annotations
@@ -56,6 +62,9 @@ class OptimResult:
         skipped: number of iterations skipped for a non-finite loss or gradient.
         seconds: wall time of the iterations (compile included), summed over the runs a
             resumed optimisation was split into.
+        iters_run: iterations run (fewer than cfg.iters when `stop` ended the run); the
+            loss curves have this length.
+        stopped: whether `stop` ended the run.
     """
 
     actions: np.ndarray
@@ -65,6 +74,8 @@ class OptimResult:
     terms: dict[str, np.ndarray]
     skipped: int
     seconds: float
+    iters_run: int = 0
+    stopped: bool = False
 
 
 def _tree_where(pred, new, old):
@@ -119,6 +130,12 @@ class _Progress:
             sys.stderr.write(line + "\n")
         sys.stderr.flush()
 
+    def done(self, it: int, why: str):
+        if self.enabled:
+            sys.stderr.write(("\n" if self.tty else "") + f"{self.label}: {why} "
+                             f"({time.perf_counter() - self.t0:.0f}s)\n")
+            sys.stderr.flush()
+
 
 def optimize_actions(
     loss_fn: LossFn,
@@ -129,6 +146,9 @@ def optimize_actions(
     init: np.ndarray | None = None,
     checkpoint: Path | None = None,
     label: str = "optimise",
+    stop: Callable[[np.ndarray], bool] | None = None,
+    min_iters: int | None = None,
+    check_every: int = 20,
 ) -> OptimResult:
     """Minimise loss_fn over a (horizon, action_dim) action sequence in [-1, 1].
 
@@ -140,7 +160,15 @@ def optimize_actions(
         checkpoint: a .npz path; written every cfg.checkpoint_every iterations and read
             back on start to resume a killed run.
         label: the progress bar's label.
+        stop: best actions -> whether to end the run; asked after iteration `min_iters`
+            and every `check_every` iterations after it (never before `min_iters`).
+            None runs all cfg.iters iterations.
+        min_iters: iterations always run (default cfg.iters, i.e. `stop` is never asked).
+        check_every: iterations between two asks of `stop`.
     """
+    if check_every < 1:
+        raise ValueError(f"check_every must be >= 1, got {check_every}")
+    min_iters = cfg.iters if min_iters is None else min(int(min_iters), cfg.iters)
     shape = (horizon, action_dim)
     actions = jnp.zeros(shape, jnp.float32) if init is None else jnp.asarray(init, jnp.float32)
     if actions.shape != shape:
@@ -153,6 +181,7 @@ def optimize_actions(
     terms: dict[str, np.ndarray] = {}
     best_loss, best_iter, best_actions, skipped, start = np.inf, -1, np.asarray(actions), 0, 0
     seconds_before = 0.0  # time spent by earlier runs of a resumed optimisation
+    stopped = False
 
     if checkpoint is not None and Path(checkpoint).exists():
         ck = read_npz(Path(checkpoint))
@@ -171,6 +200,8 @@ def optimize_actions(
             best_loss, best_iter = float(ck["best_loss"]), int(ck["best_iter"])
             best_actions, skipped = ck["best_actions"], int(ck["skipped"])
             seconds_before = float(ck["seconds"]) if "seconds" in ck else 0.0
+            # A run that `stop` ended is over, whatever budget it is resumed with.
+            stopped = bool(ck["stopped"]) if "stopped" in ck else False
         else:
             warnings.warn(f"checkpoint {checkpoint} is for another problem; starting afresh")
 
@@ -181,14 +212,17 @@ def optimize_actions(
             Path(checkpoint),
             actions=np.asarray(actions), iteration=it_next, lr=cfg.lr, losses=losses,
             best_loss=best_loss, best_iter=best_iter, best_actions=best_actions,
-            skipped=skipped, seconds=seconds_before + time.perf_counter() - t0,
+            skipped=skipped, seconds=seconds_before + time.perf_counter() - t0, stopped=stopped,
             **{f"opt_{i}": np.asarray(v) for i, v in enumerate(jax.tree.leaves(opt_state))},
             **{f"term_{k}": v for k, v in terms.items()},
         )
 
     bar = _Progress(cfg.iters, cfg.progress, cfg.log_every, label)
     t0 = time.perf_counter()
+    n_done = start
     for it in range(start, cfg.iters):
+        if stopped:
+            break
         evaluated = np.asarray(actions)
         actions, opt_state, loss, tvals, ok = update(actions, opt_state)
         loss = float(loss)
@@ -203,10 +237,17 @@ def optimize_actions(
             skipped += 1
             warnings.warn(f"{label}: iteration {it} skipped: non-finite loss or gradient")
         bar.show(it, loss, best_loss, tvals)
-        if (it + 1) % cfg.checkpoint_every == 0 or it == cfg.iters - 1:
-            save(it + 1)
+        n_done = it + 1
+        if (stop is not None and n_done >= min_iters and n_done < cfg.iters
+                and (n_done - min_iters) % check_every == 0 and np.isfinite(best_loss)):
+            stopped = bool(stop(np.asarray(best_actions)))
+            if stopped:
+                bar.done(it, f"stopped: the stop test passed at iteration {n_done}")
+        if stopped or n_done % cfg.checkpoint_every == 0 or it == cfg.iters - 1:
+            save(n_done)
+    n_run = min(n_done, cfg.iters) if stopped else cfg.iters
     # The last update's actions were never evaluated; evaluate them once.
-    if start < cfg.iters:
+    if start < cfg.iters and not stopped:
         # Reuse the compiled update (its loss is evaluated at its input); discard the step.
         _, _, final_loss, _, final_ok = update(actions, opt_state)
         final_loss = float(final_loss) if bool(final_ok) else np.inf
@@ -217,8 +258,10 @@ def optimize_actions(
         actions=np.asarray(best_actions, np.float32),
         best_loss=float(best_loss),
         best_iter=int(best_iter),
-        losses=losses,
-        terms=terms,
+        losses=losses[:n_run],
+        terms={k: v[:n_run] for k, v in terms.items()},
         skipped=skipped,
         seconds=seconds_before + time.perf_counter() - t0,
+        iters_run=n_run,
+        stopped=stopped,
     )

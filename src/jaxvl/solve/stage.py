@@ -85,6 +85,13 @@ class SolveConfig:
     # The optimiser's first actions: "zero" (the original's) or "grasp" (a scripted
     # pick-and-place for gripper stages that sample a grasp; see `jaxvl.solve.warmstart`).
     init: str = "zero"
+    # Early stopping on the goal (not in the original, which ran a fixed budget): with
+    # `max_iters` set, a stage is optimised for at least `iters` and at most `max_iters`
+    # iterations, and from `iters` on the best actions are rolled out every `check_every`
+    # iterations; the stage ends as soon as they reach its key frame (the stage's own
+    # success test, passed in by the caller as `reached`). None: exactly `iters`.
+    max_iters: int | None = None
+    check_every: int = 20
 
     def __post_init__(self):
         if self.method not in METHODS:
@@ -94,6 +101,10 @@ class SolveConfig:
         if self.starts < 1 or self.probe_iters < 1:
             raise ValueError(f"starts and probe_iters must be >= 1, got {self.starts} and "
                              f"{self.probe_iters}")
+        if self.max_iters is not None and self.max_iters < self.iters:
+            raise ValueError(f"max_iters ({self.max_iters}) must be >= iters ({self.iters})")
+        if self.check_every < 1:
+            raise ValueError(f"check_every must be >= 1, got {self.check_every}")
         if self.init not in INITS:
             raise ValueError(f"init {self.init!r} is unknown; expected one of {list(INITS)}")
 
@@ -117,6 +128,8 @@ class StageSolution:
     traj_x: np.ndarray
     traj_q: np.ndarray
     sample_info: dict
+    iters_run: int = 0
+    stopped: bool = False
 
 
 def emd_objective(goal_x: np.ndarray, blur: float = 0.01) -> Callable:
@@ -274,8 +287,14 @@ def solve_stage(
     prev_tool_q: np.ndarray | None = None,
     checkpoint_dir: Path | None = None,
     label: str = "stage",
+    reached: Callable[[np.ndarray], bool] | None = None,
 ) -> StageSolution:
-    """Solve one compiled stage from x_start towards goal_x (both (n, 3))."""
+    """Solve one compiled stage from x_start towards goal_x (both (n, 3)).
+
+    `reached` (final positions (n, 3) -> bool) is the stage's success test; with
+    `scfg.max_iters` set, the optimisation ends as soon as the best actions pass it (at or
+    after `scfg.iters` iterations) and goes on to `scfg.max_iters` while they do not.
+    """
     spec = get_tool(compiled_stage.tool)
     x_start = np.asarray(x_start, np.float32)
     key = jax.random.PRNGKey(scfg.seed)
@@ -322,16 +341,31 @@ def solve_stage(
     all_losses, all_terms, seconds, skipped = [], {}, 0.0, 0
     actions_all, best_total, traj_x, traj_q = [], 0.0, [], []
     per_round = max(1, scfg.iters // rounds)
+    adaptive = scfg.max_iters is not None and reached is not None
+    max_round = max(per_round, scfg.max_iters // rounds) if adaptive else per_round
+    iters_run, stopped = 0, False
     prev_emd = np.inf
     for r in range(rounds):
         state0 = init_state(jnp.asarray(x_cur), spec, jnp.asarray(q_cur))
         loss_fn = _rollout_loss(cfg, spec, mat, state0, objective)
         ck = None if checkpoint_dir is None else Path(checkpoint_dir) / f"checkpoint_{r}.npz"
+        stop = None
+        if adaptive:
+            def stop(a, state0=state0):
+                fin, _ = _rollout_jit(cfg, spec, mat, state0, jnp.asarray(a))
+                x = np.asarray(fin.x)
+                return bool(np.all(np.isfinite(x))) and bool(reached(x))
         o = optimize_actions(
             loss_fn, horizon, spec.action_dim,
-            dataclasses.replace(ocfg, iters=per_round if rounds > 1 else scfg.iters),
-            init=init if r == 0 else None, checkpoint=ck, label=f"{label}" + (f" round {r}" if rounds > 1 else ""),
+            dataclasses.replace(ocfg, iters=max_round if rounds > 1 else
+                                (scfg.max_iters if adaptive else scfg.iters)),
+            init=init if r == 0 else None, checkpoint=ck,
+            label=f"{label}" + (f" round {r}" if rounds > 1 else ""),
+            stop=stop, min_iters=per_round if rounds > 1 else scfg.iters,
+            check_every=scfg.check_every,
         )
+        iters_run += o.iters_run
+        stopped = o.stopped
         all_losses.append(o.losses)
         for k, v in o.terms.items():
             all_terms.setdefault(k, []).append(v)
@@ -345,6 +379,8 @@ def solve_stage(
         best_total = o.best_loss
         x_cur, q_cur = np.asarray(final.x), np.asarray(final.tool_q)
         if rounds > 1:
+            if stopped:
+                break
             emd = float(geom.sinkhorn_divergence(jnp.asarray(x_cur), jnp.asarray(goal_x)))
             if emd >= prev_emd or r == rounds - 1:
                 break
@@ -366,6 +402,8 @@ def solve_stage(
         traj_x=np.concatenate(traj_x, 0),
         traj_q=np.concatenate(traj_q, 0) if len({q.shape[1:] for q in traj_q}) == 1 else traj_q[-1],
         sample_info={k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in info.items()},
+        iters_run=iters_run,
+        stopped=stopped,
     )
 
 
