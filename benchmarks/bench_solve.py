@@ -98,6 +98,60 @@ def build_table(rows: list[dict]) -> tuple[dict, str]:
     return table, "\n".join(lines)
 
 
+MULTI_ORDER = ("ours", "ours" + GRASP_LABEL, "final-only", "no-sample", "single")
+
+
+def build_multi_table(rows: list[dict], tasks) -> tuple[dict, str]:
+    """The multi-stage table: final IoU per task and method, and the stages each passed.
+
+    A cell is the final IoU against the last key frame (the task's best in bold); "no
+    action" is the first key frame's IoU against the last. "Stages passed" counts the
+    stages whose own key frame was reached; "single" has one stage (the whole task towards
+    the last frame), so it is left out of that count. Final IoU alone rewards skipping
+    the key frames, which is why the count is beside it.
+    """
+    from jaxvl.eval.metrics import scene_iou
+    from jaxvl.eval.run import sim_config_of
+
+    by_name = {t.name: t for t in tasks}
+    multi = sorted({r["task"] for r in rows if r["stages"] > 1})
+    present = [m for m in MULTI_ORDER if any(r["method"] == m and r["stages"] > 1 for r in rows)]
+    passing = [m for m in present if m != "single"]
+    table: dict = {"tasks": {}, "stages_passed": {}}
+    head = ("| task | no action | " + " | ".join(present) + " | stages passed: "
+            + " / ".join(passing) + " |")
+    lines = [head, "|---" * (len(present) + 3) + "|"]
+    totals = {m: [0, 0] for m in passing}
+    for name in multi:
+        t = by_name[name]
+        f = t.keyframes
+        noop = scene_iou(f[0].positions(), f[-1].positions(), sim_config_of(t).n_grid)
+        got = {r["method"]: r for r in rows if r["task"] == name and r["method"] in present}
+        best = max((r["iou"] for r in got.values()), default=None)
+        cells = []
+        for m in present:
+            r = got.get(m)
+            cells.append("-" if r is None else
+                         (f"**{r['iou']:.3f}**" if r["iou"] == best else f"{r['iou']:.3f}"))
+        passed = []
+        for m in passing:
+            r = got.get(m)
+            passed.append("-" if r is None else str(r["stages_passed"]))
+            if r is not None:
+                totals[m][0] += r["stages_passed"]
+                totals[m][1] += r["stages_run"]
+        table["tasks"][name] = {"no_action": noop, **{m: {
+            "iou": r["iou"], "success": r["success"], "stages_passed": r["stages_passed"],
+            "stages_run": r["stages_run"]} for m, r in got.items()}}
+        lines.append(f"| `{name}` | {noop:.3f} | " + " | ".join(cells) + " | "
+                     + " / ".join(passed) + f" of {len(t.stages)} |")
+    table["stages_passed"] = {m: {"passed": a, "run": b} for m, (a, b) in totals.items()}
+    lines.append("")
+    lines.append("Stages passed in all: " + ", ".join(
+        f"{m} {a} of {b}" for m, (a, b) in totals.items()) + ".")
+    return table, "\n".join(lines)
+
+
 def collect(tasks, methods) -> list[dict]:
     by_name = {t.name: t for t in tasks}
     rows = []
@@ -110,6 +164,9 @@ def collect(tasks, methods) -> list[dict]:
         rows.append({"task": s["task"], "category": t.category, "method": label,
                      "stages": len(t.stages), "success": bool(s["final"]["success"]),
                      "iou": float(s["final"]["iou"]),
+                     "stages_passed": sum(bool(st["metrics"]["success"])
+                                          for st in s.get("stages", [])),
+                     "stages_run": len(s.get("stages", [])),
                      "iters": s["config"]["solve"]["iters"],
                      "max_iters": s["config"]["solve"].get("max_iters"),
                      # Iterations actually run, summed over stages (None for results
@@ -248,6 +305,14 @@ def main(argv=None) -> int:
               f"({info['machine']['cpu_count']} cores); cells: success rate / mean final IoU (runs)\n\n")
     _atomic_bytes(RESULTS / f"solve_table_{tag}.md", (header + md + "\n").encode())
     print(header + md)
+    if any(r["stages"] > 1 for r in rows):
+        mtable, mmd = build_multi_table(rows, tasks)
+        atomic_write_json(RESULTS / f"solve_multi_{tag}.json", {**info, "table": mtable})
+        mheader = (f"Multi-stage tasks ({tag}: {budget}, task-set CPU scale) on "
+                   f"{info['machine']['device']}; cells: final IoU against the last key frame "
+                   f"(best in bold); no action: the first key frame against the last\n\n")
+        _atomic_bytes(RESULTS / f"solve_multi_{tag}.md", (mheader + mmd + "\n").encode())
+        print("\n" + mheader + mmd)
     return 0
 
 

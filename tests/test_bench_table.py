@@ -106,3 +106,41 @@ def test_a_run_of_one_method_keeps_the_others_in_the_table(bench, tmp_path, monk
                        "--table-only"]) == 0
     table = json.loads((tmp_path / "solve_table_full_100it.json").read_text())["table"]
     assert table["ours"]["Move"]["success"] == 1.0 and table["cpdeform"]["Move"]["success"] == 0.0
+
+
+def test_multi_stage_table_counts_stages_and_bolds_the_best(bench, tmp_path, monkeypatch):
+    """The multi-stage table comes from stored summaries: final IoU per method (best in
+    bold), the stages each passed (single left out: it has one), and the no-action IoU."""
+    import numpy as np
+
+    from jaxvl.scene import Scene
+    from jaxvl.scene.builders import cube
+    from jaxvl.tasks import Stage, Task, save_task
+
+    obj = cube("block", (0.4, 0.2, 0.5), 0.1)
+    frames = [Scene([obj.replace(x=obj.x + np.array([0.03 * k, 0, 0], np.float32))])
+              for k in range(3)]
+    task = Task(name="multi_t", category="multistage", keyframes=frames,
+                stages=[Stage("Push it.", "stage(sample('pusher'))", "pusher", 10, 0.5)] * 2,
+                sim={"n_grid": 32})
+    tasks_dir = tmp_path / "tasks"
+    save_task(task, tasks_dir / "multi_t")
+    for method, passed, iou in (("ours", [True, False], 0.7), ("final-only", [False, False], 0.8),
+                                ("single", [False], 0.4)):
+        d = tmp_path / "res" / "solve" / "multi_t" / method
+        d.mkdir(parents=True)
+        (d / "summary.json").write_text(json.dumps({
+            "task": "multi_t", "method": method, "config": {"solve": {"iters": 60}},
+            "stages": [{"metrics": {"success": p}} for p in passed],
+            "final": {"success": all(passed), "iou": iou, "seconds": 1.0}}))
+    monkeypatch.setattr(bench, "RESULTS", tmp_path / "res")
+    monkeypatch.setattr(bench, "TASKS", tasks_dir)
+    assert bench.main(["--full", "--iters", "60", "--stages", "multi", "--table-only"]) == 0
+    out = json.loads((tmp_path / "res" / "solve_multi_full_60it.json").read_text())["table"]
+    assert out["stages_passed"] == {"ours": {"passed": 1, "run": 2},
+                                    "final-only": {"passed": 0, "run": 2}}
+    row = out["tasks"]["multi_t"]
+    # 0.06 apart on a 32^3 grid: the first and last frames overlap in part only.
+    assert 0.0 < row["no_action"] < 1.0 and row["single"]["iou"] == 0.4
+    md = (tmp_path / "res" / "solve_multi_full_60it.md").read_text()
+    assert "| `multi_t` |" in md and "**0.800**" in md and "| 1 / 0 of 2 |" in md
