@@ -1250,6 +1250,12 @@ def _cut_at_stage(name, frac, instruction, axis="x", split=2, lift=True, part_de
         sign = -1.0 if frac < 0.5 else 1.0
         q0, segs = cut_plan(sc, name, at=at, axis=axis, lift=lift, push=sign * push)
         where = name if part_desc is None else part_desc
+        # A cut along z turns the knife's blade onto x first, as the instruction says
+        # (cut_back's program); the knife must then not turn back while it cuts. The
+        # program once sampled an unturned knife for both axes, so the z cut of
+        # multi_wrap_press_cut was asked of a blade across the wrong way.
+        turn, hold = ("pitch() > 1.4", "pitch() < 0.1") if axis == "z" else \
+            ("vertical()", "yaw() < 0.1")
         return StagePlan(
             "knife",
             q0,
@@ -1258,11 +1264,11 @@ def _cut_at_stage(name, frac, instruction, axis="x", split=2, lift=True, part_de
             prog(f"""
                 {name} = get("{name}")
                 stage(
-                    sample("knife", above({where}), vertical()),
+                    sample("knife", above({where}), {turn}),
                     optimize(
                         require(similar({name}, goal("{name}"))),
                         keep(touch({where}), end=0.8),
-                        keep(yaw() < 0.1)
+                        keep({hold})
                     )
                 )
             """),
@@ -1529,6 +1535,26 @@ def _press_at(name, depth, at_fn, instruction, groove=0.0):
         if groove:
             down, up = sp.segments
             sp.segments = [down] + moves(x=groove) + [up]
+            # Say in time what the instruction says in words (as cut_left's program does):
+            # from above the left part, the pusher's bottom in the dough by a fifth of the
+            # horizon, right of the middle by half of it, out by two thirds. The pusher's
+            # centre is 0.06 above its bottom; "in" is its centre within 0.04 of the top
+            # (its bottom 0.02 below it), "out" its centre 0.08 above (bottom clear).
+            # The generic press program (above the whole dough, shape only) scored 0.737
+            # for a threshold of 0.87 at 60 iterations and 0.723 at 300.
+            sp.program = prog(f"""
+                {name} = get("{name}")
+                stage(
+                    sample("pusher", above(leftpart({name}))),
+                    optimize(
+                        require(similar({name}, goal("{name}"))),
+                        require(y("pusher") < y(max(pcd({name}))) + 0.04, end=0.2),
+                        require(x("pusher") > x(com({name})), end=0.5),
+                        require(y("pusher") > y(max(pcd({name}))) + 0.08, end=0.7),
+                        keep(touch({name}), end=0.5)
+                    )
+                )
+            """)
         return sp
 
     return make
