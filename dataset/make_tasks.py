@@ -142,7 +142,7 @@ class StagePlan:
     q0: tuple
     segments: list
     instruction: str
-    program: str
+    program: str | Callable[[int], str]  # or horizon -> program
     check_no_break: bool = False
     check_split: int | None = None
 
@@ -251,7 +251,9 @@ def build(plan: TaskPlan) -> Task:
         stages.append(
             Stage(
                 instruction=sp.instruction,
-                program=sp.program.strip() + "\n",
+                # a program may depend on the horizon (when in it things must happen)
+                program=(sp.program(horizon) if callable(sp.program) else sp.program).strip()
+                + "\n",
                 tool=get_tool(sp.tool).name,
                 horizon=horizon,
                 threshold=float(thr),
@@ -1256,22 +1258,40 @@ def _cut_at_stage(name, frac, instruction, axis="x", split=2, lift=True, part_de
         # multi_wrap_press_cut was asked of a blade across the wrong way.
         turn, hold = ("pitch() > 1.4", "pitch() < 0.1") if axis == "z" else \
             ("vertical()", "yaw() < 0.1")
-        return StagePlan(
-            "knife",
-            q0,
-            segs,
-            instruction,
-            prog(f"""
+        # The demonstration cuts to the floor, pushes the smaller side away by `push` and
+        # lifts; the instruction says so, and the program says it in time, as cut_left's
+        # does: the knife's centre below the top (its edge at the floor) once it has had
+        # the time to get there, and until then on the cut's side of the pushed part's
+        # centre (it once pushed the part before it had cut through, and smeared it).
+        n_down = segs[0][0]
+        c = axis
+        part = {("x", -1.0): "leftpart", ("x", 1.0): "rightpart",
+                ("z", -1.0): "frontpart", ("z", 1.0): "backpart"}[(axis, sign)]
+        op = ">" if sign < 0 else "<"
+
+        def program(horizon: int) -> str:
+            f = min(0.9, float(np.ceil((n_down + 1) / horizon * 20) / 20))
+            return prog(f"""
                 {name} = get("{name}")
                 stage(
                     sample("knife", above({where}), {turn}),
                     optimize(
                         require(similar({name}, goal("{name}"))),
+                        require(y("knife") < y(max(pcd({name}))), end={f:g}),
+                        keep({c}("knife") {op} {c}(com({part}({name}))), end={f:g}),
                         keep(touch({where}), end=0.8),
+                        keep(roll() < 0.1),
                         keep({hold})
                     )
                 )
-            """),
+            """)
+
+        return StagePlan(
+            "knife",
+            q0,
+            segs,
+            instruction,
+            program,
             check_split=split,
         )
 
@@ -1431,8 +1451,9 @@ def _():
         _cut_at_stage(
             "log",
             0.5,
-            "Cut the brown log in the middle with the knife, straight "
-            "down, into a left and a right piece, and lift the knife out.",
+            "Cut the brown log in the middle with the knife, straight down, into a left and a "
+            "right piece, push the right piece a little to the right so the pieces come "
+            "apart, and lift the knife out.",
         ),
         _push_stage(
             "log",
@@ -1579,7 +1600,8 @@ def _press_at(name, depth, at_fn, instruction, groove=0.0):
         _cut_at_stage(
             "dough",
             0.72,
-            "Cut off the right end of the dough with the knife, straight down, and lift the knife.",
+            "Cut off the right end of the dough with the knife, straight down, push it a "
+            "little to the right so it comes apart, and lift the knife.",
             part_desc="rightpart(dough)",
         ),
     ],
@@ -1663,15 +1685,15 @@ def _():
         _cut_at_stage(
             "log",
             0.34,
-            "Cut the log with the knife at one third from its left end, "
-            "straight down, and lift the knife.",
+            "Cut the log with the knife at one third from its left end, straight down, push "
+            "the left piece a little to the left so the pieces come apart, and lift the knife.",
             part_desc="leftpart(log)",
         ),
         _cut_at_stage(
             "log",
             0.66,
-            "Cut the log again at one third from its right end and lift "
-            "the knife, so there are three pieces.",
+            "Cut the log again at one third from its right end, push the right piece a "
+            "little to the right, and lift the knife, so there are three pieces apart.",
             split=3,
             part_desc="rightpart(log)",
         ),
@@ -1763,8 +1785,9 @@ def _():
         _cut_at_stage(
             "mat",
             0.5,
-            "Turn the knife so the blade runs left to right and cut the "
-            "roll in the middle, from above, into a front and a back half.",
+            "Turn the knife so the blade runs left to right and cut the roll in the middle, "
+            "from above, into a front and a back half; push the back half a little to the "
+            "back so the halves come apart, and lift the knife.",
             axis="z",
         ),
     ],
@@ -1805,7 +1828,9 @@ The format is described in `jaxvl/tasks/format.py` (`task.json` + one `.npz` per
   0.099: the rope, pulled around it, drags it; moving the post or shortening the pull
   left it moving 0.03-0.12), `multi_rope_u` stage 2 (the rope, 0.053) and `multi_tower`
   stage 1 (the red cube, 0.035, pushed as the green one is put on it). The solver is asked
-  for both, and gets as near to both as it can.
+  for both, and gets as near to both as it can. On `multi_rope_u` that is a real conflict:
+  300 iterations of its last stage lower the loss from 0.96 (at 60) to 0.69 and its IoU
+  from 0.564 to 0.546.
 - Scale: particles at 2.5e5 per unit volume (`jaxvl.scene.DENSITY["cpu"]`); pass
   `scale="paper"` to the builders for the original's 1.25e6 (10k per 0.2^3).
 
