@@ -1262,7 +1262,8 @@ def _cut_at_stage(name, frac, instruction, axis="x", split=2, lift=True, part_de
         # lifts; the instruction says so, and the program says it in time, as cut_left's
         # does: the knife's centre below the top (its edge at the floor) once it has had
         # the time to get there, and until then on the cut's side of the pushed part's
-        # centre (it once pushed the part before it had cut through, and smeared it).
+        # centre (it once pushed the part before it had cut through, and smeared it);
+        # sampled there too ("above the log" alone once put a middle cut at 0.56 of 0.5).
         n_down = segs[0][0]
         c = axis
         part = {("x", -1.0): "leftpart", ("x", 1.0): "rightpart",
@@ -1274,7 +1275,8 @@ def _cut_at_stage(name, frac, instruction, axis="x", split=2, lift=True, part_de
             return prog(f"""
                 {name} = get("{name}")
                 stage(
-                    sample("knife", above({where}), {turn}),
+                    sample("knife", above({where}), {turn},
+                           {c}("knife") {op} {c}(com({part}({name})))),
                     optimize(
                         require(similar({name}, goal("{name}"))),
                         require(y("knife") < y(max(pcd({name}))), end={f:g}),
