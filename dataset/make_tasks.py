@@ -1262,13 +1262,18 @@ def _cut_at_stage(name, frac, instruction, axis="x", split=2, lift=True, part_de
         # lifts; the instruction says so, and the program says it in time, as cut_left's
         # does: the knife's centre below the top (its edge at the floor) once it has had
         # the time to get there, and until then on the cut's side of the pushed part's
-        # centre (it once pushed the part before it had cut through, and smeared it);
-        # sampled there too ("above the log" alone once put a middle cut at 0.56 of 0.5).
+        # centre (it once pushed the part before it had cut through, and smeared it), and
+        # sampled there too.
         n_down = segs[0][0]
         c = axis
         part = {("x", -1.0): "leftpart", ("x", 1.0): "rightpart",
                 ("z", -1.0): "frontpart", ("z", 1.0): "backpart"}[(axis, sign)]
         op = ">" if sign < 0 else "<"
+        # "In the middle" is said as a band of 0.01 about the centre: "above" alone lets
+        # the knife anywhere over the object, and it once cut a middle at 0.56 for 0.50.
+        at_cond = (f'gt({c}("knife"), {c}(com({name})) - 0.01), '
+                   f'lt({c}("knife"), {c}(com({name})) + 0.01)' if abs(frac - 0.5) < 1e-9
+                   else f'{c}("knife") {op} {c}(com({part}({name})))')
 
         def program(horizon: int) -> str:
             f = min(0.9, float(np.ceil((n_down + 1) / horizon * 20) / 20))
@@ -1276,7 +1281,7 @@ def _cut_at_stage(name, frac, instruction, axis="x", split=2, lift=True, part_de
                 {name} = get("{name}")
                 stage(
                     sample("knife", above({where}), {turn},
-                           {c}("knife") {op} {c}(com({part}({name})))),
+                           {at_cond}),
                     optimize(
                         require(similar({name}, goal("{name}"))),
                         require(y("knife") < y(max(pcd({name}))), end={f:g}),
