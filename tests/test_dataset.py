@@ -146,3 +146,20 @@ def test_gripper_goals_are_at_rest(tasks):
                 continue
             moved = rest_motion(t.keyframes[k + 1], s.tool, t.sim_config())
             assert max(moved.values()) <= REST_TOL, (name, k, moved)
+
+
+def test_generator_reproduces_a_task_whose_program_follows_its_horizon(tasks, mt):
+    """The knife stages' programs say when the knife must be down as a fraction of the
+    horizon, which is known only after the demonstration has run: the generator must still
+    reproduce the committed task, and the fraction must come after the knife's descent."""
+    import re
+
+    name = "multi_wrap_press_cut"
+    fresh = mt.build(mt.PLANS[name])
+    assert tasks_equal(tasks[name], fresh, atol=mt.CHECK_ATOL) == []
+    st = fresh.stages[2]
+    assert "pitch() > 1.4" in st.program  # the blade is turned onto x for a cut along z
+    end = float(re.search(r'require\(y\("knife"\) < .*end=([0-9.]+)\)', st.program).group(1))
+    sp = mt.PLANS[name].stages[2](fresh.keyframes[2].replace(tool=None, tool_q=None))
+    n_down = sp.segments[0][0]
+    assert n_down / st.horizon <= end <= (n_down + 0.05 * st.horizon + 1) / st.horizon
