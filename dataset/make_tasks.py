@@ -1838,6 +1838,12 @@ The format is described in `jaxvl/tasks/format.py` (`task.json` + one `.npz` per
   for both, and gets as near to both as it can. On `multi_rope_u` that is a real conflict:
   300 iterations of its last stage lower the loss from 0.96 (at 60) to 0.69 and its IoU
   from 0.564 to 0.546.
+- Programs rewritten after their solves were seen (so these tasks are not held out):
+  `cut_left`, `cut_three`, `wind_cross` and `wind_post` (to say in time what the
+  instruction says), `deform_carve`, `deform_press` and `fold_drape_rope` (to sample where
+  it says), and on 2026-12-14 the multi-stage knife stages (turned for a cut along z, the
+  cut-off side pushed 0.04 away and said so in the instruction, a middle cut sampled at
+  the middle) and `multi_press_carve_cut`'s groove (in, across, out, in time).
 - Scale: particles at 2.5e5 per unit volume (`jaxvl.scene.DENSITY["cpu"]`); pass
   `scale="paper"` to the builders for the original's 1.25e6 (10k per 0.2^3).
 
