@@ -200,6 +200,39 @@ def result_dir(task: str, method: str, iters: int, init: str = "zero",
     return RESULTS / "solve" / task / (name if plain else f"{name}_{budget_tag(iters, max_iters)}")
 
 
+def verify_results(tasks) -> list[str]:
+    """Stored results that today's tasks and code would solve again (one line each).
+
+    Every summary under results/solve is re-derived stage by stage with
+    `run_task(reuse_only=True)`, which solves nothing: a stage whose program, tools, start
+    or goal changed since it was stored, or a task that no longer exists, is reported. A
+    table built from such a result would show a figure nobody can reproduce.
+    """
+    from jaxvl.eval.run import StaleResultError
+
+    by_name = {t.name: t for t in tasks}
+    stale = []
+    for f in sorted((RESULTS / "solve").glob("*/*/summary.json")):
+        s = json.loads(f.read_text())
+        task = by_name.get(s["task"])
+        if task is None:
+            stale.append(f"{f.parent}: task {s['task']!r} is not in the task set")
+            continue
+        rec = {k: v for k, v in s["config"]["solve"].items()
+               if k not in ("init_version", "method")}
+        try:
+            scfg = SolveConfig(**rec)
+            again = run_task(task, s["method"], f.parent, scfg, stages=s["config"].get("stages"),
+                             reuse_only=True)
+        except (StaleResultError, TypeError, ValueError) as e:
+            stale.append(f"{f.parent}: {e}")
+            continue
+        if again["final"]["iou"] != s["final"]["iou"]:
+            stale.append(f"{f.parent}: final IoU {s['final']['iou']} stored, "
+                         f"{again['final']['iou']} from its stages")
+    return stale
+
+
 def _run_job(job) -> str:
     """One (task, method) solve in a worker process (results go to disk)."""
     path, method, iters, init, max_iters = job
@@ -223,6 +256,9 @@ def main(argv=None) -> int:
                          "to this many iterations (it stops once it has); own results/table")
     ap.add_argument("--shard", default="1/1", help="i/n: run every n-th (task, method) from i")
     ap.add_argument("--table-only", action="store_true")
+    ap.add_argument("--verify", action="store_true",
+                    help="solve nothing: list the stored results that today's tasks and code "
+                         "would solve again (exit 1 if any)")
     ap.add_argument("--methods", default=None,
                     help="comma-separated subset of the methods (default: all of them)")
     ap.add_argument("--stages", choices=("all", "single", "multi"), default="all",
@@ -240,6 +276,13 @@ def main(argv=None) -> int:
     if args.max_iters is not None and args.max_iters < iters:
         ap.error(f"--max-iters {args.max_iters} is below --iters {iters}")
     tasks = all_tasks()
+    if args.verify:
+        stale = verify_results(tasks)
+        for line in stale:
+            print("stale:", line)
+        n = len(list((RESULTS / "solve").glob("*/*/summary.json")))
+        print(f"{n - len(stale)} of {n} stored results are current")
+        return 1 if stale else 0
     todo = tasks if full else pick_quick(tasks)
     if args.stages != "all":
         todo = [t for t in todo if (len(t.stages) == 1) == (args.stages == "single")]

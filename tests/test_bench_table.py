@@ -144,3 +144,33 @@ def test_multi_stage_table_counts_stages_and_bolds_the_best(bench, tmp_path, mon
     assert 0.0 < row["no_action"] < 1.0 and row["single"]["iou"] == 0.4
     md = (tmp_path / "res" / "solve_multi_full_60it.md").read_text()
     assert "| `multi_t` |" in md and "**0.800**" in md and "| 1 / 0 of 2 |" in md
+
+
+def test_verify_lists_results_that_would_be_solved_again(bench, tmp_path, monkeypatch, capsys):
+    """--verify solves nothing: a summary whose stage results are gone, and one of a task
+    that is no longer in the set, are both listed, and the exit status says so."""
+    import numpy as np
+
+    from jaxvl.scene import Scene
+    from jaxvl.scene.builders import cube
+    from jaxvl.tasks import Stage, Task, save_task
+
+    obj = cube("block", (0.4, 0.2, 0.5), 0.1)
+    frames = [Scene([obj]), Scene([obj.replace(x=obj.x + np.array([0.03, 0, 0], np.float32))])]
+    save_task(Task(name="t_one", category="move", keyframes=frames,
+                   stages=[Stage("Push it.", "stage(sample('pusher'))", "pusher", 10, 0.5)],
+                   sim={"n_grid": 32}), tmp_path / "tasks" / "t_one")
+    for task in ("t_one", "gone"):
+        d = tmp_path / "res" / "solve" / task / "ours"
+        d.mkdir(parents=True)
+        (d / "summary.json").write_text(json.dumps({
+            "task": task, "method": "ours", "config": {"solve": {"iters": 60}, "stages": [0]},
+            "stages": [], "final": {"success": False, "iou": 0.5, "seconds": 1.0}}))
+    monkeypatch.setattr(bench, "RESULTS", tmp_path / "res")
+    monkeypatch.setattr(bench, "TASKS", tmp_path / "tasks")
+    assert bench.main(["--full", "--verify"]) == 1
+    out = capsys.readouterr().out
+    assert "task 'gone' is not in the task set" in out
+    assert "t_one (ours): stage 0 would be solved again: no stored result" in out
+    assert "0 of 2 stored results are current" in out
+    assert not (tmp_path / "res" / "solve" / "t_one" / "ours" / "stage_00").exists()

@@ -118,3 +118,26 @@ def test_max_iters_below_iters_is_a_clear_error(tiny_task):
         SolveConfig(iters=10, max_iters=5)
     with pytest.raises(SystemExit, match="max_iters .5. must be >= iters .10."):
         cli_main(["solve", str(tiny_task), "--iters", "10", "--max-iters", "5"])
+
+
+def test_reuse_only_names_a_stage_its_edited_program_would_solve_again(solved, tiny_task):
+    """reuse_only solves nothing: a stored result of the same task and config is read back
+    whole; after an edit of the program the stage is named, and nothing is written."""
+    import dataclasses
+
+    from jaxvl.eval.run import StaleResultError
+
+    out, s = solved
+    scfg = SolveConfig(iters=3, n_samples=64, progress=False)
+    again = run_task(load_task(tiny_task), "ours", out, scfg, reuse_only=True)
+    assert again["final"]["iou"] == s["final"]["iou"]
+    task = load_task(tiny_task)
+    edited = dataclasses.replace(task, stages=[dataclasses.replace(
+        task.stages[0], program=task.stages[0].program.replace("end=0.5", "end=0.6"))])
+    before = {p: p.stat().st_mtime_ns for p in out.rglob("*") if p.is_file()}
+    with pytest.raises(StaleResultError, match="stage 0 would be solved again: its program"):
+        run_task(edited, "ours", out, scfg, reuse_only=True)
+    with pytest.raises(StaleResultError, match="another config"):
+        run_task(task, "ours", out, SolveConfig(iters=4, n_samples=64, progress=False),
+                 reuse_only=True)
+    assert {p: p.stat().st_mtime_ns for p in out.rglob("*") if p.is_file()} == before

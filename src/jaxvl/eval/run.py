@@ -148,9 +148,13 @@ def _recompile(program, j, scene, goal_scene):
     return compile_stage(program.checked, j, scene, goal_scene)
 
 
+class StaleResultError(RuntimeError):
+    """A stored result that today's task, code and settings would solve again."""
+
+
 def run_task(task, method: str = "ours", out: Path | None = None, scfg: SolveConfig | None = None,
              stages: list[int] | None = None, sim_override: dict | None = None,
-             iters: int | None = None) -> dict:
+             iters: int | None = None, reuse_only: bool = False) -> dict:
     """Solve a task with a method, evaluate every stage, write results under `out`.
 
     Args:
@@ -161,6 +165,10 @@ def run_task(task, method: str = "ours", out: Path | None = None, scfg: SolveCon
         stages: which stages to run (default all, in order; a later stage starts from the
             earlier one's result, so asking for stage K alone starts it from key frame K).
         sim_override: SimConfig fields to change (e.g. a smaller grid).
+        reuse_only: solve nothing; raise `StaleResultError` at the first stage whose stored
+            result under `out` is missing or would be solved again (another config, an
+            edited program, a changed start or goal), and write nothing. It checks that a
+            stored result still answers today's task.
     Returns:
         The summary dict (also written to out/summary.json).
     """
@@ -200,6 +208,7 @@ def run_task(task, method: str = "ours", out: Path | None = None, scfg: SolveCon
         skey = stage_key(chash, st, x_cur,
                          frames[-1].positions() if method == "final-only" else goal_frame.positions())
         sdir = None if out is None else out / f"stage_{k:02d}"
+        why = "no stored result"
         if sdir is not None and (sdir / "result.json").exists() and (
                 sdir / "solution.npz").exists():
             prev = read_json(sdir / "result.json")
@@ -208,6 +217,11 @@ def run_task(task, method: str = "ours", out: Path | None = None, scfg: SolveCon
                 x_cur, prev_q = sol["x_final"], sol["tool_q_final"]
                 summary["stages"].append(prev)
                 continue
+            why = ("stored with another config" if prev.get("config_hash") != chash else
+                   "its program, tools, start or goal changed since it was stored")
+        if reuse_only:
+            raise StaleResultError(f"{task.name} ({method}): stage {k} would be solved again: "
+                                   f"{why} ({sdir})")
         if sdir is not None:
             sdir.mkdir(parents=True, exist_ok=True)
             _stale_checkpoints(sdir, skey)
@@ -278,7 +292,7 @@ def run_task(task, method: str = "ours", out: Path | None = None, scfg: SolveCon
         "success": bool(all(s["metrics"]["success"] for s in summary["stages"])),
         "seconds": time.perf_counter() - t_start,
     }
-    if out is not None:
+    if out is not None and not reuse_only:
         atomic_write_npz(out / "final_state.npz", x=x_cur, colors=frames[0].colors(),
                          object_ids=object_ids, x_goal=frames[(todo[-1] + 1)].positions())
         atomic_write_json(out / "summary.json", summary)
