@@ -4,7 +4,11 @@ Paper scale: 64^3 grid, dt 1e-4, 80 env steps x 20 substeps, ~10k particles, a g
 the EMD objective, 300 iterations (the paper: 10 minutes on an RTX 2080). CPU scale: the
 task set's config (32^3, 10 substeps) with ~1k particles and 30 env steps. Each is measured
 as the steady-state time of the jit-compiled update (median of a few iterations, compile
-apart) and extrapolated to 300 iterations. On a GPU the same script runs unchanged.
+apart) and extrapolated to 300 iterations. On an accelerator the paper scale runs all 300 iterations
+(the first, compiling, one included) and records the whole as `measured_300_iters_s`.
+
+On a GPU the same script runs unchanged. It imports no more than jax, optax and numpy, so
+on a machine with those it runs from a checkout without installing (`PYTHONPATH=src`).
 
 Writes benchmarks/results/solve_time.json, merging: each row records the device it ran on,
 and a run replaces only the rows of the scales and the device it measured, so a GPU run
@@ -70,10 +74,13 @@ def measure(name: str, cfg: SimConfig, n_side: int, horizon: int, iters: int) ->
         jax.block_until_ready(a)
         ts.append(time.perf_counter() - t0)
     it = float(np.median(ts))
-    return {"scale": name, "particles": len(x), "n_grid": cfg.n_grid, "env_steps": horizon,
-            "substeps": cfg.substeps, "compile_s": compile_s, "iteration_s": it,
-            "iterations_measured": iters, "extrapolated_300_iters_s": compile_s + 300 * it,
-            "finite": bool(ok), "loss": float(loss)}
+    row = {"scale": name, "particles": len(x), "n_grid": cfg.n_grid, "env_steps": horizon,
+           "substeps": cfg.substeps, "compile_s": compile_s, "iteration_s": it,
+           "iterations_measured": iters, "extrapolated_300_iters_s": compile_s + 300 * it,
+           "finite": bool(ok), "loss": float(loss)}
+    if iters + 1 >= 300:  # the whole solve was run, not extrapolated: first call included
+        row["measured_300_iters_s"] = compile_s + float(np.sum(ts[:299]))
+    return row
 
 
 OUT = ROOT / "benchmarks" / "results" / "solve_time.json"
@@ -101,6 +108,10 @@ def main(argv=None) -> int:
     ap.add_argument("--skip-paper", action="store_true", help="CPU scale only")
     ap.add_argument("--quick", action="store_true",
                     help="on a CPU, CPU scale only (the paper scale takes minutes there)")
+    ap.add_argument("--paper-iters", type=int, default=None,
+                    help="paper-scale iterations to time after the first (default: 299 on an "
+                         "accelerator, so the 300-iteration solve is measured whole; 2 on a "
+                         "CPU, where it is extrapolated from their median)")
     args = ap.parse_args(argv)
     machine = machine_info()
     stamp = {"machine": machine,
@@ -109,7 +120,8 @@ def main(argv=None) -> int:
     rows = [{**measure("cpu", cpu_cfg, 10, 30, 5), **stamp}]
     if not (args.skip_paper or (args.quick and machine["platform"] == "cpu")):
         paper_cfg = SimConfig()  # 64^3, dt 1e-4, 20 substeps, nested checkpointing
-        rows.append({**measure("paper", paper_cfg, 22, 80, 2), **stamp})
+        n_it = args.paper_iters or (2 if machine["platform"] == "cpu" else 299)
+        rows.append({**measure("paper", paper_cfg, 22, 80, n_it), **stamp})
     old = json.loads(OUT.read_text()) if OUT.exists() else None
     info = {"machine": machine, "rows": merge_rows(old, rows)}
     atomic_write_json(OUT, info)
@@ -120,7 +132,9 @@ def main(argv=None) -> int:
     for r in info["rows"]:
         print(f"{r['machine']['device']:8s} {r['scale']:6s} {r['particles']:6d} "
               f"{r['n_grid']:5d} {r['env_steps']:5d} {r['substeps']:4d} {r['compile_s']:9.1f} "
-              f"{r['iteration_s']:8.2f} {r['extrapolated_300_iters_s'] / 60:8.1f} min")
+              f"{r['iteration_s']:8.2f} "
+              f"{r.get('measured_300_iters_s', r['extrapolated_300_iters_s']) / 60:8.1f} min"
+              f"{'' if 'measured_300_iters_s' in r else ' (extrapolated)'}")
     return 0
 
 
