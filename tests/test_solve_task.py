@@ -79,6 +79,19 @@ def test_cli_solve_prints_the_table(solved, tiny_task, capsys):
     assert "IoU end" in text and "tiny_push" in text and "pusher" in text
 
 
+def test_cli_demo_solves_and_draws(tiny_task, tmp_path, capsys):
+    """`jaxvl demo` (the README's main job) end to end on a small task: it solves with the
+    solve command's defaults, prints the table and writes results and the picture."""
+    out = tmp_path / "demo"
+    rc = cli_main(["demo", "--task", str(tiny_task), "--iters", "2", "--out", str(out)])
+    assert rc == 0
+    text = capsys.readouterr().out
+    assert "IoU end" in text and "tiny_push" in text
+    s = json.loads((out / "summary.json").read_text())
+    assert s["config"]["solve"]["iters"] == 2 and s["config"]["solve"]["n_samples"] == 1000
+    assert (out / "final_vs_goal.png").stat().st_size > 0
+
+
 def test_bad_stage_and_method_are_clear_errors(tiny_task):
     task = load_task(tiny_task)
     with pytest.raises(ValueError, match="stages 0..0"):

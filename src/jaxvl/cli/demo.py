@@ -3,18 +3,25 @@
 from __future__ import annotations
 
 import argparse
-from types import SimpleNamespace
 
 DEMO_TASK = "cut_half"
+
+
+def solve_args(task: str, iters: int, out: str) -> argparse.Namespace:
+    """`jaxvl solve TASK --iters N --out OUT` as the solve command itself parses it, so the
+    demo gets every option's default from the one place that defines them (a namespace
+    written out here fell behind when `solve` gained options)."""
+    from jaxvl.cli import solve
+
+    parser = argparse.ArgumentParser(prog="jaxvl")
+    solve.register(parser.add_subparsers())
+    return parser.parse_args(["solve", task, "--iters", str(iters), "--out", out])
 
 
 def run(args) -> int:
     from jaxvl.cli.solve import run as solve_run
 
-    ns = SimpleNamespace(task=args.task, out=args.out, method="ours", iters=args.iters,
-                         samples=1000, seed=0, teleport=False, quiet=False, stage=None,
-                         no_picture=False)
-    return solve_run(ns)
+    return solve_run(solve_args(args.task, args.iters, args.out))
 
 
 def register(sub: argparse._SubParsersAction) -> None:
