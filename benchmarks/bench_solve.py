@@ -174,8 +174,19 @@ def collect(tasks, methods) -> list[dict]:
                      "iters_run": (sum(sum(st["iters_run"]) for st in s.get("stages", []))
                                    if s.get("stages") and all("iters_run" in st
                                                               for st in s["stages"]) else None),
-                     "seconds": s["final"]["seconds"]})
+                     "seconds": s["final"]["seconds"],
+                     # the processor it was solved on (None: stored before it was recorded)
+                     "cpu": s.get("machine", {}).get("cpu")})
     return rows
+
+
+def solved_on(rows) -> str:
+    """Which processors a table's rows were solved on, with how many rows each: XLA's CPU
+    code, and with it a long solve's trajectory, differs between processors."""
+    from collections import Counter
+
+    n = Counter(r.get("cpu") or "a processor not recorded" for r in rows)
+    return "; ".join(f"{c} ({k})" for c, k in sorted(n.items()))
 
 
 def budget_tag(iters: int, max_iters: int | None = None) -> str:
@@ -345,14 +356,17 @@ def main(argv=None) -> int:
               f"{iters} to {args.max_iters} Adam iterations per stage, stopping at the key frame")
     header = (f"Solve quality ({tag}: {len(names)} tasks, {budget}, "
               f"task-set CPU scale) on {info['machine']['device']} "
-              f"({info['machine']['cpu_count']} cores); cells: success rate / mean final IoU (runs)\n\n")
+              f"({info['machine']['cpu_count']} cores); solved on {solved_on(rows)}; "
+              f"cells: success rate / mean final IoU (runs)\n\n")
     _atomic_bytes(RESULTS / f"solve_table_{tag}.md", (header + md + "\n").encode())
     print(header + md)
     if any(r["stages"] > 1 for r in rows):
         mtable, mmd = build_multi_table(rows, tasks)
         atomic_write_json(RESULTS / f"solve_multi_{tag}.json", {**info, "table": mtable})
         mheader = (f"Multi-stage tasks ({tag}: {budget}, task-set CPU scale) on "
-                   f"{info['machine']['device']}; cells: final IoU against the last key frame "
+                   f"{info['machine']['device']}; solved on "
+                   f"{solved_on([r for r in rows if r['stages'] > 1])}; "
+                   f"cells: final IoU against the last key frame "
                    f"(best in bold); no action: the first key frame against the last\n\n")
         _atomic_bytes(RESULTS / f"solve_multi_{tag}.md", (mheader + mmd + "\n").encode())
         print("\n" + mheader + mmd)

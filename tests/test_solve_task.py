@@ -53,6 +53,7 @@ def test_summary_and_files(solved):
         assert (out / f).exists(), f
     on_disk = json.loads((out / "summary.json").read_text())
     assert on_disk["task"] == "tiny_push" and on_disk["machine"]["platform"] == "cpu"
+    assert on_disk["machine"]["cpu"]  # the processor, whose XLA code sets the rounding
     assert on_disk["final"]["success"] == st["metrics"]["success"]
     assert on_disk["stages"][0]["metrics"]["success"] == (
         st["metrics"]["iou"] >= 0.05)  # threshold of the stage

@@ -41,11 +41,28 @@ from jaxvl.solve.warmstart import GRASP_VERSION
 TASK_METHODS = METHODS + ("single", "final-only")
 
 
+def cpu_model() -> str:
+    """The processor's name and its widest vector unit. XLA compiles CPU code for the
+    processor it runs on, so the float rounding of a solve, and after enough iterations its
+    whole trajectory, can differ between processors while staying bit for bit the same on
+    one: results record it so that such a difference can be told from a code change."""
+    try:
+        lines = Path("/proc/cpuinfo").read_text().splitlines()
+    except OSError:
+        return platform.processor() or platform.machine()
+    name = next((ln.split(":", 1)[1].strip() for ln in lines if ln.startswith("model name")),
+                platform.processor() or platform.machine())
+    flags = next((ln.split(":", 1)[1].split() for ln in lines if ln.startswith("flags")), [])
+    simd = next((f for f in ("avx512f", "avx2", "avx", "sse4_2") if f in flags), None)
+    return f"{name} ({simd})" if simd else name
+
+
 def machine_info() -> dict:
     dev = jax.devices()[0]
     return {
         "platform": dev.platform,
         "device": getattr(dev, "device_kind", str(dev)),
+        "cpu": cpu_model(),
         "cpu_count": __import__("os").cpu_count(),
         "python": platform.python_version(),
         "jax": jax.__version__,
