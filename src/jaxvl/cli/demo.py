@@ -4,7 +4,12 @@ from __future__ import annotations
 
 import argparse
 
-DEMO_TASK = "cut_half"
+# A board pressing a ball of dough flat: 30 env steps, a few minutes on two cores, and far
+# above its threshold (0.91 at 80 iterations for 0.75). `cut_half`, the demo until
+# 2026-12-17, missed its threshold at 80 iterations on an AVX2 machine (0.764 for 0.77)
+# where another processor had passed it: cuts are where solves differ most between
+# processors' rounding.
+DEMO_TASK = "deform_press"
 
 
 def solve_args(task: str, iters: int, out: str) -> argparse.Namespace:
