@@ -29,12 +29,24 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _compile_cache() -> None:
+    """Solves reuse earlier compiles (`jaxvl.compile_cache`); `JAXVL_COMPILE_CACHE=off`
+    turns this off. A cache folder that cannot be made costs only the speed-up."""
+    from jaxvl import compile_cache
+
+    try:
+        compile_cache.enable()
+    except OSError as e:
+        print(f"jaxvl: compile cache off ({e})", file=sys.stderr)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
         parser.print_help()
         return 0
+    _compile_cache()
     try:
         return int(args.func(args) or 0)
     except KeyboardInterrupt:

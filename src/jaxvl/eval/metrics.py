@@ -10,7 +10,9 @@ number of pieces (`check_split`).
 from __future__ import annotations
 
 import dataclasses
+import functools
 
+import jax
 import numpy as np
 
 from jaxvl import geom
@@ -32,13 +34,55 @@ class StageMetrics:
         return dataclasses.asdict(self)
 
 
+def _bucket(n: int) -> int:
+    """Padded length for n points: the next power of two, at least 256. The metrics are
+    jit-compiled once per bucket rather than once per particle count, which matters when
+    a table evaluates every task of the set (each with its own count)."""
+    return max(256, 1 << max(int(n) - 1, 0).bit_length())
+
+
+def _padded(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(bucket, 3) positions and (bucket,) weights: 1 for the points, 0 for the padding,
+    which sits at the first point (or the origin) so that it stays inside the grid."""
+    x = np.asarray(x, np.float32).reshape(-1, 3)
+    n, m = len(x), _bucket(len(x))
+    fill = x[:1] if n else np.zeros((1, 3), np.float32)
+    xp = np.concatenate([x, np.repeat(fill, m - n, 0)])
+    return xp, (np.arange(m) < n).astype(np.float32)
+
+
+@functools.partial(jax.jit, static_argnames="n_grid")
+def _iou_jit(xa, wa, xb, wb, n_grid):
+    return geom.iou(xa, wa, xb, wb, n_grid=n_grid)
+
+
+@functools.partial(jax.jit, static_argnames="tol")
+def _broken_jit(x, pairs, valid, tol):
+    return geom.is_broken(x, pairs, valid, tol=tol)
+
+
 def scene_iou(x: np.ndarray, x_goal: np.ndarray, n_grid: int = 64) -> float:
-    """IoU of two particle sets on the n_grid^3 mass grid (uniform particle weights)."""
-    x = np.asarray(x, np.float32)
-    x_goal = np.asarray(x_goal, np.float32)
-    wa = np.ones(len(x), np.float32)
-    wb = np.ones(len(x_goal), np.float32)
-    return float(geom.iou(x, wa, x_goal, wb, n_grid=n_grid))
+    """IoU of two particle sets on the n_grid^3 mass grid (uniform particle weights).
+
+    Exactly `geom.iou` with unit weights: zero-weight padding adds no mass to any node
+    and is left out of the unit mass (tested against the unpadded call)."""
+    xa, wa = _padded(x)
+    xb, wb = _padded(x_goal)
+    return float(_iou_jit(xa, wa, xb, wb, n_grid=int(n_grid)))
+
+
+def object_broken(x0: np.ndarray, x_final: np.ndarray, mask: np.ndarray) -> bool:
+    """Whether the masked object broke between x0 and x_final (`geom.is_broken` over the
+    t = 0 neighbour pairs), compiled once per padded size."""
+    pairs, valid = geom.neighbour_pairs(x0, mask)
+    n, k = len(x0), len(pairs) // max(len(x0), 1)
+    xp, _ = _padded(x_final)
+    m = len(xp)
+    # padded pairs join a padding point to itself and are not valid
+    pp = np.concatenate([pairs, np.repeat(np.arange(n, m, dtype=np.int32), k)[:, None]
+                         .repeat(2, axis=1)]).astype(np.int32)
+    vp = np.concatenate([valid, np.zeros((m - n) * k, bool)])
+    return bool(_broken_jit(xp, pp, vp, tol=float(2 * geom.NO_BREAK_RADIUS)))
 
 
 def count_pieces(x: np.ndarray, radius: float = SPLIT_RADIUS) -> int:
@@ -70,9 +114,7 @@ def stage_metrics(
     if getattr(stage, "check_no_break", False):
         broken = False
         for oid in np.unique(object_ids):
-            m = object_ids == oid
-            pairs, valid = geom.neighbour_pairs(x0, m)
-            broken |= bool(geom.is_broken(x_final, pairs, valid))
+            broken |= object_broken(x0, x_final, object_ids == oid)
         ok &= not broken
     pieces = None
     want = getattr(stage, "check_split", None)

@@ -32,6 +32,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
+from jaxvl.compile_cache import cpu_model, in_use
 from jaxvl.eval.metrics import stage_metrics
 from jaxvl.sim import TOOLS, SimConfig, get_tool
 from jaxvl.solve.io import atomic_write_json, atomic_write_npz, read_json, read_npz
@@ -41,28 +42,14 @@ from jaxvl.solve.warmstart import GRASP_VERSION
 TASK_METHODS = METHODS + ("single", "final-only")
 
 
-def cpu_model() -> str:
-    """The processor's name and its widest vector unit. XLA compiles CPU code for the
-    processor it runs on, so the float rounding of a solve, and after enough iterations its
-    whole trajectory, can differ between processors while staying bit for bit the same on
-    one: results record it so that such a difference can be told from a code change."""
-    try:
-        lines = Path("/proc/cpuinfo").read_text().splitlines()
-    except OSError:
-        return platform.processor() or platform.machine()
-    name = next((ln.split(":", 1)[1].strip() for ln in lines if ln.startswith("model name")),
-                platform.processor() or platform.machine())
-    flags = next((ln.split(":", 1)[1].split() for ln in lines if ln.startswith("flags")), [])
-    simd = next((f for f in ("avx512f", "avx2", "avx", "sse4_2") if f in flags), None)
-    return f"{name} ({simd})" if simd else name
-
-
 def machine_info() -> dict:
     dev = jax.devices()[0]
     return {
         "platform": dev.platform,
         "device": getattr(dev, "device_kind", str(dev)),
         "cpu": cpu_model(),
+        # a warm compile cache shortens `seconds` (the compile is loaded, not run)
+        "compile_cache": in_use() is not None,
         "cpu_count": __import__("os").cpu_count(),
         "python": platform.python_version(),
         "jax": jax.__version__,
