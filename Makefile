@@ -20,9 +20,11 @@ demo: $(STAMP)
 	$(VPY) -m jaxvl demo --out runs/demo
 
 # The browser tests use Debian's chromium (installed here when missing and root).
+# One test process per core, at most 4 (each holds a few GB); a file's tests share one
+# process, so module fixtures are built once. The processes share one compile cache.
 test: $(STAMP)
 	bash scripts/ensure_browser.sh
-	JAX_PLATFORMS=cpu $(VPY) -m pytest tests -q --durations=25
+	JAX_PLATFORMS=cpu $(VPY) -m pytest tests -q --durations=25 -n auto --maxprocesses=4 --dist loadfile
 
 lint: $(STAMP)
 	$(VPY) -m ruff check src tests benchmarks dataset
