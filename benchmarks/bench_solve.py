@@ -3,6 +3,7 @@
     python benchmarks/bench_solve.py --quick        # one task per category, reduced iterations
     python benchmarks/bench_solve.py --full         # every task and method, 500 iterations
     python benchmarks/bench_solve.py --full --shard 2/4   # a quarter of the full run
+    python benchmarks/bench_solve.py --quick --seeds 0,1,2  # three draws per cell
 
 Every (task, method) run writes its own results directory under
 benchmarks/results/solve/<task>/<method>/ (atomic files, resumable: a run killed midway
@@ -10,6 +11,12 @@ continues where it stopped), so shards run on different machines merge by copyin
 directories together; `--table-only` rebuilds the table from whatever results exist.
 The table (success rate / mean IoU per category and method) goes to
 benchmarks/results/solve_table.{json,md}, with the machine, scale and config recorded.
+
+Seeds: one solve per (task, method) is one draw of the pose sampler and of the float
+rounding the optimiser then follows; on the contact-rich cut tasks draws differ by more
+than the methods do. `--seeds` solves each cell once per seed (seed 0 keeps the plain
+directories, seed k > 0 adds `_s<k>`), pools the runs in the table's cells, gives the
+spread of each cell's mean IoU across seeds, and lists every seed's IoU per task.
 """
 
 from __future__ import annotations
@@ -65,6 +72,26 @@ def build_table(rows: list[dict]) -> tuple[dict, str]:
     agg = defaultdict(lambda: defaultdict(list))
     for r in rows:
         agg[r["method"]][r["category"]].append(r)
+
+    def spread(rs):
+        """Sample standard deviation across seeds of the mean IoU over rs (None: 1 seed)."""
+        by_seed = defaultdict(list)
+        for r in rs:
+            by_seed[r.get("seed", 0)].append(r["iou"])
+        if len(by_seed) < 2:
+            return None
+        return float(np.std([np.mean(v) for v in by_seed.values()], ddof=1))
+
+    def cell(rs, key):
+        sr = float(np.mean([r["success"] for r in rs]))
+        iou = float(np.mean([r["iou"] for r in rs]))
+        sd = spread(rs)
+        entry = {"success": sr, "iou": iou, "n": len(rs)}
+        if sd is not None:
+            entry["iou_sd_across_seeds"] = sd
+            entry["seeds"] = len({r.get("seed", 0) for r in rs})
+        table.setdefault(m, {})[key] = entry
+        return f"{sr:.2f} / {iou:.3f}" + ("" if sd is None else f" ±{sd:.3f}") + f" ({len(rs)})"
     cats = [c for c in CATEGORIES if any(c.lower() == r["category"].lower() for r in rows)]
     if any(r["stages"] > 1 for r in rows):
         cats.append("Multi-stage")
@@ -79,21 +106,8 @@ def build_table(rows: list[dict]) -> tuple[dict, str]:
                 (c == "Multi-stage" and r["stages"] > 1) or
                 (r["stages"] == 1 and r["category"].lower() == c.lower()))]
             allr += rs
-            if rs:
-                sr = float(np.mean([r["success"] for r in rs]))
-                iou = float(np.mean([r["iou"] for r in rs]))
-                cells.append(f"{sr:.2f} / {iou:.3f} ({len(rs)})")
-                table.setdefault(m, {})[c] = {"success": sr, "iou": iou, "n": len(rs)}
-            else:
-                cells.append("-")
-        if allr:
-            table.setdefault(m, {})["overall"] = {
-                "success": float(np.mean([r["success"] for r in allr])),
-                "iou": float(np.mean([r["iou"] for r in allr])), "n": len(allr)}
-            cells.append(f"{table[m]['overall']['success']:.2f} / {table[m]['overall']['iou']:.3f}"
-                         f" ({len(allr)})")
-        else:
-            cells.append("-")
+            cells.append(cell(rs, c) if rs else "-")
+        cells.append(cell(allr, "overall") if allr else "-")
         lines.append(f"| {m} | " + " | ".join(cells) + " |")
     return table, "\n".join(lines)
 
@@ -152,6 +166,25 @@ def build_multi_table(rows: list[dict], tasks) -> tuple[dict, str]:
     return table, "\n".join(lines)
 
 
+def build_seed_table(rows: list[dict]) -> str:
+    """Every seed's final IoU per (task, method), for the cells solved with several seeds:
+    whether a cell's lead is larger than one task's spread across draws."""
+    groups = defaultdict(dict)
+    for r in rows:
+        groups[(r["task"], r["method"])][r.get("seed", 0)] = r
+    seeds = sorted({r.get("seed", 0) for r in rows})
+    lines = ["| task | method | " + " | ".join(f"seed {k}" for k in seeds)
+             + " | mean | success |", "|---" * (len(seeds) + 4) + "|"]
+    for (task, method), by in sorted(groups.items()):
+        if len(by) < 2:
+            continue
+        ious = [by[k]["iou"] for k in seeds if k in by]
+        lines.append(f"| `{task}` | {method} | " + " | ".join(
+            f"{by[k]['iou']:.3f}" if k in by else "-" for k in seeds)
+            + f" | {np.mean(ious):.3f} | {sum(by[k]['success'] for k in by)}/{len(by)} |")
+    return "\n".join(lines)
+
+
 def collect(tasks, methods) -> list[dict]:
     by_name = {t.name: t for t in tasks}
     rows = []
@@ -168,6 +201,7 @@ def collect(tasks, methods) -> list[dict]:
                                           for st in s.get("stages", [])),
                      "stages_run": len(s.get("stages", [])),
                      "iters": s["config"]["solve"]["iters"],
+                     "seed": int(s["config"]["solve"].get("seed", 0)),
                      "max_iters": s["config"]["solve"].get("max_iters"),
                      # Iterations actually run, summed over stages (None for results
                      # stored before they were recorded).
@@ -196,7 +230,7 @@ def budget_tag(iters: int, max_iters: int | None = None) -> str:
 
 
 def result_dir(task: str, method: str, iters: int, init: str = "zero",
-               max_iters: int | None = None) -> Path:
+               max_iters: int | None = None, seed: int = 0) -> Path:
     """Where one (task, method, budget, warm start) solve keeps its results.
 
     The quick budget (60 iterations) keeps the plain <task>/<method> directory; every
@@ -204,11 +238,12 @@ def result_dir(task: str, method: str, iters: int, init: str = "zero",
     than zeros <method>-<init>, so runs at different settings never overwrite each other
     (a 500-iteration `--full` run once shared the quick table's directories on the five
     quick tasks and would have replaced their results). A budget that stops on reaching
-    the key frame is <method>_<iters>to<max_iters>it.
+    the key frame is <method>_<iters>to<max_iters>it. A seed k other than 0 adds _s<k>.
     """
     name = method if init == "zero" else f"{method}-{init}"
     plain = iters == 60 and max_iters is None
-    return RESULTS / "solve" / task / (name if plain else f"{name}_{budget_tag(iters, max_iters)}")
+    d = name if plain else f"{name}_{budget_tag(iters, max_iters)}"
+    return RESULTS / "solve" / task / (d if seed == 0 else f"{d}_s{int(seed)}")
 
 
 def verify_results(tasks) -> list[str]:
@@ -246,13 +281,13 @@ def verify_results(tasks) -> list[str]:
 
 def _run_job(job) -> str:
     """One (task, method) solve in a worker process (results go to disk)."""
-    path, method, iters, init, max_iters = job
+    path, method, iters, init, max_iters, seed = job
     task = load_task(path)
-    out = result_dir(task.name, method, iters, init, max_iters)
+    out = result_dir(task.name, method, iters, init, max_iters, seed)
     t0 = time.perf_counter()
     s = run_task(task, method, out, SolveConfig(iters=iters, progress=False, init=init,
-                                                max_iters=max_iters))
-    return (f"{task.name:18s} {method:12s} IoU {s['final']['iou']:.3f} "
+                                                max_iters=max_iters, seed=seed))
+    return (f"{task.name:18s} {method:12s} seed {seed} IoU {s['final']['iou']:.3f} "
             f"success {s['final']['success']!s:5s} {time.perf_counter() - t0:6.0f} s")
 
 
@@ -278,6 +313,9 @@ def main(argv=None) -> int:
     ap.add_argument("--init", choices=INITS, default="zero",
                     help="the optimiser's first actions (see jaxvl.solve.warmstart); a run "
                          "with 'grasp' keeps its own results and its own table rows")
+    ap.add_argument("--seeds", default="0",
+                    help="comma-separated seeds: each (task, method) is solved once per seed "
+                         "and the table pools them (default 0: one draw, the stored results)")
     ap.add_argument("--jobs", type=int, default=2,
                     help="solves run in parallel processes (small XLA CPU programs are "
                          "latency-bound, so two processes on two cores nearly double throughput)")
@@ -286,6 +324,12 @@ def main(argv=None) -> int:
     iters = args.iters or (500 if full else 60)
     if args.max_iters is not None and args.max_iters < iters:
         ap.error(f"--max-iters {args.max_iters} is below --iters {iters}")
+    try:
+        seeds = sorted({int(v) for v in args.seeds.split(",")})
+    except ValueError:
+        ap.error(f"--seeds must be comma-separated integers; got {args.seeds!r}")
+    if any(k < 0 for k in seeds):
+        ap.error(f"--seeds must be >= 0; got {args.seeds!r}")
     tasks = all_tasks()
     if args.verify:
         stale = verify_results(tasks)
@@ -323,7 +367,8 @@ def main(argv=None) -> int:
     jobs = jobs[i - 1 :: n]
     t0 = time.perf_counter()
     if not args.table_only:
-        work = [(str(TASKS / t.name), m, iters, args.init, args.max_iters) for t, m in jobs]
+        work = [(str(TASKS / t.name), m, iters, args.init, args.max_iters, k)
+                for t, m in jobs for k in seeds]
         print(f"{len(work)} solves, {budget_tag(iters, args.max_iters)} each, "
               f"{args.jobs} process(es)", flush=True)
         if args.jobs <= 1:
@@ -340,10 +385,11 @@ def main(argv=None) -> int:
     # keeps every method's stored results, so re-solving one method updates its row only.
     names = {t.name for t in table_tasks}
     rows = [r for r in collect(tasks, set(SINGLE_METHODS + MULTI_METHODS))
-            if r["task"] in names and r["iters"] == iters and r["max_iters"] == args.max_iters]
+            if r["task"] in names and r["iters"] == iters and r["max_iters"] == args.max_iters
+            and r["seed"] in seeds]
     table, md = build_table(rows)
     info = {"machine": machine_info(), "mode": "full" if full else "quick", "iters": iters,
-            "max_iters": args.max_iters,
+            "max_iters": args.max_iters, "seeds": seeds,
             "tasks": sorted(names), "rows": rows, "table": table,
             "seconds": time.perf_counter() - t0, "jax_devices": str(jax.devices())}
     # A run at another budget than its mode's default gets its own table, so a reduced
@@ -351,23 +397,33 @@ def main(argv=None) -> int:
     default_budget = args.iters in (None, 500 if full else 60) and args.max_iters is None
     tag = ("full" if full else "quick") + ("" if default_budget
                                            else f"_{budget_tag(iters, args.max_iters)}")
+    if seeds != [0]:  # several draws (or another one): never the one-draw table's files
+        tag += "_seeds" + "-".join(str(k) for k in seeds)
     atomic_write_json(RESULTS / f"solve_table_{tag}.json", info)
     budget = (f"{iters} Adam iterations per stage" if args.max_iters is None else
               f"{iters} to {args.max_iters} Adam iterations per stage, stopping at the key frame")
     header = (f"Solve quality ({tag}: {len(names)} tasks, {budget}, "
               f"task-set CPU scale) on {info['machine']['device']} "
               f"({info['machine']['cpu_count']} cores); solved on {solved_on(rows)}; "
-              f"cells: success rate / mean final IoU (runs)\n\n")
+              f"cells: success rate / mean final IoU (runs)"
+              + (f", pooled over seeds {', '.join(map(str, seeds))}, ± the standard "
+                 f"deviation of the cell's mean IoU across seeds" if len(seeds) > 1 else "")
+              + "\n\n")
+    if len(seeds) > 1:
+        md += "\n\nEvery seed's final IoU:\n\n" + build_seed_table(rows)
     _atomic_bytes(RESULTS / f"solve_table_{tag}.md", (header + md + "\n").encode())
     print(header + md)
     if any(r["stages"] > 1 for r in rows):
-        mtable, mmd = build_multi_table(rows, tasks)
+        # one draw per cell: the multi-stage table shows the lowest seed's runs
+        rows_multi = [r for r in rows if r["seed"] == seeds[0]]
+        mtable, mmd = build_multi_table(rows_multi, tasks)
         atomic_write_json(RESULTS / f"solve_multi_{tag}.json", {**info, "table": mtable})
         mheader = (f"Multi-stage tasks ({tag}: {budget}, task-set CPU scale) on "
                    f"{info['machine']['device']}; solved on "
-                   f"{solved_on([r for r in rows if r['stages'] > 1])}; "
-                   f"cells: final IoU against the last key frame "
-                   f"(best in bold); no action: the first key frame against the last\n\n")
+                   f"{solved_on([r for r in rows_multi if r['stages'] > 1])}; "
+                   + (f"seed {seeds[0]}; " if len(seeds) > 1 else "") +
+                   "cells: final IoU against the last key frame "
+                   "(best in bold); no action: the first key frame against the last\n\n")
         _atomic_bytes(RESULTS / f"solve_multi_{tag}.md", (mheader + mmd + "\n").encode())
         print("\n" + mheader + mmd)
     return 0

@@ -180,3 +180,68 @@ def test_verify_lists_results_that_would_be_solved_again(bench, tmp_path, monkey
     assert "t_one (ours): stage 0 would be solved again: no stored result" in out
     assert "0 of 2 stored results are current" in out
     assert not (tmp_path / "res" / "solve" / "t_one" / "ours" / "stage_00").exists()
+
+
+def test_seeds_have_their_own_directories(bench):
+    assert bench.result_dir("t", "ours", 60, seed=0).name == "ours"  # the stored draw
+    assert bench.result_dir("t", "ours", 60, seed=2).name == "ours_s2"
+    assert bench.result_dir("t", "cpdeform", 500, "grasp", seed=1).name == "cpdeform-grasp_500it_s1"
+    dirs = {bench.result_dir("t", "ours", it, seed=k) for it in (60, 100) for k in (0, 1, 2)}
+    assert len(dirs) == 6
+
+
+def test_seeds_pool_in_a_cell_with_their_spread(bench, tmp_path, monkeypatch):
+    """Cells pool every seed's runs and give the standard deviation across seeds of the
+    cell's mean IoU; every seed's IoU is listed per task; the one-draw table (seed 0) keeps
+    its own files and ignores the other seeds."""
+    runs = {("cut_a", 0): 0.9, ("cut_a", 1): 0.7, ("cut_b", 0): 0.5, ("cut_b", 1): 0.5}
+    for (task, seed), iou in runs.items():
+        d = bench.result_dir(task, "ours", 100, seed=seed).relative_to(bench.RESULTS)
+        d = tmp_path / d
+        d.mkdir(parents=True)
+        (d / "summary.json").write_text(json.dumps({
+            "task": task, "method": "ours", "config": {"solve": {"iters": 100, "seed": seed}},
+            "final": {"success": iou > 0.8, "iou": iou, "seconds": 1.0}}))
+
+    class T:
+        def __init__(self, name):
+            self.name, self.category, self.stages = name, "cut", [0]
+
+    monkeypatch.setattr(bench, "RESULTS", tmp_path)
+    rows = bench.collect([T("cut_a"), T("cut_b")], {"ours"})
+    assert sorted((r["task"], r["seed"]) for r in rows) == sorted(runs)
+    table, md = bench.build_table(rows)
+    cut = table["ours"]["Cut"]
+    # per-seed means: seed 0 (0.9 + 0.5) / 2 = 0.7, seed 1 0.6; their sample sd 0.0707
+    assert cut["n"] == 4 and cut["iou"] == pytest.approx(0.65) and cut["success"] == 0.25
+    assert cut["seeds"] == 2 and cut["iou_sd_across_seeds"] == pytest.approx(0.1 / 2 ** 0.5)
+    assert "0.25 / 0.650 ±0.071 (4)" in md
+    seeds_md = bench.build_seed_table(rows)
+    assert "| `cut_a` | ours | 0.900 | 0.700 | 0.800 | 1/2 |" in seeds_md
+    one, _ = bench.build_table([r for r in rows if r["seed"] == 0])
+    assert "iou_sd_across_seeds" not in one["ours"]["Cut"] and one["ours"]["Cut"]["n"] == 2
+
+
+def test_bad_seeds_are_a_clear_error(bench, capsys):
+    for bad in ("a,b", "-1"):
+        with pytest.raises(SystemExit):
+            bench.main(["--quick", "--seeds", bad, "--table-only"])
+        assert "--seeds must be" in capsys.readouterr().err
+
+
+def test_a_seeded_table_has_its_own_files(bench, tmp_path, monkeypatch):
+    for seed, iou in ((0, 0.8), (1, 0.6)):
+        d = tmp_path / "solve" / "cut_half" / ("ours_100it" + ("" if seed == 0 else f"_s{seed}"))
+        d.mkdir(parents=True)
+        (d / "summary.json").write_text(json.dumps({
+            "task": "cut_half", "method": "ours", "config": {"solve": {"iters": 100, "seed": seed}},
+            "final": {"success": seed == 0, "iou": iou, "seconds": 1.0}}))
+    monkeypatch.setattr(bench, "RESULTS", tmp_path)
+    args = ["--full", "--iters", "100", "--stages", "single", "--table-only"]
+    assert bench.main(args + ["--seeds", "0,1"]) == 0 and bench.main(args) == 0
+    pooled = json.loads((tmp_path / "solve_table_full_100it_seeds0-1.json").read_text())
+    assert pooled["seeds"] == [0, 1] and pooled["table"]["ours"]["Cut"]["n"] == 2
+    md = (tmp_path / "solve_table_full_100it_seeds0-1.md").read_text()
+    assert "pooled over seeds 0, 1" in md and "| `cut_half` | ours | 0.800 | 0.600 |" in md
+    one = json.loads((tmp_path / "solve_table_full_100it.json").read_text())
+    assert one["table"]["ours"]["Cut"] == {"success": 1.0, "iou": 0.8, "n": 1}
