@@ -155,3 +155,18 @@ def test_reuse_only_names_a_stage_its_edited_program_would_solve_again(solved, t
         run_task(task, "ours", out, SolveConfig(iters=4, n_samples=64, progress=False),
                  reuse_only=True)
     assert {p: p.stat().st_mtime_ns for p in out.rglob("*") if p.is_file()} == before
+
+
+def test_reuse_only_says_when_only_the_solution_file_is_missing(solved, tiny_task, tmp_path):
+    """A result whose solution.npz (the final state a later stage starts from) was not kept
+    is named as such, not as a missing result."""
+    import shutil
+
+    from jaxvl.eval.run import StaleResultError
+
+    out = tmp_path / "copy"
+    shutil.copytree(solved[0], out)
+    (out / "stage_00" / "solution.npz").unlink()
+    with pytest.raises(StaleResultError, match="result.json is there but not its solution.npz"):
+        run_task(load_task(tiny_task), "ours", out,
+                 SolveConfig(iters=3, n_samples=64, progress=False), reuse_only=True)

@@ -213,6 +213,9 @@ def run_task(task, method: str = "ours", out: Path | None = None, scfg: SolveCon
                          frames[-1].positions() if method == "final-only" else goal_frame.positions())
         sdir = None if out is None else out / f"stage_{k:02d}"
         why = "no stored result"
+        if sdir is not None and (sdir / "result.json").exists() and not (
+                sdir / "solution.npz").exists():
+            why = "its result.json is there but not its solution.npz (the final state)"
         if sdir is not None and (sdir / "result.json").exists() and (
                 sdir / "solution.npz").exists():
             prev = read_json(sdir / "result.json")
