@@ -74,11 +74,14 @@ def build_table(rows: list[dict]) -> tuple[dict, str]:
         agg[r["method"]][r["category"]].append(r)
 
     def spread(rs):
-        """Sample standard deviation across seeds of the mean IoU over rs (None: 1 seed)."""
-        by_seed = defaultdict(list)
+        """Sample standard deviation across seeds of the mean IoU over rs: None for one
+        seed, and None unless every task of rs has the same seeds (a per-seed mean over
+        other tasks would measure the tasks, not the draw)."""
+        by_seed, seeds_of = defaultdict(list), defaultdict(set)
         for r in rs:
             by_seed[r.get("seed", 0)].append(r["iou"])
-        if len(by_seed) < 2:
+            seeds_of[r["task"]].add(r.get("seed", 0))
+        if len(by_seed) < 2 or len({frozenset(v) for v in seeds_of.values()}) > 1:
             return None
         return float(np.std([np.mean(v) for v in by_seed.values()], ddof=1))
 

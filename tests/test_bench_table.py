@@ -218,6 +218,11 @@ def test_seeds_pool_in_a_cell_with_their_spread(bench, tmp_path, monkeypatch):
     assert "0.25 / 0.650 ±0.071 (4)" in md
     seeds_md = bench.build_seed_table(rows)
     assert "| `cut_a` | ours | 0.900 | 0.700 | 0.800 | 1/2 |" in seeds_md
+    # a task solved with seed 0 only beside them: no spread (the seeds' means would be
+    # over different tasks), but its run is pooled
+    lone = dict(rows[0], task="cut_c", seed=0, iou=0.3)
+    mixed, _ = bench.build_table(rows + [lone])
+    assert mixed["ours"]["Cut"]["n"] == 5 and "iou_sd_across_seeds" not in mixed["ours"]["Cut"]
     one, _ = bench.build_table([r for r in rows if r["seed"] == 0])
     assert "iou_sd_across_seeds" not in one["ours"]["Cut"] and one["ours"]["Cut"]["n"] == 2
 
