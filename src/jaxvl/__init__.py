@@ -4,6 +4,7 @@ Subpackages, in the order of the data flow (each imports only those before it):
 `geom` (SDFs, EMD, grids, metrics kernels), `sim` (MLS-MPM and tools), `scene`
 (objects, builders, edits), `tasks` (task files), `dsl` (programs), `solve`
 (sampling, optimisation), `eval` (metrics, tables); `llm`, `viz`, `cli` on top.
+`jaxvl.compile_cache` (imports none of them) turns on JAX's persistent compile cache.
 """
 
 __version__ = "0.1.0"
