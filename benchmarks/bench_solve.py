@@ -206,6 +206,7 @@ def collect(tasks, methods) -> list[dict]:
                      "iters": s["config"]["solve"]["iters"],
                      "seed": int(s["config"]["solve"].get("seed", 0)),
                      "max_iters": s["config"]["solve"].get("max_iters"),
+                     "patience": s["config"]["solve"].get("patience"),
                      # Iterations actually run, summed over stages (None for results
                      # stored before they were recorded).
                      "iters_run": (sum(sum(st["iters_run"]) for st in s.get("stages", []))
@@ -233,7 +234,8 @@ def budget_tag(iters: int, max_iters: int | None = None) -> str:
 
 
 def result_dir(task: str, method: str, iters: int, init: str = "zero",
-               max_iters: int | None = None, seed: int = 0) -> Path:
+               max_iters: int | None = None, seed: int = 0,
+               patience: int | None = None) -> Path:
     """Where one (task, method, budget, warm start) solve keeps its results.
 
     The quick budget (60 iterations) keeps the plain <task>/<method> directory; every
@@ -241,11 +243,14 @@ def result_dir(task: str, method: str, iters: int, init: str = "zero",
     than zeros <method>-<init>, so runs at different settings never overwrite each other
     (a 500-iteration `--full` run once shared the quick table's directories on the five
     quick tasks and would have replaced their results). A budget that stops on reaching
-    the key frame is <method>_<iters>to<max_iters>it. A seed k other than 0 adds _s<k>.
+    the key frame is <method>_<iters>to<max_iters>it. Restarts on a plateau of P
+    iterations (`SolveConfig.patience`) add _p<P>, and a seed k other than 0 _s<k>.
     """
     name = method if init == "zero" else f"{method}-{init}"
-    plain = iters == 60 and max_iters is None
+    plain = iters == 60 and max_iters is None and patience is None
     d = name if plain else f"{name}_{budget_tag(iters, max_iters)}"
+    if patience is not None:
+        d += f"_p{int(patience)}"
     return RESULTS / "solve" / task / (d if seed == 0 else f"{d}_s{int(seed)}")
 
 
@@ -268,7 +273,7 @@ def verify_results(tasks) -> list[str]:
             stale.append(f"{f.parent}: task {s['task']!r} is not in the task set")
             continue
         rec = {k: v for k, v in s["config"]["solve"].items()
-               if k not in ("init_version", "method")}
+               if k not in ("init_version", "method", "plateau")}
         try:
             scfg = SolveConfig(**rec)
             again = run_task(task, s["method"], f.parent, scfg, stages=s["config"].get("stages"),
@@ -284,12 +289,13 @@ def verify_results(tasks) -> list[str]:
 
 def _run_job(job) -> str:
     """One (task, method) solve in a worker process (results go to disk)."""
-    path, method, iters, init, max_iters, seed = job
+    path, method, iters, init, max_iters, seed, patience = job
     task = load_task(path)
-    out = result_dir(task.name, method, iters, init, max_iters, seed)
+    out = result_dir(task.name, method, iters, init, max_iters, seed, patience)
     t0 = time.perf_counter()
     s = run_task(task, method, out, SolveConfig(iters=iters, progress=False, init=init,
-                                                max_iters=max_iters, seed=seed))
+                                                max_iters=max_iters, seed=seed,
+                                                patience=patience))
     return (f"{task.name:18s} {method:12s} seed {seed} IoU {s['final']['iou']:.3f} "
             f"success {s['final']['success']!s:5s} {time.perf_counter() - t0:6.0f} s")
 
@@ -303,6 +309,10 @@ def main(argv=None) -> int:
     ap.add_argument("--max-iters", type=int, default=None,
                     help="let a stage that has not reached its key frame after --iters go on "
                          "to this many iterations (it stops once it has); own results/table")
+    ap.add_argument("--patience", type=int, default=None,
+                    help="go back to the best actions with half the step after this many "
+                         "iterations without a new best (SolveConfig.patience); own "
+                         "results/table")
     ap.add_argument("--shard", default="1/1", help="i/n: run every n-th (task, method) from i")
     ap.add_argument("--table-only", action="store_true")
     ap.add_argument("--verify", action="store_true",
@@ -327,6 +337,8 @@ def main(argv=None) -> int:
     iters = args.iters or (500 if full else 60)
     if args.max_iters is not None and args.max_iters < iters:
         ap.error(f"--max-iters {args.max_iters} is below --iters {iters}")
+    if args.patience is not None and args.patience < 1:
+        ap.error(f"--patience must be >= 1; got {args.patience}")
     try:
         seeds = sorted({int(v) for v in args.seeds.split(",")})
     except ValueError:
@@ -370,7 +382,7 @@ def main(argv=None) -> int:
     jobs = jobs[i - 1 :: n]
     t0 = time.perf_counter()
     if not args.table_only:
-        work = [(str(TASKS / t.name), m, iters, args.init, args.max_iters, k)
+        work = [(str(TASKS / t.name), m, iters, args.init, args.max_iters, k, args.patience)
                 for t, m in jobs for k in seeds]
         print(f"{len(work)} solves, {budget_tag(iters, args.max_iters)} each, "
               f"{args.jobs} process(es)", flush=True)
@@ -389,22 +401,28 @@ def main(argv=None) -> int:
     names = {t.name for t in table_tasks}
     rows = [r for r in collect(tasks, set(SINGLE_METHODS + MULTI_METHODS))
             if r["task"] in names and r["iters"] == iters and r["max_iters"] == args.max_iters
-            and r["seed"] in seeds]
+            and r["patience"] == args.patience and r["seed"] in seeds]
     table, md = build_table(rows)
     info = {"machine": machine_info(), "mode": "full" if full else "quick", "iters": iters,
-            "max_iters": args.max_iters, "seeds": seeds,
+            "max_iters": args.max_iters, "patience": args.patience, "seeds": seeds,
             "tasks": sorted(names), "rows": rows, "table": table,
             "seconds": time.perf_counter() - t0, "jax_devices": str(jax.devices())}
     # A run at another budget than its mode's default gets its own table, so a reduced
     # full-set run never overwrites (or is mistaken for) the full-budget one.
-    default_budget = args.iters in (None, 500 if full else 60) and args.max_iters is None
+    default_budget = (args.iters in (None, 500 if full else 60) and args.max_iters is None
+                      and args.patience is None)
     tag = ("full" if full else "quick") + ("" if default_budget
                                            else f"_{budget_tag(iters, args.max_iters)}")
+    if args.patience is not None:
+        tag += f"_p{args.patience}"
     if seeds != [0]:  # several draws (or another one): never the one-draw table's files
         tag += "_seeds" + "-".join(str(k) for k in seeds)
     atomic_write_json(RESULTS / f"solve_table_{tag}.json", info)
     budget = (f"{iters} Adam iterations per stage" if args.max_iters is None else
               f"{iters} to {args.max_iters} Adam iterations per stage, stopping at the key frame")
+    if args.patience is not None:
+        budget += (f", back to the best with half the step after {args.patience} "
+                   f"iterations without a new best")
     header = (f"Solve quality ({tag}: {len(names)} tasks, {budget}, "
               f"task-set CPU scale) on {info['machine']['device']} "
               f"({info['machine']['cpu_count']} cores); solved on {solved_on(rows)}; "

@@ -72,6 +72,9 @@ def test_budgets_and_warm_starts_never_share_a_directory(bench):
     # A budget that stops at the key frame is its own, even at the quick table's 60.
     assert bench.result_dir("t", "ours", 60, max_iters=300).name == "ours_60to300it"
     assert bench.result_dir("t", "ours", 60, max_iters=300) != bench.result_dir("t", "ours", 60)
+    # Restarts on a plateau keep their own results, at the quick budget too.
+    assert bench.result_dir("t", "ours", 60, patience=20).name == "ours_60it_p20"
+    assert bench.result_dir("t", "ours", 500, patience=20, seed=1).name == "ours_500it_p20_s1"
 
 
 def test_solve_time_rows_merge_by_scale_and_device():
@@ -250,3 +253,27 @@ def test_a_seeded_table_has_its_own_files(bench, tmp_path, monkeypatch):
     assert "pooled over seeds 0, 1" in md and "| `cut_half` | ours | 0.800 | 0.600 |" in md
     one = json.loads((tmp_path / "solve_table_full_100it.json").read_text())
     assert one["table"]["ours"]["Cut"] == {"success": 1.0, "iou": 0.8, "n": 1}
+
+
+def test_plateau_runs_have_their_own_table(bench, tmp_path, monkeypatch, capsys):
+    """Results with restarts on a plateau (--patience) make their own table and stay out
+    of the constant step's, at the same budget."""
+    for patience, iou in ((None, 0.64), (20, 0.80)):
+        d = bench.result_dir("cut_left", "ours", 200, patience=patience)
+        d = tmp_path / d.relative_to(bench.RESULTS)
+        d.mkdir(parents=True)
+        solve = {"iters": 200, **({} if patience is None else {"patience": patience})}
+        (d / "summary.json").write_text(json.dumps({
+            "task": "cut_left", "method": "ours", "config": {"solve": solve},
+            "final": {"success": iou > 0.72, "iou": iou, "seconds": 1.0}}))
+    monkeypatch.setattr(bench, "RESULTS", tmp_path)
+    args = ["--full", "--iters", "200", "--stages", "single", "--table-only"]
+    assert bench.main(args + ["--patience", "20"]) == 0 and bench.main(args) == 0
+    plateau = json.loads((tmp_path / "solve_table_full_200it_p20.json").read_text())
+    assert plateau["patience"] == 20 and plateau["table"]["ours"]["Cut"]["iou"] == 0.8
+    assert "half the step after 20" in (tmp_path / "solve_table_full_200it_p20.md").read_text()
+    const = json.loads((tmp_path / "solve_table_full_200it.json").read_text())
+    assert const["table"]["ours"]["Cut"]["iou"] == 0.64
+    with pytest.raises(SystemExit):
+        bench.main(args + ["--patience", "0"])
+    assert "--patience must be >= 1" in capsys.readouterr().err

@@ -1,5 +1,6 @@
 """The Adam trajectory optimiser: convergence, projection, NaN skipping, best-kept, resume."""
 
+import dataclasses
 import warnings
 
 import jax.numpy as jnp
@@ -122,3 +123,63 @@ def test_stop_that_never_passes_runs_the_whole_budget():
     with pytest.raises(ValueError, match="check_every"):
         optimize_actions(quad, 4, 3, OptimConfig(iters=5, progress=False), stop=lambda a: True,
                          check_every=0)
+
+
+def l1(a):
+    # Adam at a constant step cannot settle on an L1 minimum: the gradient's sign flips
+    # there, so the step stays about lr and the iterate keeps circling it.
+    d = jnp.sum(jnp.abs(a - TARGET))
+    return d, {"d": d}
+
+
+def test_plateau_restarts_return_to_the_best_with_a_smaller_step():
+    const = optimize_actions(l1, 4, 3, OptimConfig(iters=200, lr=0.1, progress=False))
+    cfg = OptimConfig(iters=200, lr=0.1, progress=False, patience=10)
+    r = optimize_actions(l1, 4, 3, cfg)
+    assert const.restarts == [] and np.all(const.lrs == 0.1)
+    # Measured: 0.049 at the constant step against 0.0014 with the restarts; a factor of
+    # 10 leaves room for another XLA build's rounding and still fails if they do nothing.
+    assert r.best_loss < const.best_loss / 10
+    # lr 0.1 halves to 0.05 ... 0.0015625, the last one above min_lr 1e-3: six restarts.
+    assert len(r.restarts) == 6
+    assert r.lrs[-1] == pytest.approx(0.1 / 2**6) and r.lrs.min() >= cfg.min_lr
+    best_so_far = np.minimum.accumulate(np.nan_to_num(r.losses, nan=np.inf))
+    for k, i in enumerate(r.restarts):
+        # The step halves exactly there, and nowhere else.
+        assert r.lrs[i] == pytest.approx(r.lrs[i - 1] / 2)
+        # A restart comes once the `patience` iterations after the last new best (or
+        # restart) have not improved on it ...
+        b = i - cfg.patience - 1
+        assert best_so_far[b] < best_so_far[b - 1] or b in r.restarts
+        assert np.all(r.losses[b + 1:i] >= best_so_far[b])
+        # ... and evaluates the best actions again: the loss there is the best so far.
+        assert r.losses[i] == pytest.approx(best_so_far[i - 1], rel=1e-6)
+    assert np.count_nonzero(np.diff(r.lrs)) == len(r.restarts)
+
+
+def test_plateau_restarts_resume_from_a_checkpoint(tmp_path):
+    cfg = OptimConfig(iters=120, lr=0.1, checkpoint_every=10, progress=False, patience=10)
+    full = optimize_actions(l1, 4, 3, cfg)
+    assert len(full.restarts) >= 2
+    ck = tmp_path / "ck.npz"
+    # Stop between two restarts, so the step, its countdown and the restarts must be read back.
+    cut = (full.restarts[0] + full.restarts[1]) // 20 * 10
+    assert full.restarts[0] < cut < full.restarts[1]
+    optimize_actions(l1, 4, 3, dataclasses.replace(cfg, iters=cut), checkpoint=ck)
+    resumed = optimize_actions(l1, 4, 3, cfg, checkpoint=ck)
+    assert resumed.restarts == full.restarts
+    np.testing.assert_allclose(resumed.lrs, full.lrs)
+    np.testing.assert_allclose(resumed.losses, full.losses, rtol=1e-5)
+    np.testing.assert_allclose(resumed.actions, full.actions, atol=1e-6)
+    # A checkpoint of a constant-step run is another problem for a run with restarts.
+    ck2 = tmp_path / "ck2.npz"
+    optimize_actions(l1, 4, 3, dataclasses.replace(cfg, iters=20, patience=None), checkpoint=ck2)
+    with pytest.warns(UserWarning, match="another problem"):
+        optimize_actions(l1, 4, 3, dataclasses.replace(cfg, iters=30), checkpoint=ck2)
+
+
+@pytest.mark.parametrize("kw, what", [({"patience": 0}, "patience"), ({"decay": 1.0}, "decay"),
+                                      ({"min_lr": 0.5}, "min_lr")])
+def test_plateau_settings_are_checked(kw, what):
+    with pytest.raises(ValueError, match=what):
+        OptimConfig(**kw)

@@ -127,6 +127,36 @@ def test_max_iters_goes_on_until_the_key_frame_is_reached(tiny_task, tmp_path, t
     assert "max_iters" not in run_mod.solve_record(SolveConfig(iters=3))
 
 
+def test_patience_restarts_are_recorded_and_keyed(tiny_task, tmp_path, capsys):
+    """A run with plateau restarts records them and its settings; the constant step's
+    record has neither, so results stored before restarts existed keep their keys."""
+    rc = cli_main(["solve", str(tiny_task), "--iters", "8", "--samples", "64", "--patience",
+                   "2", "--out", str(tmp_path / "o"), "--quiet", "--no-picture"])
+    assert rc == 0
+    s = json.loads((tmp_path / "o" / "summary.json").read_text())
+    rec = s["config"]["solve"]
+    assert rec["patience"] == 2 and rec["plateau"] == {"decay": 0.5, "min_lr": 1e-3}
+    st = s["stages"][0]
+    losses = read_npz(tmp_path / "o" / "stage_00" / "solution.npz")["losses_0"]
+    # The restarts recorded are the ones the rule gives on the recorded loss curve (here,
+    # measured: one, at iteration 5 of a nearly flat curve), and each evaluates the best
+    # actions so far again.
+    want, best, since, lr = [], np.inf, 0, 0.02
+    for it, v in enumerate(losses):
+        if v < best:
+            best, since = v, it
+        if it - since >= 2 and lr / 2 >= 1e-3 and it + 1 < len(losses):
+            want.append(it + 1)
+            since, lr = it + 1, lr / 2
+    assert st["restarts"] == [want]
+    for i in want:
+        assert losses[i] == pytest.approx(np.nanmin(losses[:i]), rel=1e-5)
+    plain = run_mod.solve_record(SolveConfig(iters=8))
+    assert "patience" not in plain and "plateau" not in plain
+    with pytest.raises(SystemExit, match="patience must be >= 1"):
+        cli_main(["solve", str(tiny_task), "--patience", "0"])
+
+
 def test_max_iters_below_iters_is_a_clear_error(tiny_task):
     with pytest.raises(ValueError, match="max_iters"):
         SolveConfig(iters=10, max_iters=5)

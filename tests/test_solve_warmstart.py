@@ -277,7 +277,7 @@ def test_stored_results_keep_their_keys():
         # Fields recorded only when set (init, max_iters, ...) may be absent.
         if set(SolveConfig.__dataclass_fields__) - set(rec) - set(_RECORD_IF_SET):
             continue  # stored before `starts` existed: keyed differently anyway
-        fields = {k: v for k, v in rec.items() if k != "init_version"}
+        fields = {k: v for k, v in rec.items() if k not in ("init_version", "plateau")}
         assert solve_record(SolveConfig(**fields)) == rec, f
         assert _config_hash(s["config"]) == s["config_hash"], f
         checked += 1

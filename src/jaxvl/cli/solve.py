@@ -56,7 +56,8 @@ def run(args) -> int:
         scfg = SolveConfig(iters=args.iters, n_samples=args.samples, seed=args.seed,
                            teleport=args.teleport, progress=not args.quiet,
                            starts=args.starts, probe_iters=args.probe_iters, init=args.init,
-                           max_iters=args.max_iters, check_every=args.check_every)
+                           max_iters=args.max_iters, check_every=args.check_every,
+                           patience=args.patience)
     except ValueError as e:
         raise SystemExit(f"jaxvl solve: {e}") from None
     stages = None if args.stage is None else [args.stage]
@@ -88,6 +89,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "has (checked every --check-every iterations)")
     p.add_argument("--check-every", type=int, default=20,
                    help="iterations between two checks of the key frame (with --max-iters)")
+    p.add_argument("--patience", type=int, default=None,
+                   help="after this many iterations without a new best loss, go back to "
+                        "the best actions with half the step (down to 1e-3); default: the "
+                        "original's constant step")
     p.add_argument("--samples", type=int, default=1000, help="tool-pose candidates")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--starts", type=int, default=1,

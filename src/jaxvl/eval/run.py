@@ -36,6 +36,7 @@ from jaxvl.compile_cache import cpu_model, in_use
 from jaxvl.eval.metrics import stage_metrics
 from jaxvl.sim import TOOLS, SimConfig, get_tool
 from jaxvl.solve.io import atomic_write_json, atomic_write_npz, read_json, read_npz
+from jaxvl.solve.optimize import OptimConfig
 from jaxvl.solve.stage import METHODS, SolveConfig, emd_objective, solve_stage
 from jaxvl.solve.warmstart import GRASP_VERSION
 
@@ -85,7 +86,7 @@ def sim_config_of(task, override: dict | None = None) -> SimConfig:
 
 # SolveConfig fields added after results were first stored: recorded (and hashed) only
 # when they differ from their default, so stored results of the default stay valid.
-_RECORD_IF_SET = {"init": "zero", "max_iters": None, "check_every": 20}
+_RECORD_IF_SET = {"init": "zero", "max_iters": None, "check_every": 20, "patience": None}
 
 
 def solve_record(scfg: SolveConfig) -> dict:
@@ -96,6 +97,9 @@ def solve_record(scfg: SolveConfig) -> dict:
             d.pop(k)
     if d.get("init") == "grasp":  # a changed script must not reuse the old one's results
         d["init_version"] = GRASP_VERSION
+    if "patience" in d:  # the restarts' fixed settings, so that a change to them is seen
+        o = OptimConfig()
+        d["plateau"] = {"decay": o.decay, "min_lr": o.min_lr}
     return d
 
 
@@ -273,6 +277,7 @@ def run_task(task, method: str = "ours", out: Path | None = None, scfg: SolveCon
             "seconds": sum(s.seconds for s in sols),
             "iters_run": [s.iters_run for s in sols],
             "stopped": [s.stopped for s in sols],
+            "restarts": [s.restarts for s in sols],
             "approach_ok": all(s.approach_ok for s in sols),
             "approach": [[w for w in s.approach] for s in sols],
             "sample": [s.sample_info for s in sols],

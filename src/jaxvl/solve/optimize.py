@@ -17,6 +17,14 @@ test, `cfg.iters` is the most iterations; from `min_iters` on, every `check_ever
 iterations the best actions so far are handed to `stop`, and the run ends when it says
 so. The solver's test is "this stage's key frame is reached", so a stage that has not
 reached it keeps the optimiser going and one that has gives the time back.
+
+Back to the best on a plateau (not in the original, whose Adam runs at a constant 0.02
+wherever it goes): with `cfg.patience` set, when the best loss has not improved for
+`patience` iterations the actions go back to the best ones, Adam's moments are reset and
+the step size is multiplied by `cfg.decay`, down to `cfg.min_lr`; at that floor the run
+goes on without further restarts. A contact-rich stage often passes its best loss early
+(the knife cuts, then Adam's momentum carries it through and out of the goal) and never
+finds it again at the same step size; this returns to it and searches it more finely.
 """
 
 from __future__ import annotations
@@ -47,6 +55,19 @@ class OptimConfig:
     checkpoint_every: int = 25
     log_every: int = 10
     progress: bool = True
+    # Restart from the best actions with a smaller step after `patience` iterations without
+    # a new best (None: the original's constant step); see the module docstring.
+    patience: int | None = None
+    decay: float = 0.5
+    min_lr: float = 1e-3
+
+    def __post_init__(self):
+        if self.patience is not None and self.patience < 1:
+            raise ValueError(f"patience must be >= 1 or None, got {self.patience}")
+        if not 0.0 < self.decay < 1.0:
+            raise ValueError(f"decay must be in (0, 1), got {self.decay}")
+        if not 0.0 < self.min_lr <= self.lr:
+            raise ValueError(f"min_lr must be in (0, lr={self.lr}], got {self.min_lr}")
 
 
 @dataclasses.dataclass
@@ -65,6 +86,9 @@ class OptimResult:
         iters_run: iterations run (fewer than cfg.iters when `stop` ended the run); the
             loss curves have this length.
         stopped: whether `stop` ended the run.
+        restarts: the iterations at which the run went back to the best actions with a
+            smaller step (`cfg.patience`); empty without it.
+        lrs: (iters_run,) the step size used at each iteration.
     """
 
     actions: np.ndarray
@@ -76,6 +100,8 @@ class OptimResult:
     seconds: float
     iters_run: int = 0
     stopped: bool = False
+    restarts: list[int] = dataclasses.field(default_factory=list)
+    lrs: np.ndarray | None = None
 
 
 def _tree_where(pred, new, old):
@@ -83,16 +109,21 @@ def _tree_where(pred, new, old):
 
 
 def make_update_fn(loss_fn: LossFn, lr: float):
-    """A jit-compiled (actions, opt_state) -> (actions', opt_state', loss, terms, ok)."""
+    """A jit-compiled (actions, opt_state[, scale]) -> (actions', opt_state', loss, terms, ok).
+
+    `scale` (a traced scalar, default 1) multiplies Adam's step, so the step size can change
+    during a run without a recompile: the step is lr * scale.
+    """
     opt = optax.adam(lr)
     grad_fn = jax.value_and_grad(loss_fn, has_aux=True)
 
     @jax.jit
-    def update(actions, opt_state):
+    def update(actions, opt_state, scale=1.0):
         (loss, terms), g = grad_fn(actions)
         ok = jnp.isfinite(loss) & jnp.all(jnp.isfinite(g))
         g = jnp.where(ok, g, 0.0)
         updates, new_state = opt.update(g, opt_state, actions)
+        updates = jax.tree.map(lambda u: u * scale, updates)
         new_actions = jnp.clip(optax.apply_updates(actions, updates), -1.0, 1.0)
         return (
             jnp.where(ok, new_actions, actions),
@@ -182,10 +213,18 @@ def optimize_actions(
     best_loss, best_iter, best_actions, skipped, start = np.inf, -1, np.asarray(actions), 0, 0
     seconds_before = 0.0  # time spent by earlier runs of a resumed optimisation
     stopped = False
+    # The plateau restarts' state: the step's multiplier, the iteration from which the
+    # patience is counted (the last new best, or the last restart, whose iteration
+    # evaluates the best actions again), and the restarts so far. A restart comes once
+    # `patience` evaluated iterations in a row have not improved on the best.
+    scale, since, restarts = 1.0, 0, []
+    lrs = np.full(cfg.iters, cfg.lr, np.float64)
 
     if checkpoint is not None and Path(checkpoint).exists():
         ck = read_npz(Path(checkpoint))
-        if tuple(ck["actions"].shape) == shape and float(ck["lr"]) == cfg.lr:
+        ck_patience = int(ck["patience"]) if "patience" in ck else -1
+        if (tuple(ck["actions"].shape) == shape and float(ck["lr"]) == cfg.lr
+                and ck_patience == (-1 if cfg.patience is None else cfg.patience)):
             actions = jnp.asarray(ck["actions"])
             opt_state = jax.tree.unflatten(
                 treedef, [jnp.asarray(ck[f"opt_{i}"]) for i in range(len(leaves))]
@@ -202,6 +241,10 @@ def optimize_actions(
             seconds_before = float(ck["seconds"]) if "seconds" in ck else 0.0
             # A run that `stop` ended is over, whatever budget it is resumed with.
             stopped = bool(ck["stopped"]) if "stopped" in ck else False
+            if "scale" in ck:
+                scale, since = float(ck["scale"]), int(ck["since"])
+                restarts = [int(i) for i in ck["restarts"]]
+                lrs[:n_old] = ck["lrs"][:n_old]
         else:
             warnings.warn(f"checkpoint {checkpoint} is for another problem; starting afresh")
 
@@ -213,6 +256,7 @@ def optimize_actions(
             actions=np.asarray(actions), iteration=it_next, lr=cfg.lr, losses=losses,
             best_loss=best_loss, best_iter=best_iter, best_actions=best_actions,
             skipped=skipped, seconds=seconds_before + time.perf_counter() - t0, stopped=stopped,
+            patience=-1 if cfg.patience is None else cfg.patience, scale=scale, since=since, restarts=np.asarray(restarts, np.int64), lrs=lrs,
             **{f"opt_{i}": np.asarray(v) for i, v in enumerate(jax.tree.leaves(opt_state))},
             **{f"term_{k}": v for k, v in terms.items()},
         )
@@ -224,7 +268,8 @@ def optimize_actions(
         if stopped:
             break
         evaluated = np.asarray(actions)
-        actions, opt_state, loss, tvals, ok = update(actions, opt_state)
+        lrs[it] = cfg.lr * scale
+        actions, opt_state, loss, tvals, ok = update(actions, opt_state, np.float32(scale))
         loss = float(loss)
         tvals = {k: float(v) for k, v in tvals.items()}
         for k, v in tvals.items():
@@ -232,10 +277,18 @@ def optimize_actions(
         if bool(ok):
             losses[it] = loss
             if loss < best_loss:
-                best_loss, best_iter, best_actions = loss, it, evaluated
+                best_loss, best_iter, best_actions, since = loss, it, evaluated, it
         else:
             skipped += 1
             warnings.warn(f"{label}: iteration {it} skipped: non-finite loss or gradient")
+        if (cfg.patience is not None and it - since >= cfg.patience
+                and cfg.lr * scale * cfg.decay >= cfg.min_lr * (1 - 1e-6)
+                and np.isfinite(best_loss) and it + 1 < cfg.iters):
+            # A plateau: back to the best actions, with fresh moments and a smaller step.
+            scale *= cfg.decay
+            since = it + 1
+            restarts.append(it + 1)
+            actions, opt_state = jnp.asarray(best_actions), opt.init(jnp.asarray(best_actions))
         bar.show(it, loss, best_loss, tvals)
         n_done = it + 1
         if (stop is not None and n_done >= min_iters and n_done < cfg.iters
@@ -249,10 +302,12 @@ def optimize_actions(
     # The last update's actions were never evaluated; evaluate them once.
     if start < cfg.iters and not stopped:
         # Reuse the compiled update (its loss is evaluated at its input); discard the step.
-        _, _, final_loss, _, final_ok = update(actions, opt_state)
+        _, _, final_loss, _, final_ok = update(actions, opt_state, np.float32(scale))
         final_loss = float(final_loss) if bool(final_ok) else np.inf
         if np.isfinite(final_loss) and final_loss < best_loss:
+            # (as iteration cfg.iters would: a resumed longer run goes on from here)
             best_loss, best_iter, best_actions = final_loss, cfg.iters, np.asarray(actions)
+            since = cfg.iters
             save(cfg.iters)
     return OptimResult(
         actions=np.asarray(best_actions, np.float32),
@@ -264,4 +319,6 @@ def optimize_actions(
         seconds=seconds_before + time.perf_counter() - t0,
         iters_run=n_run,
         stopped=stopped,
+        restarts=restarts,
+        lrs=lrs[:n_run],
     )

@@ -92,6 +92,10 @@ class SolveConfig:
     # success test, passed in by the caller as `reached`). None: exactly `iters`.
     max_iters: int | None = None
     check_every: int = 20
+    # Back to the best actions with half the step after `patience` iterations without a new
+    # best (not in the original, whose step is constant; see `jaxvl.solve.optimize`).
+    # None: the original's constant step.
+    patience: int | None = None
 
     def __post_init__(self):
         if self.method not in METHODS:
@@ -105,6 +109,8 @@ class SolveConfig:
             raise ValueError(f"max_iters ({self.max_iters}) must be >= iters ({self.iters})")
         if self.check_every < 1:
             raise ValueError(f"check_every must be >= 1, got {self.check_every}")
+        if self.patience is not None and self.patience < 1:
+            raise ValueError(f"patience must be >= 1 or None, got {self.patience}")
         if self.init not in INITS:
             raise ValueError(f"init {self.init!r} is unknown; expected one of {list(INITS)}")
 
@@ -130,6 +136,7 @@ class StageSolution:
     sample_info: dict
     iters_run: int = 0
     stopped: bool = False
+    restarts: list[int] = dataclasses.field(default_factory=list)
 
 
 def emd_objective(goal_x: np.ndarray, blur: float = 0.01) -> Callable:
@@ -335,7 +342,8 @@ def solve_stage(
                                           dx=cfg.dx)
     if init_info:
         info["init"] = init_info
-    ocfg = OptimConfig(iters=scfg.iters, lr=scfg.lr, progress=scfg.progress)
+    ocfg = OptimConfig(iters=scfg.iters, lr=scfg.lr, progress=scfg.progress,
+                       patience=scfg.patience)
     rounds = scfg.cpdeform_rounds if scfg.method == "cpdeform" else 1
     x_cur, q_cur = x_start, np.asarray(q0, np.float32)
     all_losses, all_terms, seconds, skipped = [], {}, 0.0, 0
@@ -343,7 +351,7 @@ def solve_stage(
     per_round = max(1, scfg.iters // rounds)
     adaptive = scfg.max_iters is not None and reached is not None
     max_round = max(per_round, scfg.max_iters // rounds) if adaptive else per_round
-    iters_run, stopped = 0, False
+    iters_run, stopped, restarts = 0, False, []
     prev_emd = np.inf
     for r in range(rounds):
         state0 = init_state(jnp.asarray(x_cur), spec, jnp.asarray(q_cur))
@@ -364,6 +372,7 @@ def solve_stage(
             stop=stop, min_iters=per_round if rounds > 1 else scfg.iters,
             check_every=scfg.check_every,
         )
+        restarts += [iters_run + i for i in o.restarts]  # as indices into the joined curve
         iters_run += o.iters_run
         stopped = o.stopped
         all_losses.append(o.losses)
@@ -404,6 +413,7 @@ def solve_stage(
         sample_info={k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in info.items()},
         iters_run=iters_run,
         stopped=stopped,
+        restarts=restarts,
     )
 
 
