@@ -1,5 +1,6 @@
 """Solving stages: tool-pose sampling, Adam trajectory optimisation, baselines."""
 
+from jaxvl.solve.diagnose import descent_profile
 from jaxvl.solve.optimize import OptimConfig, OptimResult, make_update_fn, optimize_actions
 from jaxvl.solve.sampling import (
     PoseBox,
@@ -29,6 +30,7 @@ __all__ = [
     "StageSolution",
     "approach_path",
     "cpdeform_pose",
+    "descent_profile",
     "emd_objective",
     "make_update_fn",
     "optimize_actions",
