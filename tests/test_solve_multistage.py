@@ -42,6 +42,23 @@ def test_stages_chain_through_final_states(task, tmp_path, monkeypatch):
     np.testing.assert_array_equal(starts[1], final0)  # stage 1 starts where stage 0 ended
     assert s["final"]["success"] == all(st["metrics"]["success"] for st in s["stages"])
 
+    # Without stage 0's solution.npz, stage 1 has no start state: the stored result is
+    # named, not read back; without only the last stage's, it is read back.
+    import shutil
+
+    from jaxvl.eval.run import StaleResultError
+
+    no_first, no_last = tmp_path.parent / "no_first", tmp_path.parent / "no_last"
+    shutil.copytree(tmp_path, no_first)
+    shutil.copytree(tmp_path, no_last)
+    (no_first / "stage_00" / "solution.npz").unlink()
+    (no_last / "stage_01" / "solution.npz").unlink()
+    scfg = SolveConfig(iters=2, n_samples=32, progress=False)
+    with pytest.raises(StaleResultError, match="stage 0 would be solved again: its result.json "
+                                               "is there but not its solution.npz"):
+        run_task(task, "ours", no_first, scfg, reuse_only=True)
+    assert run_task(task, "ours", no_last, scfg, reuse_only=True)["final"] == s["final"]
+
 
 def test_single_baseline_uses_only_the_final_goal(task, tmp_path):
     s = run_task(task, "single", None, SolveConfig(iters=2, n_samples=32, progress=False))

@@ -187,16 +187,44 @@ def test_reuse_only_names_a_stage_its_edited_program_would_solve_again(solved, t
     assert {p: p.stat().st_mtime_ns for p in out.rglob("*") if p.is_file()} == before
 
 
-def test_reuse_only_says_when_only_the_solution_file_is_missing(solved, tiny_task, tmp_path):
-    """A result whose solution.npz (the final state a later stage starts from) was not kept
-    is named as such, not as a missing result."""
+def test_a_last_stage_without_its_solution_file_is_still_reused(solved, tiny_task, tmp_path,
+                                                                monkeypatch):
+    """The last stage's final state has no later stage to start: a result stored without
+    solution.npz (as before 2026-12-17) is read back from result.json, by --verify and by a
+    run, which solves nothing and writes no final state it does not have."""
     import shutil
-
-    from jaxvl.eval.run import StaleResultError
 
     out = tmp_path / "copy"
     shutil.copytree(solved[0], out)
     (out / "stage_00" / "solution.npz").unlink()
-    with pytest.raises(StaleResultError, match="result.json is there but not its solution.npz"):
-        run_task(load_task(tiny_task), "ours", out,
-                 SolveConfig(iters=3, n_samples=64, progress=False), reuse_only=True)
+    (out / "final_state.npz").unlink()
+    scfg = SolveConfig(iters=3, n_samples=64, progress=False)
+    again = run_task(load_task(tiny_task), "ours", out, scfg, reuse_only=True)
+    assert again["final"]["iou"] == solved[1]["final"]["iou"]
+
+    def boom(*a, **k):
+        raise AssertionError("a stored last stage was solved again")
+
+    monkeypatch.setattr(run_mod, "solve_stage", boom)
+    run_task(load_task(tiny_task), "ours", out, scfg)
+    assert not (out / "final_state.npz").exists()
+
+
+def test_reading_a_result_back_keeps_its_machine_and_time(solved, tiny_task, tmp_path):
+    """A call that solves nothing rewrites summary.json with the stored machine and the
+    stages' own time (it once wrote its own machine and its own 0 s over them)."""
+    import shutil
+
+    out = tmp_path / "copy"
+    shutil.copytree(solved[0], out)
+    s = json.loads((out / "summary.json").read_text())
+    st = s["stages"][0]
+    assert s["final"]["seconds"] == pytest.approx(st["wall_s"]) and st["wall_s"] >= st["seconds"]
+    s["machine"]["cpu"] = "the processor that solved it"
+    (out / "summary.json").write_text(json.dumps(s))
+    again = run_task(load_task(tiny_task), "ours", out,
+                     SolveConfig(iters=3, n_samples=64, progress=False))
+    on_disk = json.loads((out / "summary.json").read_text())
+    for d in (again, on_disk):
+        assert d["machine"]["cpu"] == "the processor that solved it"
+        assert d["final"]["seconds"] == pytest.approx(st["wall_s"])

@@ -176,7 +176,9 @@ def run_task(task, method: str = "ours", out: Path | None = None, scfg: SolveCon
         reuse_only: solve nothing; raise `StaleResultError` at the first stage whose stored
             result under `out` is missing or would be solved again (another config, an
             edited program, a changed start or goal), and write nothing. It checks that a
-            stored result still answers today's task.
+            stored result still answers today's task. A stage is read back from its
+            result.json and its solution.npz (the final state the next stage starts from);
+            the run's last stage needs only the result.json.
     Returns:
         The summary dict (also written to out/summary.json).
     """
@@ -203,7 +205,7 @@ def run_task(task, method: str = "ours", out: Path | None = None, scfg: SolveCon
     mat = frames[0].materials()
     x_cur = frames[todo[0]].positions()
     prev_q = None
-    t_start = time.perf_counter()
+    solved_now = False  # whether this call solved any stage (or only read stored ones back)
 
     if method == "single":
         todo_eff = [todo[0]]
@@ -217,15 +219,23 @@ def run_task(task, method: str = "ours", out: Path | None = None, scfg: SolveCon
                          frames[-1].positions() if method == "final-only" else goal_frame.positions())
         sdir = None if out is None else out / f"stage_{k:02d}"
         why = "no stored result"
-        if sdir is not None and (sdir / "result.json").exists() and not (
-                sdir / "solution.npz").exists():
-            why = "its result.json is there but not its solution.npz (the final state)"
-        if sdir is not None and (sdir / "result.json").exists() and (
-                sdir / "solution.npz").exists():
+        has_json = sdir is not None and (sdir / "result.json").exists()
+        has_sol = has_json and (sdir / "solution.npz").exists()
+        # A stage's final state (solution.npz) is what the next stage starts from; the last
+        # stage of the run has no next one, so its result.json alone can be reused (results
+        # committed before 2026-12-17 kept only that).
+        is_last = k == todo_eff[-1]
+        if has_json and not has_sol and not is_last:
+            why = ("its result.json is there but not its solution.npz (the final state the "
+                   "next stage starts from)")
+        if has_json and (has_sol or is_last):
             prev = read_json(sdir / "result.json")
             if prev.get("config_hash") == chash and prev.get("stage_key") == skey:
-                sol = read_npz(sdir / "solution.npz")
-                x_cur, prev_q = sol["x_final"], sol["tool_q_final"]
+                if has_sol:
+                    sol = read_npz(sdir / "solution.npz")
+                    x_cur, prev_q = sol["x_final"], sol["tool_q_final"]
+                else:
+                    x_cur = None  # not kept; no later stage needs it
                 summary["stages"].append(prev)
                 continue
             why = ("stored with another config" if prev.get("config_hash") != chash else
@@ -233,6 +243,8 @@ def run_task(task, method: str = "ours", out: Path | None = None, scfg: SolveCon
         if reuse_only:
             raise StaleResultError(f"{task.name} ({method}): stage {k} would be solved again: "
                                    f"{why} ({sdir})")
+        solved_now = True
+        t_stage = time.perf_counter()
         if sdir is not None:
             sdir.mkdir(parents=True, exist_ok=True)
             _stale_checkpoints(sdir, skey)
@@ -275,6 +287,8 @@ def run_task(task, method: str = "ours", out: Path | None = None, scfg: SolveCon
             "tool": [s.tool for s in sols], "tool_q0": [s.tool_q0 for s in sols],
             "best_loss": [s.best_loss for s in sols], "skipped": sum(s.skipped for s in sols),
             "seconds": sum(s.seconds for s in sols),
+            # the stage's whole time: sampling, optimisation (compile included), metrics
+            "wall_s": time.perf_counter() - t_stage,
             "iters_run": [s.iters_run for s in sols],
             "stopped": [s.stopped for s in sols],
             "restarts": [s.restarts for s in sols],
@@ -302,11 +316,18 @@ def run_task(task, method: str = "ours", out: Path | None = None, scfg: SolveCon
     summary["final"] = {
         "iou": last.get("iou"),
         "success": bool(all(s["metrics"]["success"] for s in summary["stages"])),
-        "seconds": time.perf_counter() - t_start,
+        # The solve's time, summed from its stages (each records its own), so a call that
+        # only reads stored stages back reports the time they took, not its own.
+        "seconds": float(sum(s.get("wall_s", s["seconds"]) for s in summary["stages"])),
     }
+    if not solved_now and out is not None and (out / "summary.json").exists():
+        # Nothing solved here: the stored summary's machine solved it, not this one.
+        stored = read_json(out / "summary.json")
+        summary["machine"] = stored.get("machine", summary["machine"])
     if out is not None and not reuse_only:
-        atomic_write_npz(out / "final_state.npz", x=x_cur, colors=frames[0].colors(),
-                         object_ids=object_ids, x_goal=frames[(todo[-1] + 1)].positions())
+        if x_cur is not None:
+            atomic_write_npz(out / "final_state.npz", x=x_cur, colors=frames[0].colors(),
+                             object_ids=object_ids, x_goal=frames[(todo[-1] + 1)].positions())
         atomic_write_json(out / "summary.json", summary)
     return summary
 
