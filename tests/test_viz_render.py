@@ -245,3 +245,34 @@ def test_render_cli_task_and_results(tmp_path, capsys):
     assert iio.imread(tmp_path / "traj.gif", index=None).shape[0] == 3
     assert main(["render", str(tmp_path / "missing")]) == 2
     assert "does not exist" in capsys.readouterr().err
+
+
+def test_a_committed_result_renders_from_its_last_stage(tmp_path):
+    """A results directory as committed (no final_state.npz, which is not tracked) draws
+    its last stage's solution.npz: that stage's final state next to its goal, with the
+    summary's caption, into the results directory."""
+    import imageio.v3 as iio
+
+    from jaxvl.tasks import load_task
+    from jaxvl.viz.results import find_npz, render_result
+
+    t = load_task(_task(tmp_path))
+    res = tmp_path / "results"
+    for k, frame in enumerate(t.keyframes):
+        (res / f"stage_{k:02d}").mkdir(parents=True)
+        np.savez(res / f"stage_{k:02d}" / "solution.npz", x_final=frame.positions(),
+                 colors=frame.colors(), object_ids=frame.object_ids(),
+                 x_goal=t.keyframes[-1].positions())
+    (res / "summary.json").write_text('{"task": "cube_push", "method": "ours", '
+                                      '"final": {"iou": 0.5, "success": true}}')
+    assert find_npz(res) == res / "stage_01" / "solution.npz"
+    out = render_result(res)
+    assert out == res / "final_vs_goal.png" and iio.imread(out).shape[2] in (3, 4)
+    # The same picture as a final_state.npz of the last stage's state gives.
+    ref = tmp_path / "ref"
+    ref.mkdir()
+    (ref / "summary.json").write_text((res / "summary.json").read_text())
+    last = t.keyframes[-1]
+    np.savez(ref / "final_state.npz", x=last.positions(), colors=last.colors(),
+             object_ids=last.object_ids(), x_goal=last.positions())
+    np.testing.assert_array_equal(iio.imread(out), iio.imread(render_result(ref)))

@@ -34,8 +34,8 @@ def register(subparsers) -> None:
         "render",
         help="draw a task's key frames or a result (final state vs goal) to PNG/GIF",
         description="A task directory (with task.json) gives its key-frame strip with the "
-        "stage instructions; a results directory (final_state.npz) gives the final state next "
-        "to the goal; an .npz with positions 'x' of shape (T+1, n, 3) gives an animation.",
+        "stage instructions; a results directory (final_state.npz, or as committed its last "
+        "stage's solution.npz) gives the final state next to the goal; an .npz with positions 'x' of shape (T+1, n, 3) gives an animation.",
     )
     p.add_argument("path", metavar="TASK_DIR|RESULTS_DIR|FILE.npz")
     p.add_argument("--out", metavar="FILE", help="output .png (.gif or .mp4 for trajectories)")

@@ -3,7 +3,9 @@
 What `jaxvl render` and `jaxvl solve` draw:
 - a task directory (holding `task.json`): its key-frame strip (or one key frame);
 - a results directory (`jaxvl solve` output, holding `final_state.npz`, optionally
-  `summary.json`): the final state next to the goal;
+  `summary.json`): the final state next to the goal; a committed result keeps no
+  `final_state.npz` (it is not tracked), so its last stage's `solution.npz` (`x_final`,
+  `x_goal`) is drawn instead;
 - any `.npz` with an array `x`: (n, 3) positions drawn as one picture (next to `x_goal`
   when present), or (T+1, n, 3) a trajectory drawn as an animation. Colours come from
   `colors` ((n, 3), floats in [0, 1] or uint8) when present, else from `object_ids`
@@ -42,7 +44,8 @@ def npz_colors(arrays: dict, n: int) -> np.ndarray:
 
 def find_npz(path) -> Path:
     """The positions archive of `path`: the file itself, `final_state.npz` in a
-    directory, or the only `.npz` of the directory that holds an `x` array."""
+    directory, else its last stage's `stage_*/solution.npz`, else the only `.npz` of the
+    directory that holds an `x` array."""
     path = Path(path)
     if path.is_file():
         return path
@@ -50,6 +53,9 @@ def find_npz(path) -> Path:
         raise FileNotFoundError(f"{path} does not exist")
     if (path / "final_state.npz").is_file():
         return path / "final_state.npz"
+    stages = sorted(path.glob("stage_[0-9]*/solution.npz"))
+    if stages:
+        return stages[-1]
     found = []
     for p in sorted(path.glob("*.npz")):
         with np.load(p, allow_pickle=False) as z:
@@ -100,8 +106,13 @@ def render_result(path, out=None, *, view: str = "iso"):
     npz = find_npz(path)
     with np.load(npz, allow_pickle=False) as z:
         arrays = {k: z[k] for k in z.files}
+    if "x" not in arrays and "x_final" in arrays:  # a stage's solution.npz
+        arrays["x"] = arrays["x_final"]
+    if "x" not in arrays:
+        raise ValueError(f"{npz}: no positions (an array 'x' or 'x_final')")
     x = np.asarray(arrays["x"], np.float64)
-    base = npz.parent
+    # pictures and the caption belong to the results directory, not to a stage's folder
+    base = Path(path) if Path(path).is_dir() else npz.parent
     if x.ndim == 3 and x.shape[-1] == 3:
         rgb = npz_colors(arrays, x.shape[1])
         out = Path(out) if out is not None else base / "trajectory.gif"
