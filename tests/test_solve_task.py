@@ -54,6 +54,9 @@ def test_summary_and_files(solved):
     on_disk = json.loads((out / "summary.json").read_text())
     assert on_disk["task"] == "tiny_push" and on_disk["machine"]["platform"] == "cpu"
     assert on_disk["machine"]["cpu"]  # the processor, whose XLA code sets the rounding
+    code = on_disk["code"]
+    assert code["version"] == __import__("jaxvl").__version__
+    assert code == on_disk["stages"][0]["code"] == st["code"]
     assert on_disk["final"]["success"] == st["metrics"]["success"]
     assert on_disk["stages"][0]["metrics"]["success"] == (
         st["metrics"]["iou"] >= 0.05)  # threshold of the stage
@@ -221,10 +224,40 @@ def test_reading_a_result_back_keeps_its_machine_and_time(solved, tiny_task, tmp
     st = s["stages"][0]
     assert s["final"]["seconds"] == pytest.approx(st["wall_s"]) and st["wall_s"] >= st["seconds"]
     s["machine"]["cpu"] = "the processor that solved it"
+    s["code"]["commit"] = "the commit that solved it"
     (out / "summary.json").write_text(json.dumps(s))
     again = run_task(load_task(tiny_task), "ours", out,
                      SolveConfig(iters=3, n_samples=64, progress=False))
     on_disk = json.loads((out / "summary.json").read_text())
     for d in (again, on_disk):
         assert d["machine"]["cpu"] == "the processor that solved it"
+        assert d["code"]["commit"] == "the commit that solved it"
         assert d["final"]["seconds"] == pytest.approx(st["wall_s"])
+
+
+def test_code_info_names_this_checkout_and_its_edits(tmp_path, monkeypatch):
+    """In a git checkout the record is HEAD and whether the package's tracked sources
+    differ from it; without git (a wheel, or git missing) both are None, not an error."""
+    import subprocess
+    from pathlib import Path
+
+    import jaxvl
+
+    src = Path(jaxvl.__file__).resolve().parent
+    try:
+        head = subprocess.run(["git", "-C", str(src), "rev-parse", "HEAD"], check=True,
+                              capture_output=True, text=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        head = None
+    info = run_mod.code_info()
+    assert info["commit"] == head
+    if head is not None:
+        dirty = subprocess.run(["git", "-C", str(src), "diff", "--quiet", "HEAD", "--", "."],
+                               check=False)
+        assert info["dirty"] is (dirty.returncode != 0)
+
+    def no_git(*a, **k):
+        raise FileNotFoundError("git")
+
+    monkeypatch.setattr(run_mod.subprocess, "run", no_git)
+    assert run_mod.code_info() == {"version": jaxvl.__version__, "commit": None, "dirty": None}

@@ -2,7 +2,8 @@
 
 Results layout (every file written atomically):
 
-    OUT/summary.json           task, method, config, machine, per-stage + final metrics
+    OUT/summary.json           task, method, config, machine, code (version, git commit),
+                               per-stage + final metrics
     OUT/stage_K/result.json    the stage's metrics, losses, timing, tool poses
     OUT/stage_K/solution.npz   best actions, per-term loss curves, final positions
     OUT/stage_K/checkpoint_R.npz  the optimiser's checkpoint while it runs
@@ -26,6 +27,7 @@ import dataclasses
 import hashlib
 import json
 import platform
+import subprocess
 import time
 from pathlib import Path
 
@@ -56,6 +58,28 @@ def machine_info() -> dict:
         "jax": jax.__version__,
         "machine": platform.machine(),
     }
+
+
+def code_info() -> dict:
+    """Which jaxvl made a result: its version and, in a git checkout, the commit and
+    whether the package's sources differed from it (`dirty`). Outside a checkout (an
+    installed wheel) `commit` and `dirty` are None. The stage key does not see the
+    simulator's or the losses' code, so this is how a stored result's code is told."""
+    import jaxvl
+
+    src = Path(jaxvl.__file__).resolve().parent
+    info = {"version": jaxvl.__version__, "commit": None, "dirty": None}
+
+    def git(*args):
+        return subprocess.run(["git", "-C", str(src), *args], capture_output=True, text=True,
+                              timeout=10, check=True).stdout.strip()
+
+    try:
+        info["commit"] = git("rev-parse", "HEAD")
+        info["dirty"] = bool(git("status", "--porcelain", "--untracked-files=no", "--", "."))
+    except (OSError, subprocess.SubprocessError):
+        pass
+    return info
 
 
 # Backward memory of one env step with its substeps stored rather than recomputed:
@@ -198,7 +222,7 @@ def run_task(task, method: str = "ours", out: Path | None = None, scfg: SolveCon
     chash = _config_hash(config)
     out = None if out is None else Path(out)
     summary = {"task": task.name, "category": task.category, "method": method, "config": config,
-               "config_hash": chash, "machine": machine_info(), "stages": []}
+               "config_hash": chash, "machine": machine_info(), "code": code_info(), "stages": []}
 
     frames = task.keyframes
     object_ids = frames[0].object_ids()
@@ -296,6 +320,7 @@ def run_task(task, method: str = "ours", out: Path | None = None, scfg: SolveCon
             "approach": [[w for w in s.approach] for s in sols],
             "sample": [s.sample_info for s in sols],
             "instruction": st.instruction,
+            "code": summary["code"],
         }
         if sdir is not None:
             atomic_write_npz(
@@ -324,6 +349,7 @@ def run_task(task, method: str = "ours", out: Path | None = None, scfg: SolveCon
         # Nothing solved here: the stored summary's machine solved it, not this one.
         stored = read_json(out / "summary.json")
         summary["machine"] = stored.get("machine", summary["machine"])
+        summary["code"] = stored.get("code")
     if out is not None and not reuse_only:
         if x_cur is not None:
             atomic_write_npz(out / "final_state.npz", x=x_cur, colors=frames[0].colors(),
