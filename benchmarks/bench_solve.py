@@ -214,7 +214,9 @@ def collect(tasks, methods) -> list[dict]:
                                                               for st in s["stages"]) else None),
                      "seconds": s["final"]["seconds"],
                      # the processor it was solved on (None: stored before it was recorded)
-                     "cpu": s.get("machine", {}).get("cpu")})
+                     "cpu": s.get("machine", {}).get("cpu"),
+                     # the code that solved it (None: stored before it was recorded)
+                     "commit": (s.get("code") or {}).get("commit")})
     return rows
 
 

@@ -53,13 +53,15 @@ def test_collect_labels_warm_started_runs(bench, tmp_path, monkeypatch):
             "final": {"success": True, "iou": 0.5, "seconds": 2.0}}))
     (tmp_path / "solve" / "t1" / "ours_100it" / "summary.json").write_text(json.dumps({
         "task": "t1", "method": "ours", "config": {"solve": {"iters": 100}},
-        "machine": {"cpu": "AMD EPYC (avx2)"},
+        "machine": {"cpu": "AMD EPYC (avx2)"}, "code": {"commit": "abc123", "dirty": False},
         "final": {"success": True, "iou": 0.5, "seconds": 2.0}}))
     monkeypatch.setattr(bench, "RESULTS", tmp_path)
     rows = bench.collect([T("t1"), T("other")], {"ours"})
     assert sorted(r["method"] for r in rows) == ["ours", "ours+grasp"]  # cpdeform not asked
     # the table says which processors its rows were solved on, older rows included
     assert bench.solved_on(rows) == "AMD EPYC (avx2) (1); a processor not recorded (1)"
+    # and each row the commit that solved it (None where it was not recorded)
+    assert sorted(str(r["commit"]) for r in rows) == ["None", "abc123"]
 
 
 def test_budgets_and_warm_starts_never_share_a_directory(bench):
