@@ -148,6 +148,30 @@ def test_gripper_goals_are_at_rest(tasks):
             assert max(moved.values()) <= REST_TOL, (name, k, moved)
 
 
+def test_rest_check_padding_leaves_the_scene_as_it_was(tasks):
+    """The inert pad (one point in a free floor corner, at least 4 cells from the scene and
+    the tool) shares no grid node with the scene, so the scene moves as unpadded: the
+    same grid sums in the same order, so the same floats; 1e-6 allows only for XLA
+    choosing another vectorisation for the longer arrays. Every gripper goal of the task
+    set has a free corner, so none falls back to its own compile."""
+    from jaxvl.sim import get_tool
+    from jaxvl.tasks.rest import pad_spot, rest_motion
+
+    t = tasks["move_pick_place"]  # 260 particles, padded to 512
+    frame, cfg = t.keyframes[1], t.sim_config()
+    padded = rest_motion(frame, "gripper", cfg)
+    plain = rest_motion(frame, "gripper", cfg, pad=False)
+    assert padded.keys() == plain.keys()
+    for k in plain:
+        assert abs(padded[k] - plain[k]) <= 1e-6, (k, padded[k], plain[k])
+    for name, t in tasks.items():
+        for k, s in enumerate(t.stages):
+            if s.tool == "gripper":
+                f = t.keyframes[k + 1]
+                assert pad_spot(f.positions(), get_tool("gripper"), f.tool_q,
+                                t.sim_config()) is not None, (name, k)
+
+
 def test_generator_reproduces_a_task_whose_program_follows_its_horizon(tasks, mt):
     """The knife stages' programs say when the knife must be down as a fraction of the
     horizon, which is known only after the demonstration has run: the generator must still
