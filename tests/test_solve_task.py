@@ -56,6 +56,7 @@ def test_summary_and_files(solved):
     assert on_disk["machine"]["cpu"]  # the processor, whose XLA code sets the rounding
     code = on_disk["code"]
     assert code["version"] == __import__("jaxvl").__version__
+    assert code == run_mod.CODE  # the code this process imported, not HEAD at the call
     assert code == on_disk["stages"][0]["code"] == st["code"]
     assert on_disk["final"]["success"] == st["metrics"]["success"]
     assert on_disk["stages"][0]["metrics"]["success"] == (

@@ -64,7 +64,10 @@ def code_info() -> dict:
     """Which jaxvl made a result: its version and, in a git checkout, the commit and
     whether the package's sources differed from it (`dirty`). Outside a checkout (an
     installed wheel) `commit` and `dirty` are None. The stage key does not see the
-    simulator's or the losses' code, so this is how a stored result's code is told."""
+    simulator's or the losses' code, so this is how a stored result's code is told.
+
+    Results record `CODE`, this taken when the module was imported: a long run keeps
+    the code it loaded, whatever is committed while it runs."""
     import jaxvl
 
     src = Path(jaxvl.__file__).resolve().parent
@@ -80,6 +83,9 @@ def code_info() -> dict:
     except (OSError, subprocess.SubprocessError):
         pass
     return info
+
+
+CODE = code_info()
 
 
 # Backward memory of one env step with its substeps stored rather than recomputed:
@@ -222,7 +228,7 @@ def run_task(task, method: str = "ours", out: Path | None = None, scfg: SolveCon
     chash = _config_hash(config)
     out = None if out is None else Path(out)
     summary = {"task": task.name, "category": task.category, "method": method, "config": config,
-               "config_hash": chash, "machine": machine_info(), "code": code_info(), "stages": []}
+               "config_hash": chash, "machine": machine_info(), "code": dict(CODE), "stages": []}
 
     frames = task.keyframes
     object_ids = frames[0].object_ids()
