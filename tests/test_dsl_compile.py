@@ -475,3 +475,30 @@ def test_tools_all_compile():
         q = np.broadcast_to(np.asarray(spec.default_pose, np.float32), (3, spec.pose_dim))
         loss, _ = st.objective(_traj([SCENE.positions()] * 3, q))
         assert np.isfinite(float(loss)), tool
+
+
+def test_feasible_is_the_hard_no_break_test_at_the_terms_last_frame():
+    rng = np.random.default_rng(0)
+    rope = (np.array([0.5, 0.05, 0.5]) + np.stack([np.linspace(-0.1, 0.1, 24),
+            rng.uniform(-0.005, 0.005, 24), rng.uniform(-0.005, 0.005, 24)], 1)).astype(np.float32)
+    sc = Scene([SceneObject("rope", "blue", "rope", "dough", rope)])
+    q = KNIFE_Q
+    torn = rope.copy()
+    torn[12:] += np.array([0.1, 0.0, 0.0], np.float32)  # a 0.1 gap: more than 2 x 0.029
+    stretched = rope.copy()
+    stretched[12:] += np.array([0.02, 0.0, 0.0], np.float32)  # penalised, but no tear
+    whole = "stage(sample('knife'), optimize(keep(no_break('rope'))))"
+    st = dsl.compile_program(whole, sc, sc).stages[0]
+    assert bool(st.feasible(_traj([rope, rope, rope], [q] * 3)))
+    assert not bool(st.feasible(_traj([rope, rope, torn], [q] * 3)))
+    assert bool(st.feasible(_traj([rope, rope, stretched], [q] * 3)))
+    assert float(st.objective(_traj([rope, rope, stretched], [q] * 3))[0]) > 0
+    # keep(..., end=0.5) of 5 frames sees frames [0, 2): it is tested at frame 1, and a
+    # tear after it is not its concern
+    early = "stage(sample('knife'), optimize(keep(no_break('rope'), end=0.5)))"
+    st = dsl.compile_program(early, sc, sc).stages[0]
+    assert bool(st.feasible(_traj([rope, rope, torn, torn, torn], [q] * 5)))
+    assert not bool(st.feasible(_traj([rope, torn, torn, torn, torn], [q] * 5)))
+    # no no_break: nothing to keep, no test
+    assert dsl.compile_program("stage(sample('knife'), optimize(require(similar('rope', "
+                               "goal('rope')))))", sc, sc).stages[0].feasible is None

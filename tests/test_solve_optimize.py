@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from jaxvl.solve.io import atomic_write_json, read_json, read_npz
-from jaxvl.solve.optimize import OptimConfig, optimize_actions
+from jaxvl.solve.optimize import FEASIBLE_KEY, OptimConfig, optimize_actions
 
 TARGET = jnp.asarray(np.linspace(-0.5, 0.5, 12).reshape(4, 3), jnp.float32)
 
@@ -183,3 +183,55 @@ def test_plateau_restarts_resume_from_a_checkpoint(tmp_path):
 def test_plateau_settings_are_checked(kw, what):
     with pytest.raises(ValueError, match=what):
         OptimConfig(**kw)
+
+
+# ----- feasible first ----------------------------------------------------------------------
+def _torn_past(limit):
+    """The quadratic, feasible only while the first action is above `limit` (on its way
+    from 0 to -0.5): the lowest losses come after the iterates stop being feasible."""
+    def lf(a):
+        d = jnp.sum((a - TARGET) ** 2)
+        return d, {"d": d, FEASIBLE_KEY: (a[0, 0] > limit).astype(d.dtype)}
+
+    return lf
+
+
+def test_feasible_iterates_rank_above_lower_infeasible_ones():
+    cfg = OptimConfig(iters=60, lr=0.05, progress=False)
+    r = optimize_actions(_torn_past(-0.2), 4, 3, cfg)
+    ref = optimize_actions(quad, 4, 3, cfg)  # same path: feasibility does not steer Adam
+    np.testing.assert_allclose(r.losses, ref.losses, rtol=1e-6)
+    assert FEASIBLE_KEY not in r.terms  # a flag, not a loss term
+    assert r.best_feasible is True and r.actions[0, 0] > -0.2
+    assert r.best_loss > ref.best_loss  # a loss the loss-only ranking would have beaten
+    # It is the lowest loss among the feasible iterates: every later iterate is infeasible
+    # and has a lower loss, every earlier one a higher loss.
+    assert r.best_loss == pytest.approx(np.min(r.losses[: r.best_iter + 1]), rel=0)
+    assert np.all(r.losses[r.best_iter + 1:] < r.best_loss)
+
+
+def test_no_feasible_iterate_falls_back_to_the_lowest_loss():
+    cfg = OptimConfig(iters=40, lr=0.05, progress=False)
+    r = optimize_actions(_torn_past(1.0), 4, 3, cfg)  # never feasible
+    ref = optimize_actions(quad, 4, 3, cfg)
+    assert r.best_feasible is False
+    assert r.best_loss == ref.best_loss and r.best_iter == ref.best_iter
+    np.testing.assert_array_equal(r.actions, ref.actions)
+    assert ref.best_feasible is None  # not reported
+
+
+@pytest.mark.parametrize("limit, flag", [(-0.2, 1), (1.0, 0)])
+def test_feasible_ranking_resumes_from_a_checkpoint(tmp_path, limit, flag):
+    # limit -0.2: the best (feasible) is found early, the checkpoint comes in the infeasible
+    # stretch after it. limit 1.0: never feasible, so the best so far is infeasible and
+    # every later lower loss must still replace it (it would not if the flag came back as
+    # "not reported", which ranks as feasible).
+    lf, cfg = _torn_past(limit), OptimConfig(iters=60, lr=0.05, checkpoint_every=10,
+                                             progress=False)
+    full = optimize_actions(lf, 4, 3, cfg)
+    ck = tmp_path / "ck.npz"
+    optimize_actions(lf, 4, 3, dataclasses.replace(cfg, iters=30), checkpoint=ck)
+    assert int(read_npz(ck)["best_feasible"]) == flag
+    resumed = optimize_actions(lf, 4, 3, cfg, checkpoint=ck)
+    assert resumed.best_feasible is bool(flag) and resumed.best_iter == full.best_iter
+    np.testing.assert_allclose(resumed.actions, full.actions, atol=1e-6)

@@ -187,6 +187,9 @@ class CompiledStage:
         objective: (traj) -> (loss (), terms dict[str, ()]); pure, jit-able, reads
             traj.x (T+1, n, 3) and traj.tool_q (T+1, pose_dim).
         term_names: the keys of `terms`, in program order.
+        feasible: (traj) -> () bool, whether every no_break(o) of optimize(...) holds as a
+            hard test (o not torn at the last frame its term sees); None when there is
+            none. The optimiser ranks iterates that hold it above those that do not.
         no_break_pairs: per no_break in the stage, (pairs (P, 2) int32, valid (P,) bool)
             at the stage start, for break checks in evaluation.
         n_particles: n, the particle count the objective expects.
@@ -201,6 +204,7 @@ class CompiledStage:
     sample: SampleSpec
     objective: Callable
     term_names: tuple[str, ...]
+    feasible: Callable | None = None
     no_break_pairs: tuple = ()
     n_particles: int = 0
     index: int = 0
@@ -409,7 +413,7 @@ class _StageCompiler:
 
     # ----- temporal terms and the objective ------------------------------------------
     def objective(self):
-        names, fns = [], []
+        names, fns, tears = [], [], []
         counts: dict[str, int] = {}
         for t in self.stage.optimize.args:
             cond = t.args[0]
@@ -417,6 +421,9 @@ class _StageCompiler:
             counts[label] = counts.get(label, 0) + 1
             names.append(label if counts[label] == 1 else f"{label}#{counts[label]}")
             fns.append((t.op, t.params, self.value(cond)))
+            if cond.op == "no_break":
+                # the pairs its value() just made; checked at the term's last frame
+                tears.append((t.op, t.params, *self.pairs[-1]))
         n, scale, reduce = self.n, self.cfg.temporal_weight, self.cfg.keep_reduce
         batch = self.cfg.frame_batch
         names = tuple(names)
@@ -445,7 +452,18 @@ class _StageCompiler:
             loss = sum(terms.values(), jnp.zeros((), x.dtype))
             return loss, terms
 
-        return objective, names
+        def feasible(traj):
+            # Every no_break(o) of optimize(...) holds as a hard test: o is not torn
+            # (`geom.is_broken`, the metric's test) at the last frame its term sees. A tear
+            # of plastic dough does not close again, so that frame shows any tear before it.
+            x, frames, ok = traj.x, traj.x.shape[0], jnp.ones((), bool)
+            for kind, params, pairs, valid in tears:
+                t = (require_frame(frames, params[0]) if kind == "require"
+                     else keep_frames(frames, params[0], params[1])[1] - 1)
+                ok &= ~geom.is_broken(x[t], pairs, valid)
+            return ok
+
+        return objective, names, (feasible if tears else None)
 
     def sample_spec(self) -> SampleSpec:
         constraints: list[PoseConstraint] = []
@@ -495,7 +513,7 @@ class _StageCompiler:
         return []
 
     def build(self, index: int) -> CompiledStage:
-        objective, names = self.objective()
+        objective, names, feasible = self.objective()
         touch = self.touch_masks[:]  # those of optimize(...), before sample's own
         sample = self.sample_spec()
         return CompiledStage(
@@ -503,6 +521,7 @@ class _StageCompiler:
             sample=sample,
             objective=objective,
             term_names=names,
+            feasible=feasible,
             no_break_pairs=tuple(self.pairs),
             n_particles=self.n,
             index=index,

@@ -116,7 +116,12 @@ def sim_config_of(task, override: dict | None = None) -> SimConfig:
 
 # SolveConfig fields added after results were first stored: recorded (and hashed) only
 # when they differ from their default, so stored results of the default stay valid.
-_RECORD_IF_SET = {"init": "zero", "max_iters": None, "check_every": 20, "patience": None}
+# `select`'s default "feasible" came after results selected by loss alone; it gives the
+# same result wherever the lowest-loss iterate keeps the program's no_break conditions
+# and the run neither stops early nor restarts on a plateau (`stale_selection` finds the
+# stored results where it may not).
+_RECORD_IF_SET = {"init": "zero", "max_iters": None, "check_every": 20, "patience": None,
+                  "select": "feasible"}
 
 
 def solve_record(scfg: SolveConfig) -> dict:
@@ -171,6 +176,43 @@ def _stale_checkpoints(sdir: Path, key: str) -> None:
         for f in list(sdir.glob("checkpoint_*.npz")) + list(sdir.glob("sub*/checkpoint_*.npz")):
             f.unlink()
         atomic_write_json(kfile, {"stage_key": key})
+
+
+def _names_call(node, func: str) -> bool:
+    """Whether a parsed program (`jaxvl.dsl.nodes`) calls `func` anywhere."""
+    if isinstance(node, (tuple, list)):
+        return any(_names_call(n, func) for n in node)
+    if not dataclasses.is_dataclass(node):
+        return False
+    if getattr(node, "func", None) == func:
+        return True
+    return any(_names_call(getattr(node, f.name), func) for f in dataclasses.fields(node))
+
+
+def stale_selection(prev: dict, stage, method: str, scfg: SolveConfig) -> str | None:
+    """Why a stored stage result may not be what today's iterate ranking would give, or None.
+
+    Results stored before `SolveConfig.select` were ranked by loss alone. The ranking
+    "feasible" gives the same result when the lowest-loss iterate keeps the program's
+    no_break conditions and the run's path did not depend on which iterate was best so
+    far (no early stop, no plateau restarts). A stored result whose object broke, or whose
+    breakage is unknown, or that used either of those, is reported.
+    """
+    from jaxvl.dsl.parser import parse
+
+    if "select" in prev or scfg.select != "feasible" or method not in ("ours", "no-sample"):
+        return None
+    if not _names_call(parse(stage.program), "no_break"):
+        return None
+    broken = prev.get("metrics", {}).get("broken")
+    if broken is None or broken:
+        return ("it was ranked by loss alone and its object " +
+                ("broke" if broken else "was not checked for breaks") +
+                "; the feasible-first ranking may pick another iterate")
+    if scfg.max_iters is not None or scfg.patience is not None:
+        return ("it was ranked by loss alone, and with early stopping or plateau restarts "
+                "the feasible-first ranking may take another path")
+    return None
 
 
 def _compile(stage, scene, goal_scene):
@@ -260,7 +302,8 @@ def run_task(task, method: str = "ours", out: Path | None = None, scfg: SolveCon
                    "next stage starts from)")
         if has_json and (has_sol or is_last):
             prev = read_json(sdir / "result.json")
-            if prev.get("config_hash") == chash and prev.get("stage_key") == skey:
+            ranking = stale_selection(prev, st, method, scfg)
+            if prev.get("config_hash") == chash and prev.get("stage_key") == skey and not ranking:
                 if has_sol:
                     sol = read_npz(sdir / "solution.npz")
                     x_cur, prev_q = sol["x_final"], sol["tool_q_final"]
@@ -269,6 +312,7 @@ def run_task(task, method: str = "ours", out: Path | None = None, scfg: SolveCon
                 summary["stages"].append(prev)
                 continue
             why = ("stored with another config" if prev.get("config_hash") != chash else
+                   ranking if ranking and prev.get("stage_key") == skey else
                    "its program, tools, start or goal changed since it was stored")
         if reuse_only:
             raise StaleResultError(f"{task.name} ({method}): stage {k} would be solved again: "
@@ -299,7 +343,7 @@ def run_task(task, method: str = "ours", out: Path | None = None, scfg: SolveCon
             if j > 0:
                 cs = _recompile(program, j, frames[k].with_positions(x_cur), goal_frame)
             if method in ("single", "final-only"):
-                cs = dataclasses.replace(cs, objective=emd_objective(goal_x))
+                cs = dataclasses.replace(cs, objective=emd_objective(goal_x), feasible=None)
             # Only the last sub-stage ends where the key frame is judged; earlier ones run
             # their `iters` as before.
             sol = solve_stage(
@@ -322,6 +366,10 @@ def run_task(task, method: str = "ours", out: Path | None = None, scfg: SolveCon
             "iters_run": [s.iters_run for s in sols],
             "stopped": [s.stopped for s in sols],
             "restarts": [s.restarts for s in sols],
+            # the iterate ranking (`SolveConfig.select`) and whether each result keeps the
+            # program's no_break conditions (None: none, or not checked)
+            "select": scfg.select,
+            "feasible": [s.feasible for s in sols],
             "approach_ok": all(s.approach_ok for s in sols),
             "approach": [[w for w in s.approach] for s in sols],
             "sample": [s.sample_info for s in sols],

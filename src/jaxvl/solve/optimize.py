@@ -8,6 +8,16 @@ applies an Adam update; actions are projected back into [-1, 1] after every upda
 Robustness: an iteration whose loss or gradient is not finite is skipped (the
 parameters and the optimiser state stay as they were) and counted, and it can
 never become the best result. The best-loss actions are kept, not the last ones.
+
+Feasible first (not in the original, which kept the lowest loss whatever it was): a
+loss function may report, under `FEASIBLE_KEY` among its terms, whether its iterate keeps
+the program's hard conditions (the stage's `no_break`s: no tear). An iterate that keeps
+them then ranks above every iterate that does not, and the lowest loss decides among
+equals. The no_break penalty is a weak term (weight 0.2, as in the original), so late in a
+long run the lowest loss can be a torn rope that the stage's success test rejects, while
+an earlier iterate with a slightly higher loss kept it whole. When the lowest-loss iterate
+keeps the conditions, as it does when nothing tears, the ranking picks it, so the result
+is the original's.
 A checkpoint (actions, optimiser state, history, best) is written atomically every
 `checkpoint_every` iterations; `optimize_actions` resumes from it when it exists and
 was written for the same problem shape and learning rate.
@@ -45,6 +55,10 @@ from jaxvl.solve.io import atomic_write_npz, read_npz
 
 LossFn = Callable[[jax.Array], tuple[jax.Array, dict[str, jax.Array]]]
 
+# The terms' key under which a loss function may report its iterate's feasibility (a
+# boolean-valued scalar); popped before the terms are logged. Not a DSL term name.
+FEASIBLE_KEY = "@feasible"
+
 
 @dataclasses.dataclass(frozen=True)
 class OptimConfig:
@@ -75,8 +89,12 @@ class OptimResult:
     """Outcome of `optimize_actions`.
 
     Attributes:
-        actions: (horizon, action_dim) best actions found (lowest finite loss).
+        actions: (horizon, action_dim) best actions found: the lowest finite loss among
+            the feasible iterates when the loss function reports feasibility and any
+            iterate was feasible, else the lowest finite loss.
         best_loss: their loss.
+        best_feasible: whether they are feasible; None when the loss function reports no
+            feasibility.
         best_iter: the iteration at which they were evaluated.
         losses: (iters,) loss at each iteration (NaN where skipped).
         terms: name -> (iters,) per-term losses.
@@ -102,6 +120,20 @@ class OptimResult:
     stopped: bool = False
     restarts: list[int] = dataclasses.field(default_factory=list)
     lrs: np.ndarray | None = None
+    best_feasible: bool | None = None
+
+
+def _better(feasible: bool | None, loss: float, best_feasible: bool | None,
+            best_loss: float) -> bool:
+    """Whether an iterate (finite loss) beats the best so far (none yet: best_loss inf).
+
+    Iterates compare by (infeasible, loss), so any feasible one beats every infeasible
+    one; None (feasibility not reported) counts as feasible."""
+    if not np.isfinite(best_loss):
+        return True
+    rank = 0 if feasible is None or feasible else 1
+    best_rank = 0 if best_feasible is None or best_feasible else 1
+    return (rank, loss) < (best_rank, best_loss)
 
 
 def _tree_where(pred, new, old):
@@ -211,6 +243,7 @@ def optimize_actions(
     losses = np.full(cfg.iters, np.nan, np.float64)
     terms: dict[str, np.ndarray] = {}
     best_loss, best_iter, best_actions, skipped, start = np.inf, -1, np.asarray(actions), 0, 0
+    best_feasible: bool | None = None
     seconds_before = 0.0  # time spent by earlier runs of a resumed optimisation
     stopped = False
     # The plateau restarts' state: the step's multiplier, the iteration from which the
@@ -238,6 +271,9 @@ def optimize_actions(
                     terms[k[5:]][:n_old] = ck[k][:n_old]
             best_loss, best_iter = float(ck["best_loss"]), int(ck["best_iter"])
             best_actions, skipped = ck["best_actions"], int(ck["skipped"])
+            # -1: not reported (and checkpoints from before the ranking)
+            bf = int(ck["best_feasible"]) if "best_feasible" in ck else -1
+            best_feasible = None if bf < 0 else bool(bf)
             seconds_before = float(ck["seconds"]) if "seconds" in ck else 0.0
             # A run that `stop` ended is over, whatever budget it is resumed with.
             stopped = bool(ck["stopped"]) if "stopped" in ck else False
@@ -255,6 +291,7 @@ def optimize_actions(
             Path(checkpoint),
             actions=np.asarray(actions), iteration=it_next, lr=cfg.lr, losses=losses,
             best_loss=best_loss, best_iter=best_iter, best_actions=best_actions,
+            best_feasible=-1 if best_feasible is None else int(best_feasible),
             skipped=skipped, seconds=seconds_before + time.perf_counter() - t0, stopped=stopped,
             patience=-1 if cfg.patience is None else cfg.patience, scale=scale, since=since, restarts=np.asarray(restarts, np.int64), lrs=lrs,
             **{f"opt_{i}": np.asarray(v) for i, v in enumerate(jax.tree.leaves(opt_state))},
@@ -272,12 +309,15 @@ def optimize_actions(
         actions, opt_state, loss, tvals, ok = update(actions, opt_state, np.float32(scale))
         loss = float(loss)
         tvals = {k: float(v) for k, v in tvals.items()}
+        feas = tvals.pop(FEASIBLE_KEY, None)
+        feas = None if feas is None else bool(feas)
         for k, v in tvals.items():
             terms.setdefault(k, np.full(cfg.iters, np.nan))[it] = v
         if bool(ok):
             losses[it] = loss
-            if loss < best_loss:
+            if _better(feas, loss, best_feasible, best_loss):
                 best_loss, best_iter, best_actions, since = loss, it, evaluated, it
+                best_feasible = feas
         else:
             skipped += 1
             warnings.warn(f"{label}: iteration {it} skipped: non-finite loss or gradient")
@@ -302,11 +342,14 @@ def optimize_actions(
     # The last update's actions were never evaluated; evaluate them once.
     if start < cfg.iters and not stopped:
         # Reuse the compiled update (its loss is evaluated at its input); discard the step.
-        _, _, final_loss, _, final_ok = update(actions, opt_state, np.float32(scale))
+        _, _, final_loss, final_terms, final_ok = update(actions, opt_state, np.float32(scale))
         final_loss = float(final_loss) if bool(final_ok) else np.inf
-        if np.isfinite(final_loss) and final_loss < best_loss:
+        final_feas = final_terms.get(FEASIBLE_KEY)
+        final_feas = None if final_feas is None else bool(final_feas)
+        if np.isfinite(final_loss) and _better(final_feas, final_loss, best_feasible, best_loss):
             # (as iteration cfg.iters would: a resumed longer run goes on from here)
             best_loss, best_iter, best_actions = final_loss, cfg.iters, np.asarray(actions)
+            best_feasible = final_feas
             since = cfg.iters
             save(cfg.iters)
     return OptimResult(
@@ -321,4 +364,5 @@ def optimize_actions(
         stopped=stopped,
         restarts=restarts,
         lrs=lrs[:n_run],
+        best_feasible=best_feasible,
     )

@@ -48,7 +48,7 @@ from jaxvl.sim import (
     rollout,
     tool_sdf,
 )
-from jaxvl.solve.optimize import OptimConfig, optimize_actions
+from jaxvl.solve.optimize import FEASIBLE_KEY, OptimConfig, optimize_actions
 from jaxvl.solve.sampling import (
     approach_path,
     default_params,
@@ -60,6 +60,7 @@ from jaxvl.solve.sampling import (
 from jaxvl.solve.warmstart import INITS, initial_actions
 
 METHODS = ("ours", "no-sample", "no-optimize", "cpdeform")
+SELECTS = ("feasible", "loss")
 EMD_WEIGHT = 10.0  # the original's weight of `similar`
 
 
@@ -96,6 +97,12 @@ class SolveConfig:
     # best (not in the original, whose step is constant; see `jaxvl.solve.optimize`).
     # None: the original's constant step.
     patience: int | None = None
+    # Which iterate is the result: "feasible" (not in the original) ranks the iterates that
+    # keep the program's no_break conditions (no tear; `CompiledStage.feasible`) above
+    # those that do not, then by loss; "loss" is the original's lowest loss. They differ
+    # only where the lowest-loss iterate tears an object that the program says to keep
+    # whole. See `jaxvl.solve.optimize`.
+    select: str = "feasible"
 
     def __post_init__(self):
         if self.method not in METHODS:
@@ -111,6 +118,8 @@ class SolveConfig:
             raise ValueError(f"check_every must be >= 1, got {self.check_every}")
         if self.patience is not None and self.patience < 1:
             raise ValueError(f"patience must be >= 1 or None, got {self.patience}")
+        if self.select not in SELECTS:
+            raise ValueError(f"select {self.select!r} is unknown; expected one of {list(SELECTS)}")
         if self.init not in INITS:
             raise ValueError(f"init {self.init!r} is unknown; expected one of {list(INITS)}")
 
@@ -137,6 +146,9 @@ class StageSolution:
     iters_run: int = 0
     stopped: bool = False
     restarts: list[int] = dataclasses.field(default_factory=list)
+    # whether the result keeps the program's no_break conditions (None: none to keep, or
+    # not checked under select="loss")
+    feasible: bool | None = None
 
 
 def emd_objective(goal_x: np.ndarray, blur: float = 0.01) -> Callable:
@@ -274,10 +286,16 @@ def _check_final(state: SimState, label: str) -> None:
         warnings.warn(f"{label}: {'; '.join(describe_error(flags))}")
 
 
-def _rollout_loss(cfg: SimConfig, spec: ToolSpec, mat: Materials, state0: SimState, objective):
+def _rollout_loss(cfg: SimConfig, spec: ToolSpec, mat: Materials, state0: SimState, objective,
+                  feasible: Callable | None = None):
+    """actions -> (loss, terms) through the rollout; with `feasible` ((traj) -> bool), the
+    terms also carry the iterate's feasibility under `FEASIBLE_KEY`."""
     def loss_fn(actions):
         _, traj = rollout(cfg, spec, mat, state0, actions)
-        return objective(traj)
+        loss, terms = objective(traj)
+        if feasible is not None:
+            terms = {**terms, FEASIBLE_KEY: feasible(traj).astype(loss.dtype)}
+        return loss, terms
 
     return loss_fn
 
@@ -324,6 +342,9 @@ def solve_stage(
         q0, info = cpdeform_pose(spec, x_start, goal_x)
     objective = compiled_stage.objective if scfg.method in ("ours", "no-sample") \
         else emd_objective(goal_x)
+    # the program's hard conditions go with its objective (the EMD-only one has none)
+    feasible = (getattr(compiled_stage, "feasible", None)
+                if scfg.method in ("ours", "no-sample") and scfg.select == "feasible" else None)
 
     if scfg.teleport:
         approach, approach_ok = [np.asarray(q0)], True
@@ -348,6 +369,7 @@ def solve_stage(
     x_cur, q_cur = x_start, np.asarray(q0, np.float32)
     all_losses, all_terms, seconds, skipped = [], {}, 0.0, 0
     actions_all, best_total, traj_x, traj_q = [], 0.0, [], []
+    best_feasible = None
     per_round = max(1, scfg.iters // rounds)
     adaptive = scfg.max_iters is not None and reached is not None
     max_round = max(per_round, scfg.max_iters // rounds) if adaptive else per_round
@@ -355,7 +377,7 @@ def solve_stage(
     prev_emd = np.inf
     for r in range(rounds):
         state0 = init_state(jnp.asarray(x_cur), spec, jnp.asarray(q_cur))
-        loss_fn = _rollout_loss(cfg, spec, mat, state0, objective)
+        loss_fn = _rollout_loss(cfg, spec, mat, state0, objective, feasible)
         ck = None if checkpoint_dir is None else Path(checkpoint_dir) / f"checkpoint_{r}.npz"
         stop = None
         if adaptive:
@@ -385,7 +407,7 @@ def solve_stage(
         traj_x.append(np.asarray(traj.x))
         traj_q.append(np.asarray(traj.tool_q))
         actions_all.append(o.actions)
-        best_total = o.best_loss
+        best_total, best_feasible = o.best_loss, o.best_feasible
         x_cur, q_cur = np.asarray(final.x), np.asarray(final.tool_q)
         if rounds > 1:
             if stopped:
@@ -414,8 +436,9 @@ def solve_stage(
         iters_run=iters_run,
         stopped=stopped,
         restarts=restarts,
+        feasible=best_feasible,
     )
 
 
-__all__ = ["METHODS", "SolveConfig", "StageSolution", "cpdeform_pose", "emd_objective",
+__all__ = ["METHODS", "SELECTS", "SolveConfig", "StageSolution", "cpdeform_pose", "emd_objective",
            "random_pose", "solve_stage"]
