@@ -59,6 +59,7 @@ def test_summary_and_files(solved):
     assert code == run_mod.CODE  # the code this process imported, not HEAD at the call
     assert code == on_disk["stages"][0]["code"] == st["code"]
     assert on_disk["final"]["success"] == st["metrics"]["success"]
+    assert st["select"] == "feasible" and st["feasible"] == [None]  # no no_break to keep
     assert on_disk["stages"][0]["metrics"]["success"] == (
         st["metrics"]["iou"] >= 0.05)  # threshold of the stage
 
@@ -262,3 +263,42 @@ def test_code_info_names_this_checkout_and_its_edits(tmp_path, monkeypatch):
 
     monkeypatch.setattr(run_mod.subprocess, "run", no_git)
     assert run_mod.code_info() == {"version": jaxvl.__version__, "commit": None, "dirty": None}
+
+
+def test_no_break_results_record_their_ranking_and_loss_ranked_ones_are_named(tiny_task,
+                                                                              tmp_path):
+    """A program with a no_break is solved with the feasible-first ranking, and its result
+    says so; a stored result ranked by loss alone (no "select") whose object broke is one
+    that ranking may change, so reuse_only names it; one that stayed whole is read back."""
+    import dataclasses
+
+    from jaxvl.eval.run import StaleResultError, stale_selection
+
+    task = load_task(tiny_task)
+    whole = dataclasses.replace(task, stages=[dataclasses.replace(
+        task.stages[0], program=PROGRAM.replace("keep(touch(c), end=0.5),",
+                                                "keep(touch(c), end=0.5), keep(no_break(c)),"))])
+    scfg = SolveConfig(iters=3, n_samples=64, progress=False)
+    st = run_task(whole, "ours", tmp_path, scfg)["stages"][0]
+    assert st["select"] == "feasible" and st["feasible"] == [True]  # a pushed cube stays whole
+    res = tmp_path / "stage_00" / "result.json"
+    old = json.loads(res.read_text())
+    del old["select"]
+    for broken, stale in ((True, True), (False, False)):
+        old["metrics"]["broken"] = broken
+        res.write_text(json.dumps(old))
+        if stale:
+            with pytest.raises(StaleResultError, match="ranked by loss alone and its object broke"):
+                run_task(whole, "ours", tmp_path, scfg, reuse_only=True)
+        else:
+            assert run_task(whole, "ours", tmp_path, scfg, reuse_only=True)["final"]["iou"] \
+                == st["metrics"]["iou"]
+    # Restarts or early stopping follow the best so far, which the ranking can change.
+    assert "another path" in stale_selection(old, whole.stages[0], "ours",
+                                             SolveConfig(patience=5))
+    # Nothing to keep whole, the EMD-only methods, or the original's ranking: no change.
+    assert stale_selection(old, task.stages[0], "ours", scfg) is None
+    assert stale_selection(old, whole.stages[0], "no-optimize", scfg) is None
+    assert stale_selection(old, whole.stages[0], "ours", SolveConfig(select="loss")) is None
+    with pytest.raises(ValueError, match="select 'best' is unknown"):
+        SolveConfig(select="best")

@@ -57,7 +57,7 @@ def run(args) -> int:
                            teleport=args.teleport, progress=not args.quiet,
                            starts=args.starts, probe_iters=args.probe_iters, init=args.init,
                            max_iters=args.max_iters, check_every=args.check_every,
-                           patience=args.patience)
+                           patience=args.patience, select=args.select)
     except ValueError as e:
         raise SystemExit(f"jaxvl solve: {e}") from None
     stages = None if args.stage is None else [args.stage]
@@ -93,6 +93,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="after this many iterations without a new best loss, go back to "
                         "the best actions with half the step (down to 1e-3); default: the "
                         "original's constant step")
+    p.add_argument("--select", default="feasible", choices=("feasible", "loss"),
+                   help="which iterate is the result: 'feasible' ranks those that keep the "
+                        "program's no_break conditions (no tear) first, then by loss; "
+                        "'loss' is the original's lowest loss")
     p.add_argument("--samples", type=int, default=1000, help="tool-pose candidates")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--starts", type=int, default=1,
