@@ -235,3 +235,17 @@ def test_feasible_ranking_resumes_from_a_checkpoint(tmp_path, limit, flag):
     resumed = optimize_actions(lf, 4, 3, cfg, checkpoint=ck)
     assert resumed.best_feasible is bool(flag) and resumed.best_iter == full.best_iter
     np.testing.assert_allclose(resumed.actions, full.actions, atol=1e-6)
+
+
+def test_a_loss_ranked_checkpoint_is_not_resumed_by_a_ranked_loss(tmp_path):
+    # A checkpoint of a loss that reports no feasibility (and every checkpoint written
+    # before the ranking) keeps a best chosen by loss alone, which may be infeasible.
+    cfg = OptimConfig(iters=30, lr=0.05, checkpoint_every=10, progress=False)
+    ck = tmp_path / "ck.npz"
+    optimize_actions(quad, 4, 3, cfg, checkpoint=ck)
+    lf = _torn_past(-0.2)
+    with pytest.warns(UserWarning, match="another problem"):
+        r = optimize_actions(lf, 4, 3, cfg, checkpoint=ck)
+    fresh = optimize_actions(lf, 4, 3, cfg)
+    assert r.best_feasible is True and r.best_iter == fresh.best_iter
+    assert bool(read_npz(ck)["ranked"])

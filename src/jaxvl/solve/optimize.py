@@ -20,7 +20,9 @@ keeps the conditions, as it does when nothing tears, the ranking picks it, so th
 is the original's.
 A checkpoint (actions, optimiser state, history, best) is written atomically every
 `checkpoint_every` iterations; `optimize_actions` resumes from it when it exists and
-was written for the same problem shape and learning rate.
+was written for the same problem shape, learning rate, patience and ranking (a checkpoint
+ranked by loss alone, as all were before the feasible-first ranking, is not resumed by a
+loss that reports feasibility: its best may be an iterate that ranking puts last).
 
 Stopping early (not in the original, which always ran its fixed budget): given a `stop`
 test, `cfg.iters` is the most iterations; from `min_iters` on, every `check_every`
@@ -238,6 +240,9 @@ def optimize_actions(
         raise ValueError(f"initial actions have shape {actions.shape}, expected {shape}")
     opt, update = make_update_fn(loss_fn, cfg.lr)
     opt_state = opt.init(actions)
+    # Whether the loss reports feasibility (an abstract trace, nothing runs): a checkpoint
+    # ranked the other way has another best and is not resumed.
+    ranked = FEASIBLE_KEY in jax.eval_shape(loss_fn, actions)[1]
     leaves, treedef = jax.tree.flatten(opt_state)
 
     losses = np.full(cfg.iters, np.nan, np.float64)
@@ -256,8 +261,10 @@ def optimize_actions(
     if checkpoint is not None and Path(checkpoint).exists():
         ck = read_npz(Path(checkpoint))
         ck_patience = int(ck["patience"]) if "patience" in ck else -1
+        ck_ranked = bool(ck["ranked"]) if "ranked" in ck else False  # older: loss alone
         if (tuple(ck["actions"].shape) == shape and float(ck["lr"]) == cfg.lr
-                and ck_patience == (-1 if cfg.patience is None else cfg.patience)):
+                and ck_patience == (-1 if cfg.patience is None else cfg.patience)
+                and ck_ranked == ranked):
             actions = jnp.asarray(ck["actions"])
             opt_state = jax.tree.unflatten(
                 treedef, [jnp.asarray(ck[f"opt_{i}"]) for i in range(len(leaves))]
@@ -291,7 +298,7 @@ def optimize_actions(
             Path(checkpoint),
             actions=np.asarray(actions), iteration=it_next, lr=cfg.lr, losses=losses,
             best_loss=best_loss, best_iter=best_iter, best_actions=best_actions,
-            best_feasible=-1 if best_feasible is None else int(best_feasible),
+            best_feasible=-1 if best_feasible is None else int(best_feasible), ranked=ranked,
             skipped=skipped, seconds=seconds_before + time.perf_counter() - t0, stopped=stopped,
             patience=-1 if cfg.patience is None else cfg.patience, scale=scale, since=since, restarts=np.asarray(restarts, np.int64), lrs=lrs,
             **{f"opt_{i}": np.asarray(v) for i, v in enumerate(jax.tree.leaves(opt_state))},
