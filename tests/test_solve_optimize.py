@@ -208,6 +208,11 @@ def test_feasible_iterates_rank_above_lower_infeasible_ones():
     # and has a lower loss, every earlier one a higher loss.
     assert r.best_loss == pytest.approx(np.min(r.losses[: r.best_iter + 1]), rel=0)
     assert np.all(r.losses[r.best_iter + 1:] < r.best_loss)
+    # The per-iteration record: the path is feasible up to the best and not after it.
+    assert r.feasible_curve.shape == r.losses.shape
+    assert np.all(r.feasible_curve[: r.best_iter + 1] == 1)
+    assert np.all(r.feasible_curve[r.best_iter + 1:] == 0)
+    assert ref.feasible_curve is None
 
 
 def test_no_feasible_iterate_falls_back_to_the_lowest_loss():
@@ -234,6 +239,7 @@ def test_feasible_ranking_resumes_from_a_checkpoint(tmp_path, limit, flag):
     assert int(read_npz(ck)["best_feasible"]) == flag
     resumed = optimize_actions(lf, 4, 3, cfg, checkpoint=ck)
     assert resumed.best_feasible is bool(flag) and resumed.best_iter == full.best_iter
+    np.testing.assert_array_equal(resumed.feasible_curve, full.feasible_curve)
     np.testing.assert_allclose(resumed.actions, full.actions, atol=1e-6)
 
 

@@ -60,6 +60,8 @@ def test_summary_and_files(solved):
     assert code == on_disk["stages"][0]["code"] == st["code"]
     assert on_disk["final"]["success"] == st["metrics"]["success"]
     assert st["select"] == "feasible" and st["feasible"] == [None]  # no no_break to keep
+    assert st["feasible_iters"] == [None]
+    assert not any(k.startswith("feasible") for k in read_npz(out / "stage_00" / "solution.npz"))
     assert on_disk["stages"][0]["metrics"]["success"] == (
         st["metrics"]["iou"] >= 0.05)  # threshold of the stage
 
@@ -281,6 +283,10 @@ def test_no_break_results_record_their_ranking_and_loss_ranked_ones_are_named(ti
     scfg = SolveConfig(iters=3, n_samples=64, progress=False)
     st = run_task(whole, "ours", tmp_path, scfg)["stages"][0]
     assert st["select"] == "feasible" and st["feasible"] == [True]  # a pushed cube stays whole
+    # every iterate (3 iterations) kept it whole, and the curve is in solution.npz
+    assert st["feasible_iters"] == [3]
+    np.testing.assert_array_equal(read_npz(tmp_path / "stage_00" / "solution.npz")["feasible_0"],
+                                  np.ones(3))
     res = tmp_path / "stage_00" / "result.json"
     old = json.loads(res.read_text())
     del old["select"]

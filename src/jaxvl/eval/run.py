@@ -370,6 +370,9 @@ def run_task(task, method: str = "ours", out: Path | None = None, scfg: SolveCon
             # program's no_break conditions (None: none, or not checked)
             "select": scfg.select,
             "feasible": [s.feasible for s in sols],
+            # how many iterates kept them (None: not checked)
+            "feasible_iters": [None if getattr(s, "feasible_curve", None) is None else
+                               int(np.nansum(s.feasible_curve)) for s in sols],
             "approach_ok": all(s.approach_ok for s in sols),
             "approach": [[w for w in s.approach] for s in sols],
             "sample": [s.sample_info for s in sols],
@@ -383,6 +386,8 @@ def run_task(task, method: str = "ours", out: Path | None = None, scfg: SolveCon
                 **{f"actions_{j}": s.actions for j, s in enumerate(sols)},
                 **{f"losses_{j}": s.losses for j, s in enumerate(sols)},
                 **{f"term_{j}_{n}": v for j, s in enumerate(sols) for n, v in s.terms.items()},
+                **{f"feasible_{j}": s.feasible_curve for j, s in enumerate(sols)
+                   if getattr(s, "feasible_curve", None) is not None},
                 colors=frames[0].colors(), object_ids=object_ids, x_goal=goal_frame.positions(),
             )
             atomic_write_npz(sdir / "trajectory.npz",

@@ -97,6 +97,8 @@ class OptimResult:
         best_loss: their loss.
         best_feasible: whether they are feasible; None when the loss function reports no
             feasibility.
+        feasible_curve: (iters_run,) 1 where an iterate was feasible, 0 where not, NaN where
+            skipped; None when the loss function reports no feasibility.
         best_iter: the iteration at which they were evaluated.
         losses: (iters,) loss at each iteration (NaN where skipped).
         terms: name -> (iters,) per-term losses.
@@ -123,6 +125,7 @@ class OptimResult:
     restarts: list[int] = dataclasses.field(default_factory=list)
     lrs: np.ndarray | None = None
     best_feasible: bool | None = None
+    feasible_curve: np.ndarray | None = None
 
 
 def _better(feasible: bool | None, loss: float, best_feasible: bool | None,
@@ -257,6 +260,7 @@ def optimize_actions(
     # `patience` evaluated iterations in a row have not improved on the best.
     scale, since, restarts = 1.0, 0, []
     lrs = np.full(cfg.iters, cfg.lr, np.float64)
+    feas_curve = np.full(cfg.iters, np.nan, np.float64)
 
     if checkpoint is not None and Path(checkpoint).exists():
         ck = read_npz(Path(checkpoint))
@@ -281,6 +285,8 @@ def optimize_actions(
             # -1: not reported (and checkpoints from before the ranking)
             bf = int(ck["best_feasible"]) if "best_feasible" in ck else -1
             best_feasible = None if bf < 0 else bool(bf)
+            if "feasible_curve" in ck:
+                feas_curve[:n_old] = ck["feasible_curve"][:n_old]
             seconds_before = float(ck["seconds"]) if "seconds" in ck else 0.0
             # A run that `stop` ended is over, whatever budget it is resumed with.
             stopped = bool(ck["stopped"]) if "stopped" in ck else False
@@ -299,6 +305,7 @@ def optimize_actions(
             actions=np.asarray(actions), iteration=it_next, lr=cfg.lr, losses=losses,
             best_loss=best_loss, best_iter=best_iter, best_actions=best_actions,
             best_feasible=-1 if best_feasible is None else int(best_feasible), ranked=ranked,
+            feasible_curve=feas_curve,
             skipped=skipped, seconds=seconds_before + time.perf_counter() - t0, stopped=stopped,
             patience=-1 if cfg.patience is None else cfg.patience, scale=scale, since=since, restarts=np.asarray(restarts, np.int64), lrs=lrs,
             **{f"opt_{i}": np.asarray(v) for i, v in enumerate(jax.tree.leaves(opt_state))},
@@ -322,6 +329,8 @@ def optimize_actions(
             terms.setdefault(k, np.full(cfg.iters, np.nan))[it] = v
         if bool(ok):
             losses[it] = loss
+            if feas is not None:
+                feas_curve[it] = float(feas)
             if _better(feas, loss, best_feasible, best_loss):
                 best_loss, best_iter, best_actions, since = loss, it, evaluated, it
                 best_feasible = feas
@@ -372,4 +381,5 @@ def optimize_actions(
         restarts=restarts,
         lrs=lrs[:n_run],
         best_feasible=best_feasible,
+        feasible_curve=feas_curve[:n_run] if ranked else None,
     )

@@ -149,6 +149,8 @@ class StageSolution:
     # whether the result keeps the program's no_break conditions (None: none to keep, or
     # not checked under select="loss")
     feasible: bool | None = None
+    # (iters_run,) per iteration 1 (kept them) / 0 / NaN (skipped); None as above
+    feasible_curve: np.ndarray | None = None
 
 
 def emd_objective(goal_x: np.ndarray, blur: float = 0.01) -> Callable:
@@ -369,7 +371,7 @@ def solve_stage(
     x_cur, q_cur = x_start, np.asarray(q0, np.float32)
     all_losses, all_terms, seconds, skipped = [], {}, 0.0, 0
     actions_all, best_total, traj_x, traj_q = [], 0.0, [], []
-    best_feasible = None
+    best_feasible, feas_curves = None, []
     per_round = max(1, scfg.iters // rounds)
     adaptive = scfg.max_iters is not None and reached is not None
     max_round = max(per_round, scfg.max_iters // rounds) if adaptive else per_round
@@ -408,6 +410,8 @@ def solve_stage(
         traj_q.append(np.asarray(traj.tool_q))
         actions_all.append(o.actions)
         best_total, best_feasible = o.best_loss, o.best_feasible
+        if o.feasible_curve is not None:
+            feas_curves.append(o.feasible_curve)
         x_cur, q_cur = np.asarray(final.x), np.asarray(final.tool_q)
         if rounds > 1:
             if stopped:
@@ -437,6 +441,7 @@ def solve_stage(
         stopped=stopped,
         restarts=restarts,
         feasible=best_feasible,
+        feasible_curve=np.concatenate(feas_curves) if feas_curves else None,
     )
 
 
