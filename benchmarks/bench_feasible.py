@@ -29,12 +29,12 @@ import optax
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "src"))
 
-from jaxvl.eval.run import _compile, machine_info, sim_config_of  # noqa: E402
-from jaxvl.sim import get_tool, init_state  # noqa: E402
-from jaxvl.solve.io import atomic_write_json, read_json  # noqa: E402
-from jaxvl.solve.optimize import FEASIBLE_KEY, make_update_fn  # noqa: E402
-from jaxvl.solve.stage import _rollout_loss  # noqa: E402
-from jaxvl.tasks import load_task  # noqa: E402
+from jaxvl.eval.run import _compile, machine_info, sim_config_of
+from jaxvl.sim import get_tool, init_state
+from jaxvl.solve.io import atomic_write_json, read_json
+from jaxvl.solve.optimize import FEASIBLE_KEY, make_update_fn
+from jaxvl.solve.stage import _rollout_loss
+from jaxvl.tasks import load_task
 
 OUT = REPO / "benchmarks" / "results" / "feasible_cost.json"
 
