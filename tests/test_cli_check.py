@@ -42,3 +42,13 @@ def test_missing_file_and_bad_stage(task_dir, tmp_path, capsys):
     f.write_text(GOOD)
     assert main(["check", str(f), "--task", str(task_dir), "--stage", "4"]) == 2
     assert "stages 0..0" in capsys.readouterr().err
+
+
+def test_program_text_as_the_argument(task_dir, capsys):
+    """What users type first: the program itself, not a file; errors name `<argument>`."""
+    assert main(["check", GOOD, "--task", str(task_dir)]) == 0
+    assert "<argument>: ok (1 stage(s))" in capsys.readouterr().out
+    bad = GOOD.replace("'cube', goal", "'cub', goal")
+    assert main(["check", bad, "--task", str(task_dir), "--quiet"]) == 1
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("<argument>:1:") and "cub" in err

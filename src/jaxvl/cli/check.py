@@ -1,5 +1,9 @@
-"""`jaxvl check PROGRAM --task TASK [--stage K]`: parse, check and compile a program file
-against a task's key frames; prints `file:line:col: kind error: message` on a problem."""
+"""`jaxvl check PROGRAM --task TASK [--stage K]`: parse, check and compile a program against a
+task's key frames; prints `file:line:col: kind error: message` on a problem.
+
+PROGRAM is a file, `-` for standard input, or the program's own text: an argument that is
+not a file and has a parenthesis in it is read as a program (named `<argument>` in errors),
+so `jaxvl check "stage(...)" --task T` works as users type it."""
 
 from __future__ import annotations
 
@@ -16,6 +20,8 @@ def run(args) -> int:
     path = Path(args.program)
     if args.program == "-":
         text, name = sys.stdin.read(), "<stdin>"
+    elif "(" in args.program and not path.exists():
+        text, name = args.program, "<argument>"
     else:
         try:
             text, name = path.read_text(), str(path)
@@ -45,7 +51,7 @@ def run(args) -> int:
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("check", help="check a DSL program against a task's key frames")
-    p.add_argument("program", help="program file ('-' for standard input)")
+    p.add_argument("program", help="program file, '-' for standard input, or the program's text")
     p.add_argument("--task", required=True, help="task directory or dataset task name")
     p.add_argument("--stage", type=int, default=0, help="stage whose key frames to use")
     p.add_argument("--quiet", action="store_true", help="only the file:line:col line")
