@@ -110,6 +110,26 @@ def test_bad_stage_and_method_are_clear_errors(tiny_task):
         cli_main(["solve", "no/such/task"])
 
 
+def test_corrupt_task_file_is_a_message_not_a_traceback(tiny_task, tmp_path, capsys,
+                                                        monkeypatch):
+    """The command line prints what is wrong and where (exit 2); the error is still
+    raised whole for JAXVL_TRACEBACK=1, and from the Python API."""
+    import shutil
+
+    from jaxvl.tasks.format import TaskFormatError
+
+    bad = shutil.copytree(tiny_task, tmp_path / "bad")
+    text = (bad / "task.json").read_text()
+    (bad / "task.json").write_text(text[: len(text) // 2])
+    assert cli_main(["solve", str(bad), "--iters", "1"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("jaxvl solve: TaskFormatError: ") and "task.json" in err
+    assert "invalid JSON" in err and "Traceback" not in err
+    monkeypatch.setenv("JAXVL_TRACEBACK", "1")
+    with pytest.raises(TaskFormatError, match="invalid JSON"):
+        cli_main(["solve", str(bad), "--iters", "1"])
+
+
 @pytest.mark.parametrize("threshold, iters_run, stopped", [(0.05, 3, True), (1.01, 9, False)])
 def test_max_iters_goes_on_until_the_key_frame_is_reached(tiny_task, tmp_path, threshold,
                                                           iters_run, stopped):

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 
 # (module, purpose); each module defines register(subparsers).
@@ -40,6 +41,27 @@ def _compile_cache() -> None:
         print(f"jaxvl: compile cache off ({e})", file=sys.stderr)
 
 
+# The errors that report bad input (a corrupt task file, a program that does not check, a
+# missing API key, a NaN in the simulation, ...): their messages already say what and
+# where, so the command line prints the message, not a traceback (JAXVL_TRACEBACK=1 keeps
+# it). Looked up in sys.modules: a class whose module was never imported cannot be raised.
+_USER_ERRORS = [
+    ("jaxvl.tasks.format", "TaskFormatError"),
+    ("jaxvl.scene.core", "SceneError"),
+    ("jaxvl.dsl.errors", "DSLError"),
+    ("jaxvl.llm.errors", "LLMError"),
+    ("jaxvl.llm.prompt", "PromptFileError"),
+    ("jaxvl.llm.normalize", "NormalizeError"),
+    ("jaxvl.sim.state", "SimulationError"),
+    ("jaxvl.eval.run", "StaleResultError"),
+]
+
+
+def _is_user_error(e: BaseException) -> bool:
+    classes = [getattr(sys.modules[m], c, None) for m, c in _USER_ERRORS if m in sys.modules]
+    return any(isinstance(e, c) for c in classes if isinstance(c, type))
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -52,6 +74,11 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
+    except Exception as e:
+        if not _is_user_error(e) or os.environ.get("JAXVL_TRACEBACK"):
+            raise
+        print(f"jaxvl {args.command}: {type(e).__name__}: {e}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":
