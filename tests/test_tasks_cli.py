@@ -91,3 +91,53 @@ def test_validate_warns_where_a_program_contradicts_its_goal(tmp_path, capsys):
     assert main(["tasks", "validate", str(tmp_path / "moved")]) == 0
     out = capsys.readouterr().out
     assert "warn" in out and "stage 0" in out and "'box'" in out and "0.050" in out
+
+
+def test_show_describes_a_shipped_task_and_its_stored_results(tmp_path, capsys):
+    """`tasks show cut_half` prints its object, stage, instruction and program, the IoU of
+    doing nothing, and one row per stored results directory. The figures are checked
+    against what the solver itself wrote: the doing-nothing IoU is the stage's
+    `initial_iou` in a stored result (the same metric on the same grid, so to the printed
+    three decimals), and the 500-iteration row shows that result's final IoU."""
+    import json
+    from pathlib import Path
+
+    repo = Path(__file__).resolve().parents[1]
+    stored = repo / "benchmarks" / "results" / "solve" / "cut_half" / "ours_500it"
+    summary = json.loads((stored / "summary.json").read_text())
+    m = summary["stages"][0]["metrics"]
+    assert main(["tasks", "show", "cut_half"]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith("cut_half (cut, 1 stage, 750 particles, 32^3 grid)")
+    assert 'sample("knife", above(dough), vertical())' in out
+    assert "Hold the knife vertically" in out
+    assert f"doing nothing: {m['initial_iou']:.3f}" in out
+    row = next(ln for ln in out.splitlines() if ln.split()[:1] == ["ours_500it"])
+    assert row.split()[1:5] == ["ours", "500", f"{m['iou']:.3f}", "yes"]
+
+    # another results root: a finished run, an unfinished one, a corrupt one
+    root = tmp_path / "results"
+    (root / "cut_half" / "ours").mkdir(parents=True)
+    (root / "cut_half" / "ours" / "summary.json").write_text(json.dumps(summary))
+    (root / "cut_half" / "killed" / "stage_00").mkdir(parents=True)
+    (root / "cut_half" / "torn").mkdir()
+    (root / "cut_half" / "torn" / "summary.json").write_text('{"method": "ours", "fin')
+    assert main(["tasks", "show", "cut_half", "--results", str(root)]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert any(ln.split()[:3] == ["ours", "ours", "500"] for ln in lines)
+    assert "  killed: no summary.json (unfinished?)" in lines
+    assert any(ln.startswith("  torn: summary.json unreadable:") for ln in lines)
+    assert main(["tasks", "show", "cut_half", "--no-results"]) == 0
+    assert "stored results" not in capsys.readouterr().out
+
+
+def test_show_multistage_reports_each_stage_and_the_whole(capsys):
+    """A multi-stage task: every stage with its tool and checks, and the IoU of doing
+    nothing against the last key frame (the 'no action' column of the README's table)."""
+    assert main(["tasks", "show", "multi_rope_u", "--no-results"]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith("multi_rope_u (multistage, 3 stages")
+    for k, tool in enumerate(["gripper", "gripper", "pusher"]):
+        assert f"stage {k}: {tool}," in out
+    assert "and no break" in out
+    assert "doing nothing, against the last key frame: 0.000" in out

@@ -3,6 +3,7 @@
     jaxvl tasks list [--root DIR]         # name, category, stages, tools, particles
     jaxvl tasks validate PATH [PATH ...]  # load each task (and check its programs)
     jaxvl tasks validate --rest PATH      # ... and simulate: is every goal at rest?
+    jaxvl tasks show TASK                 # objects, stages, programs, stored results
 
 `validate` accepts task directories or a directory of tasks; it loads every task with
 `jaxvl.tasks.load_task` (which checks the whole format) and, unless `--no-programs`,
@@ -11,10 +12,17 @@ checks each stage's reference program with the DSL against the stage's key frame
 (`jaxvl.tasks.rest`): a frame saved while an object was still moving (mid-bounce, mid-fall)
 fails. It warns (without failing) where a stage's program keeps an object in place
 (`fix_place`) that the stage's own goal has moved. Exit status 1 if any task fails.
+
+`show` prints one task (a directory or a name in dataset/tasks): its objects, and per
+stage the tool, horizon, threshold, checks, instruction, reference program and the IoU of
+doing nothing (the stage's start key frame against its goal, on the task's grid); then
+the results stored for it under `benchmarks/results/solve/<task>/` (or `--results DIR`),
+one line per results directory.
 """
 
 from __future__ import annotations
 
+import json
 import sys
 from pathlib import Path
 
@@ -176,6 +184,115 @@ def _cmd_validate(args) -> int:
     return 1 if failed else 0
 
 
+_REPO_RESULTS = Path(__file__).resolve().parents[3] / "benchmarks" / "results" / "solve"
+
+
+def stored_results(task_name: str, root: Path | None = None) -> list[dict]:
+    """One row per results directory under `root/<task_name>/` that has a readable
+    `summary.json`: dir, method, iters, final IoU, success, stages passed, processor.
+    Directories without one, or with one that does not parse, get a row with `error`."""
+    base = (root if root is not None else _REPO_RESULTS) / task_name
+    rows = []
+    for d in sorted(p for p in base.glob("*") if p.is_dir()) if base.is_dir() else []:
+        f = d / "summary.json"
+        if not f.is_file():
+            rows.append({"dir": d.name, "error": "no summary.json (unfinished?)"})
+            continue
+        try:
+            s = json.loads(f.read_text())
+            stages = s["stages"]
+            solve = s.get("config", {}).get("solve", {})
+            iters = str(solve.get("iters", "-"))
+            if solve.get("max_iters"):
+                iters += f" to {solve['max_iters']}"
+            rows.append({
+                "dir": d.name, "method": s["method"], "iters": iters,
+                "iou": float(s["final"]["iou"]), "success": bool(s["final"]["success"]),
+                "passed": sum(bool(st["metrics"]["success"]) for st in stages),
+                "stages": len(stages), "seconds": float(s["final"].get("seconds", 0.0)),
+                "cpu": s.get("machine", {}).get("cpu", "-"),
+            })
+        except (OSError, ValueError, KeyError, TypeError) as e:
+            rows.append({"dir": d.name, "error": f"summary.json unreadable: {e}"})
+    return rows
+
+
+def _table(rows: list[tuple]) -> list[str]:
+    w = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
+    out = ["  ".join(c.ljust(w[i]) for i, c in enumerate(r)).rstrip() for r in rows]
+    out.insert(1, "  ".join("-" * x for x in w))
+    return out
+
+
+def format_task(task, results: list[dict] | None = None, results_root: Path | None = None) -> str:
+    """A readable account of a task (what `jaxvl tasks show` prints)."""
+    import textwrap
+
+    from jaxvl.eval.metrics import scene_iou
+
+    n_grid = int(task.sim.get("n_grid", 64))
+    plural = "s" if len(task.stages) != 1 else ""
+    head = (f"{task.name} ({task.category}, {len(task.stages)} stage{plural}, "
+            f"{task.n_particles} particles, {n_grid}^3 grid)")
+    lines = [head]
+    if task.description:
+        lines.append(f"  {task.description}")
+    lines += ["", "objects:"]
+    k0 = task.keyframes[0]
+    rows = [("name", "shape", "material", "colour", "particles", "centre")]
+    for o in k0.objects:
+        c = o.x.mean(0)
+        rows.append((o.name, o.shape, o.material, o.color, str(o.n),
+                     f"({c[0]:.3f}, {c[1]:.3f}, {c[2]:.3f})"))
+    lines += ["  " + r for r in _table(rows)]
+    for k, st in enumerate(task.stages):
+        checks = []
+        if st.check_no_break:
+            checks.append("no break")
+        if st.check_split:
+            checks.append(f"split into {st.check_split}")
+        iou0 = scene_iou(task.keyframes[k].positions(), task.keyframes[k + 1].positions(),
+                         n_grid)
+        lines += ["", f"stage {k}: {st.tool}, {st.horizon} steps, success at IoU >= "
+                      f"{st.threshold:g}" + (f" and {', '.join(checks)}" if checks else "")
+                      + f"; doing nothing: {iou0:.3f}"]
+        lines += textwrap.wrap(st.instruction, 88, initial_indent="  instruction: ",
+                               subsequent_indent="    ")
+        lines.append("  program:")
+        lines += ["    " + ln for ln in st.program.strip().splitlines()]
+    if len(task.stages) > 1:
+        iou0 = scene_iou(k0.positions(), task.keyframes[-1].positions(), n_grid)
+        lines += ["", f"doing nothing, against the last key frame: {iou0:.3f}"]
+    if results is not None:
+        where = (results_root if results_root is not None else _REPO_RESULTS) / task.name
+        lines.append("")
+        if not results:
+            lines.append(f"no stored results in {where}")
+        else:
+            lines.append(f"stored results ({where}):")
+            rows = [("dir", "method", "iters", "final IoU", "success", "stages passed",
+                     "s", "processor")]
+            for r in (r for r in results if "error" not in r):
+                rows.append((r["dir"], r["method"], r["iters"], f"{r['iou']:.3f}",
+                             "yes" if r["success"] else "no",
+                             f"{r['passed']} of {r['stages']}", f"{r['seconds']:.0f}",
+                             r["cpu"]))
+            lines += ["  " + r for r in _table(rows)] if len(rows) > 1 else []
+            lines += [f"  {r['dir']}: {r['error']}" for r in results if "error" in r]
+    return "\n".join(lines)
+
+
+def _cmd_show(args) -> int:
+    from jaxvl.cli.solve import resolve_task_path
+    from jaxvl.tasks import load_task
+
+    task = load_task(resolve_task_path(args.task))
+    root = Path(args.results) if args.results else None
+    results = None if args.no_results else stored_results(task.name, root)
+    print(format_task(task, results, root))
+    return 0
+
+
 def register(subparsers) -> None:
     """Add the `tasks` subcommand (with `list` and `validate`) to the jaxvl parser."""
     p = subparsers.add_parser("tasks", help="list or validate task files")
@@ -193,4 +310,10 @@ def register(subparsers) -> None:
         help="also simulate each goal key frame briefly: fail where an object still moves",
     )
     pv.set_defaults(func=_cmd_validate)
+    ps = sub.add_parser("show", help="describe one task: objects, stages, programs, results")
+    ps.add_argument("task", help="task directory, or a task name in dataset/tasks")
+    ps.add_argument("--results", default=None,
+                    help="directory of results by task (default benchmarks/results/solve)")
+    ps.add_argument("--no-results", action="store_true", help="leave out stored results")
+    ps.set_defaults(func=_cmd_show)
     p.set_defaults(func=lambda args: (p.print_help(), 0)[1])
