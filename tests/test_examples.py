@@ -126,3 +126,26 @@ def test_guide_shows_the_help_of_every_subcommand():
     missing = [name for name in sub.choices if f"$ python -m jaxvl {name} --help" not in guide]
     assert sub.choices and missing == []
 
+
+
+def test_the_guides_help_texts_are_the_commands_own(monkeypatch):
+    """Every `$ python -m jaxvl ... --help` block of the guide is what that command prints
+    today (at 80 columns), so a new or changed option cannot leave the guide behind."""
+    import argparse
+    import re
+
+    from jaxvl.cli.main import build_parser
+
+    monkeypatch.setenv("COLUMNS", "80")
+    guide = (REPO / "docs" / "guide.md").read_text()
+    blocks = re.findall(r"```\n\$ python -m jaxvl ([^\n]*)--help\n(.*?)\n```", guide, re.DOTALL)
+    assert len(blocks) >= 8
+    stale = []
+    for words, shown in blocks:
+        parser = build_parser()
+        for w in words.split():
+            sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+            parser = sub.choices[w]
+        if parser.format_help().rstrip() != shown.rstrip():
+            stale.append(words.strip() or "jaxvl")
+    assert stale == []

@@ -328,3 +328,60 @@ def test_no_break_results_record_their_ranking_and_loss_ranked_ones_are_named(ti
     assert stale_selection(old, whole.stages[0], "ours", SolveConfig(select="loss")) is None
     with pytest.raises(ValueError, match="select 'best' is unknown"):
         SolveConfig(select="best")
+
+
+OWN_PROGRAM = ("c = get('red cube')\n"
+               "stage(sample('pusher', touch(c)), optimize(require(similar(c, goal('red cube')))))")
+
+
+def test_cli_solve_with_a_program_of_ones_own(tiny_task, tmp_path, monkeypatch, capsys):
+    """`jaxvl solve TASK --program TEXT` solves the stage with that program, not the
+    reference: the result records the program it was solved with, in its own directory
+    (named by the program's hash), so the reference solve's results are left alone."""
+    import hashlib
+
+    monkeypatch.chdir(tmp_path)
+    rc = cli_main(["solve", str(tiny_task), "--program", OWN_PROGRAM, "--iters", "2",
+                   "--samples", "64", "--quiet", "--no-picture"])
+    assert rc == 0
+    digest = hashlib.sha256(OWN_PROGRAM.encode()).hexdigest()[:8]
+    out = tmp_path / "runs" / "tiny_push" / f"ours_program-{digest}"
+    assert f"results in {out.relative_to(tmp_path)}" in capsys.readouterr().out
+    result = json.loads((out / "stage_00" / "result.json").read_text())
+    assert result["program"] == OWN_PROGRAM
+    # it was solved with that program: its loss has one term, where the reference's
+    # keep(touch(c), end=0.5) makes a second
+    terms = [k for k in read_npz(out / "stage_00" / "solution.npz") if k.startswith("term_0_")]
+    assert len(terms) == 1 and "similar" in terms[0], terms
+    assert sorted(p.name for p in (tmp_path / "runs" / "tiny_push").iterdir()) == [out.name]
+    # from a file, the same program: the same directory, resumed (nothing solved again)
+    (tmp_path / "p.dsl").write_text(OWN_PROGRAM)
+    monkeypatch.setattr(run_mod, "solve_stage", lambda *a, **k: 1 / 0)
+    assert cli_main(["solve", str(tiny_task), "--program", "p.dsl", "--iters", "2",
+                     "--samples", "64", "--quiet", "--no-picture"]) == 0
+
+
+def test_cli_solve_refuses_a_program_that_does_not_check(tiny_task, tmp_path, monkeypatch):
+    """A program with an unknown object is refused before anything is solved or written,
+    with the checker's position; a multi-stage task needs --stage with --program."""
+    from jaxvl.cli.solve import with_program
+
+    monkeypatch.chdir(tmp_path)
+    bad = OWN_PROGRAM.replace("goal('red cube')", "goal('teapot')")
+    with pytest.raises(SystemExit) as e:
+        cli_main(["solve", str(tiny_task), "--program", bad, "--quiet"])
+    msg = str(e.value)
+    assert "does not check" in msg and "<argument>:2:" in msg and "teapot" in msg
+    assert not (tmp_path / "runs").exists()
+    with pytest.raises(SystemExit, match="cannot read missing.dsl"):
+        cli_main(["solve", str(tiny_task), "--program", "missing.dsl"])
+    t = load_task(tiny_task)
+    two = Task(name="two", category="move", keyframes=t.keyframes + [t.keyframes[-1]],
+               stages=t.stages * 2, sim=t.sim)
+    with pytest.raises(SystemExit, match="has 2 stages: say which with --stage K"):
+        with_program(two, OWN_PROGRAM, None)
+    with pytest.raises(SystemExit, match="stages 0..1"):
+        with_program(two, OWN_PROGRAM, 2)
+    task, k, _ = with_program(two, OWN_PROGRAM, 1)
+    assert k == 1 and task.stages[1].program == OWN_PROGRAM
+    assert task.stages[0].program == t.stages[0].program

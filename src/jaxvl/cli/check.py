@@ -12,22 +12,28 @@ import sys
 from pathlib import Path
 
 
+def read_program_arg(arg: str) -> tuple[str, str]:
+    """A program from a command-line argument: (text, name for errors). `-` reads standard
+    input; an argument that is not a file and has a parenthesis in it is the program's
+    text; anything else is a file. Raises OSError (with `strerror`) for an unreadable file."""
+    path = Path(arg)
+    if arg == "-":
+        return sys.stdin.read(), "<stdin>"
+    if "(" in arg and not path.exists():
+        return arg, "<argument>"
+    return path.read_text(), str(path)
+
+
 def run(args) -> int:
     from jaxvl.cli.solve import resolve_task_path
     from jaxvl.dsl import DSLError, compile_program
     from jaxvl.tasks import load_task
 
-    path = Path(args.program)
-    if args.program == "-":
-        text, name = sys.stdin.read(), "<stdin>"
-    elif "(" in args.program and not path.exists():
-        text, name = args.program, "<argument>"
-    else:
-        try:
-            text, name = path.read_text(), str(path)
-        except OSError as e:
-            print(f"jaxvl check: cannot read {path}: {e.strerror}", file=sys.stderr)
-            return 2
+    try:
+        text, name = read_program_arg(args.program)
+    except OSError as e:
+        print(f"jaxvl check: cannot read {args.program}: {e.strerror}", file=sys.stderr)
+        return 2
     task = load_task(resolve_task_path(args.task))
     k = args.stage
     if not 0 <= k < len(task.stages):

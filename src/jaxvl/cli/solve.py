@@ -45,13 +45,52 @@ def format_summary(summary: dict) -> str:
     return "\n".join(lines)
 
 
+def with_program(task, arg: str, stage: int | None):
+    """The task with one stage's reference program replaced by the program given as `arg`
+    (a file, `-`, or the program's text; see `jaxvl check`), and that stage's index. The
+    program is checked against the stage's key frames first: a `DSLError` says where it
+    fails (`<file>:line:col`), and nothing is solved."""
+    import dataclasses
+    import hashlib
+
+    from jaxvl.cli.check import read_program_arg
+    from jaxvl.dsl import DSLError, compile_program
+
+    n = len(task.stages)
+    if stage is None:
+        if n != 1:
+            raise SystemExit(f"jaxvl solve: --program replaces one stage's program; task "
+                             f"{task.name!r} has {n} stages: say which with --stage K")
+        stage = 0
+    if not 0 <= stage < n:
+        raise SystemExit(f"jaxvl solve: task {task.name!r} has stages 0..{n - 1}")
+    try:
+        text, name = read_program_arg(arg)
+    except OSError as e:
+        raise SystemExit(f"jaxvl solve: cannot read {arg}: {e.strerror}") from None
+    try:
+        compile_program(text, task.keyframes[stage], task.keyframes[stage + 1])
+    except DSLError as e:
+        raise SystemExit(f"jaxvl solve: the program does not check:\n{e.format(name)}") \
+            from None
+    stages = list(task.stages)
+    stages[stage] = dataclasses.replace(stages[stage], program=text)
+    digest = hashlib.sha256(text.encode()).hexdigest()[:8]
+    return dataclasses.replace(task, stages=stages), stage, digest
+
+
 def run(args) -> int:
     from jaxvl.eval.run import run_task
     from jaxvl.solve.stage import SolveConfig
     from jaxvl.tasks import load_task
 
     task = load_task(resolve_task_path(args.task))
-    out = Path(args.out) if args.out else Path("runs") / task.name / args.method
+    default_out = Path("runs") / task.name / args.method
+    if args.program is not None:
+        task, args.stage, digest = with_program(task, args.program, args.stage)
+        # its own directory, so a solve of another program never resumes or replaces it
+        default_out = default_out.with_name(f"{args.method}_program-{digest}")
+    out = Path(args.out) if args.out else default_out
     try:
         scfg = SolveConfig(iters=args.iters, n_samples=args.samples, seed=args.seed,
                            teleport=args.teleport, progress=not args.quiet,
@@ -81,6 +120,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("solve", help="solve a task (key frames + programs) and report metrics")
     p.add_argument("task", help="task directory, or a task name in dataset/tasks")
     p.add_argument("--stage", type=int, default=None, help="solve only this stage (0-based)")
+    p.add_argument("--program", default=None,
+                   help="solve with this program in place of the stage's reference program: "
+                        "a file, '-' for standard input, or the program's text (checked "
+                        "first; default results directory runs/TASK/METHOD_program-HASH)")
     p.add_argument("--method", default="ours", choices=TASK_METHODS)
     p.add_argument("--iters", type=int, default=300, help="Adam iterations per stage")
     p.add_argument("--max-iters", type=int, default=None,

@@ -377,6 +377,7 @@ def run_task(task, method: str = "ours", out: Path | None = None, scfg: SolveCon
             "approach": [[w for w in s.approach] for s in sols],
             "sample": [s.sample_info for s in sols],
             "instruction": st.instruction,
+            "program": st.program,
             "code": summary["code"],
         }
         if sdir is not None:
