@@ -380,8 +380,13 @@ def test_cli_solve_refuses_a_program_that_does_not_check(tiny_task, tmp_path, mo
                stages=t.stages * 2, sim=t.sim)
     with pytest.raises(SystemExit, match="has 2 stages: say which with --stage K"):
         with_program(two, OWN_PROGRAM, None)
-    with pytest.raises(SystemExit, match="stages 0..1"):
+    with pytest.raises(SystemExit, match="--stage 2: task 'two' has stages 0..1"):
         with_program(two, OWN_PROGRAM, 2)
+    # without --program too, a stage out of range ends before anything is solved or written
+    with pytest.raises(SystemExit, match="--stage 1: task 'tiny_push' has one stage, 0"):
+        cli_main(["solve", str(tiny_task), "--stage", "1", "--quiet",
+                  "--out", str(tmp_path / "r")])
+    assert not (tmp_path / "r").exists()
     task, k, _ = with_program(two, OWN_PROGRAM, 1)
     assert k == 1 and task.stages[1].program == OWN_PROGRAM
     assert task.stages[0].program == t.stages[0].program

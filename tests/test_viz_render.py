@@ -243,8 +243,24 @@ def test_render_cli_task_and_results(tmp_path, capsys):
     np.savez(res / "traj.npz", x=np.stack([t.keyframes[0].positions()] * 3))
     assert main(["render", str(res / "traj.npz"), "--out", str(tmp_path / "traj.gif")]) == 0
     assert iio.imread(tmp_path / "traj.gif", index=None).shape[0] == 3
+    capsys.readouterr()
     assert main(["render", str(tmp_path / "missing")]) == 2
-    assert "does not exist" in capsys.readouterr().err
+    assert "missing is neither a file or directory nor a task" in capsys.readouterr().err
+
+
+def test_render_cli_takes_a_task_name_as_solve_does(tmp_path, capsys):
+    """`jaxvl render cut_half` draws the dataset's task of that name, as `jaxvl solve
+    cut_half` solves it; a path that exists wins over a task name."""
+    import imageio.v3 as iio
+
+    from jaxvl.cli.main import main
+    from jaxvl.cli.solve import REPO_DATASET
+
+    out = tmp_path / "strip.png"
+    assert main(["render", "cut_half", "--out", str(out), "--frame", "0"]) == 0
+    assert iio.imread(out).ndim == 3
+    assert str(out) in capsys.readouterr().out
+    assert (REPO_DATASET / "cut_half" / "task.json").is_file()
 
 
 def test_a_committed_result_renders_from_its_last_stage(tmp_path):

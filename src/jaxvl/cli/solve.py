@@ -45,6 +45,14 @@ def format_summary(summary: dict) -> str:
     return "\n".join(lines)
 
 
+def check_stage(task, k: int) -> None:
+    """SystemExit unless `k` indexes one of the task's stages."""
+    n = len(task.stages)
+    if not 0 <= k < n:
+        raise SystemExit(f"jaxvl solve: --stage {k}: task {task.name!r} has "
+                         + ("one stage, 0" if n == 1 else f"stages 0..{n - 1}"))
+
+
 def with_program(task, arg: str, stage: int | None):
     """The task with one stage's reference program replaced by the program given as `arg`
     (a file, `-`, or the program's text; see `jaxvl check`), and that stage's index. The
@@ -62,8 +70,7 @@ def with_program(task, arg: str, stage: int | None):
             raise SystemExit(f"jaxvl solve: --program replaces one stage's program; task "
                              f"{task.name!r} has {n} stages: say which with --stage K")
         stage = 0
-    if not 0 <= stage < n:
-        raise SystemExit(f"jaxvl solve: task {task.name!r} has stages 0..{n - 1}")
+    check_stage(task, stage)
     try:
         text, name = read_program_arg(arg)
     except OSError as e:
@@ -85,6 +92,8 @@ def run(args) -> int:
     from jaxvl.tasks import load_task
 
     task = load_task(resolve_task_path(args.task))
+    if args.stage is not None:
+        check_stage(task, args.stage)
     default_out = Path("runs") / task.name / args.method
     if args.program is not None:
         task, args.stage, digest = with_program(task, args.program, args.stage)
