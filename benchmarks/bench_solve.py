@@ -22,7 +22,6 @@ spread of each cell's mean IoU across seeds, and lists every seed's IoU per task
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from collections import defaultdict
@@ -35,7 +34,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "src"))
 
 from jaxvl.eval.run import machine_info, run_task
-from jaxvl.solve.io import _atomic_bytes, atomic_write_json
+from jaxvl.solve.io import UnreadableFileError, _atomic_bytes, atomic_write_json, read_json
 from jaxvl.solve.stage import SolveConfig
 from jaxvl.solve.warmstart import INITS
 from jaxvl.tasks import load_task
@@ -192,7 +191,11 @@ def collect(tasks, methods) -> list[dict]:
     by_name = {t.name: t for t in tasks}
     rows = []
     for d in sorted((RESULTS / "solve").glob("*/*/summary.json")):
-        s = json.loads(d.read_text())
+        try:
+            s = read_json(d)
+        except UnreadableFileError as e:  # left out of the table, said so, not a crash
+            print(f"bench_solve: left out of the tables: {e}", file=sys.stderr)
+            continue
         t = by_name.get(s["task"])
         if t is None or s["method"] not in methods:
             continue
@@ -269,7 +272,11 @@ def verify_results(tasks) -> list[str]:
     by_name = {t.name: t for t in tasks}
     stale = []
     for f in sorted((RESULTS / "solve").glob("*/*/summary.json")):
-        s = json.loads(f.read_text())
+        try:
+            s = read_json(f)
+        except UnreadableFileError as e:
+            stale.append(f"{f.parent}: {e.path.name} cannot be read: {e.reason}")
+            continue
         task = by_name.get(s["task"])
         if task is None:
             stale.append(f"{f.parent}: task {s['task']!r} is not in the task set")

@@ -177,13 +177,21 @@ def test_verify_lists_results_that_would_be_solved_again(bench, tmp_path, monkey
         (d / "summary.json").write_text(json.dumps({
             "task": task, "method": "ours", "config": {"solve": {"iters": 60}, "stages": [0]},
             "stages": [], "final": {"success": False, "iou": 0.5, "seconds": 1.0}}))
+    torn = tmp_path / "res" / "solve" / "t_one" / "cpdeform" / "summary.json"
+    torn.parent.mkdir(parents=True)
+    torn.write_text('{"task": "t_one", "meth')
     monkeypatch.setattr(bench, "RESULTS", tmp_path / "res")
     monkeypatch.setattr(bench, "TASKS", tmp_path / "tasks")
     assert bench.main(["--full", "--verify"]) == 1
     out = capsys.readouterr().out
     assert "task 'gone' is not in the task set" in out
     assert "t_one (ours): stage 0 would be solved again: no stored result" in out
-    assert "0 of 2 stored results are current" in out
+    assert "cpdeform: summary.json cannot be read: not valid JSON" in out
+    assert "0 of 3 stored results are current" in out
+    # and the tables leave it out with a line that names it, instead of failing
+    rows = bench.collect(bench.all_tasks(), {"cpdeform"})
+    assert rows == [] and f"left out of the tables: {torn}: not valid JSON" in \
+        capsys.readouterr().err
     assert not (tmp_path / "res" / "solve" / "t_one" / "ours" / "stage_00").exists()
 
 

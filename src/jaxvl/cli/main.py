@@ -11,6 +11,7 @@ import argparse
 import importlib
 import os
 import sys
+import warnings
 
 # (module, purpose); each module defines register(subparsers).
 _COMMANDS = ["demo", "solve", "check", "compile", "render", "annotate", "tasks"]
@@ -54,6 +55,7 @@ _USER_ERRORS = [
     ("jaxvl.llm.normalize", "NormalizeError"),
     ("jaxvl.sim.state", "SimulationError"),
     ("jaxvl.eval.run", "StaleResultError"),
+    ("jaxvl.solve.io", "UnreadableFileError"),
 ]
 
 
@@ -69,6 +71,16 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help()
         return 0
     _compile_cache()
+    # jaxvl's own warnings (a checkpoint set aside, a result solved again) read as the
+    # command's lines, not as a source line of the package; others keep Python's form.
+    plain = warnings.formatwarning
+
+    def formatwarning(message, category, filename, lineno, line=None):
+        if category is UserWarning and f"{os.sep}jaxvl{os.sep}" in str(filename):
+            return f"jaxvl {args.command}: warning: {message}\n"
+        return plain(message, category, filename, lineno, line)
+
+    warnings.formatwarning = formatwarning
     try:
         return int(args.func(args) or 0)
     except KeyboardInterrupt:
@@ -79,6 +91,8 @@ def main(argv: list[str] | None = None) -> int:
             raise
         print(f"jaxvl {args.command}: {type(e).__name__}: {e}", file=sys.stderr)
         return 2
+    finally:
+        warnings.formatwarning = plain
 
 
 if __name__ == "__main__":

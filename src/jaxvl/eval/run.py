@@ -29,6 +29,7 @@ import json
 import platform
 import subprocess
 import time
+import warnings
 from pathlib import Path
 
 import jax
@@ -37,7 +38,14 @@ import numpy as np
 from jaxvl.compile_cache import cpu_model, in_use
 from jaxvl.eval.metrics import stage_metrics
 from jaxvl.sim import TOOLS, SimConfig, get_tool
-from jaxvl.solve.io import atomic_write_json, atomic_write_npz, read_json, read_npz
+from jaxvl.solve.io import (
+    UnreadableFileError,
+    atomic_write_json,
+    atomic_write_npz,
+    read_json,
+    read_npz,
+    set_aside,
+)
 from jaxvl.solve.optimize import OptimConfig
 from jaxvl.solve.stage import METHODS, SolveConfig, emd_objective, solve_stage
 from jaxvl.solve.warmstart import GRASP_VERSION
@@ -171,11 +179,37 @@ def stage_key(chash: str, stage, x_start, goal_x, tools=None) -> str:
 def _stale_checkpoints(sdir: Path, key: str) -> None:
     """Delete checkpoints left in sdir by a run of another problem (another stage key)."""
     kfile = sdir / "stage_key.json"
-    old = read_json(kfile).get("stage_key") if kfile.exists() else None
-    if old != key:
-        for f in list(sdir.glob("checkpoint_*.npz")) + list(sdir.glob("sub*/checkpoint_*.npz")):
+    cks = list(sdir.glob("checkpoint_*.npz")) + list(sdir.glob("sub*/checkpoint_*.npz"))
+    try:
+        old = read_json(kfile) if kfile.exists() else {}
+    except UnreadableFileError as e:
+        # Whose checkpoints these are cannot be told: set them aside with it, not deleted.
+        moved = [set_aside(f) for f in [kfile] + cks]
+        warnings.warn(f"{e}; set aside with the checkpoints beside it "
+                      f"({', '.join(m.name for m in moved)})", stacklevel=3)
+        old, cks = {}, []
+    if not isinstance(old, dict) or old.get("stage_key") != key:
+        for f in cks:
             f.unlink()
         atomic_write_json(kfile, {"stage_key": key})
+
+
+def _read_stored_stage(sdir: Path, has_sol: bool) -> tuple[dict, dict | None]:
+    """A stored stage's result.json and (when `has_sol`) its solution.npz, checked to hold
+    what reusing them needs; `UnreadableFileError` names the file that does not."""
+    prev = read_json(sdir / "result.json")
+    if not isinstance(prev, dict) or not isinstance(prev.get("metrics"), dict) \
+            or not {"iou", "success"} <= prev["metrics"].keys():
+        raise UnreadableFileError(sdir / "result.json", "not a stage result (no metrics with "
+                                                         "iou and success)")
+    sol = None
+    if has_sol:
+        sol = read_npz(sdir / "solution.npz")
+        lacking = [f for f in ("x_final", "tool_q_final") if f not in sol]
+        if lacking:
+            raise UnreadableFileError(sdir / "solution.npz",
+                                      f"not a stage solution (no {', '.join(lacking)})")
+    return prev, sol
 
 
 def _names_call(node, func: str) -> bool:
@@ -300,12 +334,17 @@ def run_task(task, method: str = "ours", out: Path | None = None, scfg: SolveCon
         if has_json and not has_sol and not is_last:
             why = ("its result.json is there but not its solution.npz (the final state the "
                    "next stage starts from)")
+        unreadable, prev, sol = None, None, None
         if has_json and (has_sol or is_last):
-            prev = read_json(sdir / "result.json")
+            try:
+                prev, sol = _read_stored_stage(sdir, has_sol)
+            except UnreadableFileError as e:
+                unreadable, prev = e, None
+                why = f"its {e.path.name} cannot be read: {e.reason}"
+        if prev is not None:
             ranking = stale_selection(prev, st, method, scfg)
             if prev.get("config_hash") == chash and prev.get("stage_key") == skey and not ranking:
-                if has_sol:
-                    sol = read_npz(sdir / "solution.npz")
+                if sol is not None:
                     x_cur, prev_q = sol["x_final"], sol["tool_q_final"]
                 else:
                     x_cur = None  # not kept; no later stage needs it
@@ -317,6 +356,10 @@ def run_task(task, method: str = "ours", out: Path | None = None, scfg: SolveCon
         if reuse_only:
             raise StaleResultError(f"{task.name} ({method}): stage {k} would be solved again: "
                                    f"{why} ({sdir})")
+        if unreadable is not None:
+            moved = set_aside(unreadable.path)
+            warnings.warn(f"{unreadable}; set aside as {moved.name}, and stage {k} is solved "
+                          "again", stacklevel=2)
         solved_now = True
         t_stage = time.perf_counter()
         if sdir is not None:
@@ -407,9 +450,16 @@ def run_task(task, method: str = "ours", out: Path | None = None, scfg: SolveCon
     }
     if not solved_now and out is not None and (out / "summary.json").exists():
         # Nothing solved here: the stored summary's machine solved it, not this one.
-        stored = read_json(out / "summary.json")
-        summary["machine"] = stored.get("machine", summary["machine"])
-        summary["code"] = stored.get("code")
+        try:
+            stored = read_json(out / "summary.json")
+        except UnreadableFileError as e:
+            stored = None  # its stages are all read back; the summary is written anew
+            if not reuse_only:
+                moved = set_aside(out / "summary.json")
+                warnings.warn(f"{e}; set aside as {moved.name} and written anew", stacklevel=2)
+        if isinstance(stored, dict):
+            summary["machine"] = stored.get("machine", summary["machine"])
+            summary["code"] = stored.get("code")
     if out is not None and not reuse_only:
         if x_cur is not None:
             atomic_write_npz(out / "final_state.npz", x=x_cur, colors=frames[0].colors(),

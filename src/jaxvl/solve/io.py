@@ -5,6 +5,12 @@ temporary file in the same directory, flushed and fsync'ed, then renamed over th
 target, so a run killed at any moment leaves either the old file or the new one,
 never a torn one. Checkpoints of a long optimisation use the same path, so a
 killed run resumes from its last checkpoint.
+
+A file that cannot be read back all the same (cut short by a copy, edited by hand, left
+with a merge's conflict markers) raises `UnreadableFileError`, which names the file and
+what is wrong with it. The solver never deletes such a file: `set_aside` renames it to
+`<name>.unreadable` (`.unreadable-2`, ... when that is taken) and the work it stood for
+is done again.
 """
 
 from __future__ import annotations
@@ -13,6 +19,8 @@ import io
 import json
 import os
 import tempfile
+import zipfile
+import zlib
 from pathlib import Path
 from typing import Any
 
@@ -67,11 +75,49 @@ def atomic_write_npz(path: Path, **arrays: Any) -> None:
     _atomic_bytes(Path(path), buf.getvalue())
 
 
+class UnreadableFileError(ValueError):
+    """A stored result file that exists but cannot be read: `path` and `reason`."""
+
+    def __init__(self, path: Path, reason: str):
+        self.path, self.reason = Path(path), reason
+        super().__init__(f"{path}: {reason}")
+
+
 def read_json(path: Path) -> Any:
-    with open(path) as f:
-        return json.load(f)
+    """The JSON in `path`; `UnreadableFileError` when it is not valid JSON (a missing file
+    stays a FileNotFoundError)."""
+    try:
+        with open(path, "rb") as f:
+            return json.loads(f.read().decode("utf-8"))
+    except UnicodeDecodeError as e:
+        raise UnreadableFileError(path, f"not UTF-8 text ({e.reason} at byte {e.start})") \
+            from None
+    except json.JSONDecodeError as e:
+        raise UnreadableFileError(path, f"not valid JSON ({e.msg} at line {e.lineno}, "
+                                        f"column {e.colno})") from None
 
 
 def read_npz(path: Path) -> dict[str, np.ndarray]:
-    with np.load(path, allow_pickle=False) as z:
-        return {k: z[k] for k in z.files}
+    """All arrays of the .npz `path`; `UnreadableFileError` when it is not a readable .npz
+    (cut short, not a zip, a damaged member, or an array that needs pickle)."""
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            return {k: z[k] for k in z.files}
+    except FileNotFoundError:
+        raise
+    except (zipfile.BadZipFile, zlib.error, EOFError, ValueError, OSError, KeyError) as e:
+        raise UnreadableFileError(path, f"not a readable .npz archive "
+                                        f"({type(e).__name__}: {e})") from None
+
+
+def set_aside(path: Path) -> Path:
+    """Rename `path` to `<name>.unreadable` (or `.unreadable-2`, `-3`, ... when taken), so
+    that nothing is lost when a file that cannot be read is replaced. Returns the new path."""
+    path = Path(path)
+    dest = path.with_name(path.name + ".unreadable")
+    k = 2
+    while dest.exists():
+        dest = path.with_name(f"{path.name}.unreadable-{k}")
+        k += 1
+    os.replace(path, dest)
+    return dest

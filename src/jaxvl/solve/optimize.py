@@ -22,7 +22,9 @@ A checkpoint (actions, optimiser state, history, best) is written atomically eve
 `checkpoint_every` iterations; `optimize_actions` resumes from it when it exists and
 was written for the same problem shape, learning rate, patience and ranking (a checkpoint
 ranked by loss alone, as all were before the feasible-first ranking, is not resumed by a
-loss that reports feasibility: its best may be an iterate that ranking puts last).
+loss that reports feasibility: its best may be an iterate that ranking puts last). A
+checkpoint that cannot be read (not an .npz, cut short, lacking a field) is renamed to
+`<name>.unreadable` with a warning, and the run starts afresh.
 
 Stopping early (not in the original, which always ran its fixed budget): given a `stop`
 test, `cfg.iters` is the most iterations; from `min_iters` on, every `check_every`
@@ -53,13 +55,17 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from jaxvl.solve.io import atomic_write_npz, read_npz
+from jaxvl.solve.io import UnreadableFileError, atomic_write_npz, read_npz, set_aside
 
 LossFn = Callable[[jax.Array], tuple[jax.Array, dict[str, jax.Array]]]
 
 # The terms' key under which a loss function may report its iterate's feasibility (a
 # boolean-valued scalar); popped before the terms are logged. Not a DSL term name.
 FEASIBLE_KEY = "@feasible"
+
+# What every checkpoint holds (later fields are optional, for older checkpoints).
+_CHECKPOINT_KEYS = ("actions", "iteration", "lr", "losses", "best_loss", "best_iter",
+                    "best_actions", "skipped")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -262,8 +268,21 @@ def optimize_actions(
     lrs = np.full(cfg.iters, cfg.lr, np.float64)
     feas_curve = np.full(cfg.iters, np.nan, np.float64)
 
+    ck = None
     if checkpoint is not None and Path(checkpoint).exists():
-        ck = read_npz(Path(checkpoint))
+        try:
+            ck = read_npz(Path(checkpoint))
+            missing = [k for k in _CHECKPOINT_KEYS + tuple(f"opt_{i}" for i in range(len(leaves)))
+                       if k not in ck]
+            if missing:
+                raise UnreadableFileError(checkpoint, f"not a checkpoint of this optimiser "
+                                                      f"(no {', '.join(missing)})")
+        except UnreadableFileError as e:
+            # Never deleted: renamed, so whatever it holds can still be looked at.
+            moved = set_aside(Path(checkpoint))
+            warnings.warn(f"checkpoint {e}; set aside as {moved.name}, starting afresh")
+            ck = None
+    if ck is not None:
         ck_patience = int(ck["patience"]) if "patience" in ck else -1
         ck_ranked = bool(ck["ranked"]) if "ranked" in ck else False  # older: loss alone
         if (tuple(ck["actions"].shape) == shape and float(ck["lr"]) == cfg.lr

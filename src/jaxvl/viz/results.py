@@ -15,6 +15,7 @@ What `jaxvl render` and `jaxvl solve` draw:
 from __future__ import annotations
 
 import json
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -58,9 +59,12 @@ def find_npz(path) -> Path:
         return stages[-1]
     found = []
     for p in sorted(path.glob("*.npz")):
-        with np.load(p, allow_pickle=False) as z:
-            if "x" in z.files:
-                found.append(p)
+        try:
+            with np.load(p, allow_pickle=False) as z:
+                if "x" in z.files:
+                    found.append(p)
+        except (OSError, ValueError, EOFError, zipfile.BadZipFile):
+            continue  # not a readable archive: not one of the candidates
     if len(found) != 1:
         what = "no" if not found else f"{len(found)}"
         raise FileNotFoundError(
@@ -101,11 +105,11 @@ def render_result(path, out=None, *, view: str = "iso"):
     Returns:
         The path written.
     """
+    from jaxvl.solve.io import read_npz
     from jaxvl.viz.video import save_trajectory
 
     npz = find_npz(path)
-    with np.load(npz, allow_pickle=False) as z:
-        arrays = {k: z[k] for k in z.files}
+    arrays = read_npz(npz)  # UnreadableFileError names a file that is cut short or not an .npz
     if "x" not in arrays and "x_final" in arrays:  # a stage's solution.npz
         arrays["x"] = arrays["x_final"]
     if "x" not in arrays:
