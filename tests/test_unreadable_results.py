@@ -153,7 +153,7 @@ def test_an_unreadable_stage_result_is_named_then_set_aside_and_solved_again(tin
 
 
 def test_a_result_json_that_is_no_stage_result_is_not_reused(tiny, tmp_path):
-    task_dir, solved, summary = tiny
+    task_dir, solved, _ = tiny
     out = shutil.copytree(solved, tmp_path / "r")
     (out / "stage_00" / "result.json").write_text(json.dumps({"note": "hand-edited"}))
     with pytest.raises(StaleResultError, match="not a stage result"):
@@ -182,7 +182,7 @@ def test_the_command_line_says_warning_and_error_in_its_own_words(tiny, tmp_path
     args = ["solve", str(task_dir), "--iters", "3", "--samples", "64", "--quiet",
             "--no-picture", "--out", str(out)]
     # In a process of its own: pytest records warnings in-process, a user's terminal does not.
-    run = subprocess.run([sys.executable, "-m", "jaxvl", *args], capture_output=True,
+    run = subprocess.run([sys.executable, "-m", "jaxvl", *args], capture_output=True, check=False,
                          text=True, env={**os.environ, "JAX_PLATFORMS": "cpu"}, timeout=600)
     assert run.returncode == 0, run.stderr
     err = run.stderr
