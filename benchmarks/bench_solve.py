@@ -114,6 +114,42 @@ def build_table(rows: list[dict]) -> tuple[dict, str]:
     return table, "\n".join(lines)
 
 
+def build_paired_table(rows: list[dict]) -> tuple[dict, str]:
+    """Ours against each baseline on the single-stage tasks both were solved on (one draw:
+    the lowest seed of each). The category table's cells average over whatever tasks each
+    method has results for, so two cells with different task counts do not compare; these
+    rows do. "Ours higher / lower" counts the tasks by final IoU (equal IoUs in neither);
+    "baseline ahead on" names the tasks where the baseline's IoU is higher."""
+    single = [r for r in rows if r["stages"] == 1]
+    first = {}
+    for r in sorted(single, key=lambda r: r.get("seed", 0)):
+        first.setdefault((r["task"], r["method"]), r)
+    ours = {t: r for (t, m), r in first.items() if m == "ours"}
+    table: dict = {}
+    lines = [("| ours against | tasks | ours: success / mean IoU | baseline: success / mean IoU "
+              "| ours higher / lower IoU | baseline ahead on |"), "|---" * 6 + "|"]
+    for b in [m for m in SINGLE_METHODS if m != "ours"]:
+        both = sorted(t for (t, m) in first if m == b and t in ours)
+        if not both:
+            continue
+        a, z = [ours[t] for t in both], [first[(t, b)] for t in both]
+        ahead = [t for t, x, y in zip(both, a, z) if y["iou"] > x["iou"]]
+        higher = sum(x["iou"] > y["iou"] for x, y in zip(a, z))
+        entry = {"tasks": both,
+                 "ours": {"success": sum(x["success"] for x in a), "iou": float(np.mean(
+                     [x["iou"] for x in a]))},
+                 "baseline": {"success": sum(y["success"] for y in z), "iou": float(np.mean(
+                     [y["iou"] for y in z]))},
+                 "ours_higher": higher, "ours_lower": len(ahead), "baseline_ahead_on": ahead}
+        table[b] = entry
+        n = len(both)
+        lines.append(f"| {b} | {n} | {entry['ours']['success']}/{n} / {entry['ours']['iou']:.3f} "
+                     f"| {entry['baseline']['success']}/{n} / {entry['baseline']['iou']:.3f} "
+                     f"| {higher} / {len(ahead)} | "
+                     + (", ".join(f"`{t}`" for t in ahead) or "none") + " |")
+    return table, "\n".join(lines) if table else ""
+
+
 MULTI_ORDER = ("ours", "ours" + GRASP_LABEL, "final-only", "no-sample", "single")
 
 
@@ -426,7 +462,6 @@ def main(argv=None) -> int:
         tag += f"_p{args.patience}"
     if seeds != [0]:  # several draws (or another one): never the one-draw table's files
         tag += "_seeds" + "-".join(str(k) for k in seeds)
-    atomic_write_json(RESULTS / f"solve_table_{tag}.json", info)
     budget = (f"{iters} Adam iterations per stage" if args.max_iters is None else
               f"{iters} to {args.max_iters} Adam iterations per stage, stopping at the key frame")
     if args.patience is not None:
@@ -439,6 +474,12 @@ def main(argv=None) -> int:
               + (f", pooled over seeds {', '.join(map(str, seeds))}, ± the standard "
                  f"deviation of the cell's mean IoU across seeds" if len(seeds) > 1 else "")
               + "\n\n")
+    paired, pmd = build_paired_table(rows)
+    info["paired"] = paired
+    atomic_write_json(RESULTS / f"solve_table_{tag}.json", info)
+    if pmd:
+        md += ("\n\nOurs against each baseline on the single-stage tasks both were solved "
+               "on (the cells above average over different tasks):\n\n" + pmd)
     if len(seeds) > 1:
         md += "\n\nEvery seed's final IoU:\n\n" + build_seed_table(rows)
     _atomic_bytes(RESULTS / f"solve_table_{tag}.md", (header + md + "\n").encode())

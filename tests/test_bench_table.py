@@ -287,3 +287,31 @@ def test_plateau_runs_have_their_own_table(bench, tmp_path, monkeypatch, capsys)
     with pytest.raises(SystemExit):
         bench.main(args + ["--patience", "0"])
     assert "--patience must be >= 1" in capsys.readouterr().err
+
+
+def test_paired_rows_compare_on_the_tasks_both_were_solved_on(bench):
+    """The category cells average over whatever tasks a method has; the paired row of a
+    baseline takes only the tasks ours has too, so a baseline run on its best tasks alone
+    cannot look ahead. Seed 0 is the draw compared; multi-stage tasks are left out."""
+    rows = [_row("a", "cut", "ours", True, 0.9), _row("b", "cut", "ours", False, 0.5),
+            _row("c", "move", "ours", True, 0.8),
+            _row("a", "cut", "cpdeform", True, 0.95), _row("b", "cut", "cpdeform", False, 0.4),
+            _row("z", "cut", "cpdeform", True, 0.99),  # ours has no result on z
+            _row("c", "move", "no-optimize", False, 0.8),  # equal IoU: neither side
+            _row("m", "multi", "ours", False, 0.6, stages=3),
+            _row("m", "multi", "no-sample", True, 0.9, stages=3)]
+    rows.append({**_row("b", "cut", "cpdeform", True, 0.99), "seed": 1})  # not the draw
+    table, md = bench.build_paired_table(rows)
+    assert set(table) == {"cpdeform", "no-optimize"}  # no-sample only on a multi-stage task
+    cp = table["cpdeform"]
+    assert cp["tasks"] == ["a", "b"]
+    assert cp["ours"] == {"success": 1, "iou": pytest.approx(0.7)}
+    assert cp["baseline"] == {"success": 1, "iou": pytest.approx(0.675)}
+    assert (cp["ours_higher"], cp["ours_lower"], cp["baseline_ahead_on"]) == (1, 1, ["a"])
+    no = table["no-optimize"]
+    assert (no["ours_higher"], no["ours_lower"]) == (0, 0)
+    lines = md.splitlines()
+    # rows in the order of the category table's
+    assert lines[2] == "| no-optimize | 1 | 1/1 / 0.800 | 0/1 / 0.800 | 0 / 0 | none |"
+    assert lines[3] == "| cpdeform | 2 | 1/2 / 0.700 | 1/2 / 0.675 | 1 / 1 | `a` |"
+    assert bench.build_paired_table([_row("a", "cut", "ours", True, 0.9)]) == ({}, "")
