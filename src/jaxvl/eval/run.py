@@ -284,9 +284,15 @@ def run_task(task, method: str = "ours", out: Path | None = None, scfg: SolveCon
             edited program, a changed start or goal), and write nothing. It checks that a
             stored result still answers today's task. A stage is read back from its
             result.json and its solution.npz (the final state the next stage starts from);
-            the run's last stage needs only the result.json.
+            the run's last stage needs only the result.json; one that cannot be read is
+            a reason like any other.
     Returns:
         The summary dict (also written to out/summary.json).
+
+    A stored file that cannot be read (`jaxvl.solve.io.UnreadableFileError`: a torn
+    result.json, a solution.npz cut short, a hand-edited stage_key.json or summary.json) is
+    renamed to `<name>.unreadable` with a warning, never deleted, and what it held is
+    made again: its stage is solved (from the checkpoint when that holds the whole run).
     """
     if method not in TASK_METHODS:
         raise ValueError(f"method {method!r} is unknown; expected one of {list(TASK_METHODS)}")
