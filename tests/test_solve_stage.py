@@ -137,3 +137,12 @@ def test_multi_start_solve_records_its_probe(monkeypatch):
 def test_starts_must_be_positive():
     with pytest.raises(ValueError, match="starts and probe_iters must be >= 1"):
         SolveConfig(starts=0)
+
+
+def test_a_sample_needs_candidates_and_enough_of_them_for_the_starts():
+    # --samples 0 once reached the sampler's argmin of nothing (a traceback)
+    with pytest.raises(ValueError, match=r"n_samples \(candidate poses per sample\) must be >= 1"):
+        SolveConfig(n_samples=0)
+    with pytest.raises(ValueError, match=r"starts \(3\) cannot exceed n_samples \(2\)"):
+        SolveConfig(n_samples=2, starts=3)
+    assert SolveConfig(n_samples=3, starts=3).starts == 3

@@ -390,3 +390,18 @@ def test_cli_solve_refuses_a_program_that_does_not_check(tiny_task, tmp_path, mo
     task, k, _ = with_program(two, OWN_PROGRAM, 1)
     assert k == 1 and task.stages[1].program == OWN_PROGRAM
     assert task.stages[0].program == t.stages[0].program
+
+
+def test_cli_says_which_path_it_cannot_use(tiny_task, tmp_path, capsys, monkeypatch):
+    """An output folder that cannot be made (here: under a file) ends with the path and the
+    system's reason, exit 2; JAXVL_TRACEBACK=1 keeps the whole error."""
+    blocker = tmp_path / "a_file"
+    blocker.write_text("")
+    args = ["solve", str(tiny_task), "--iters", "1", "--samples", "8", "--quiet",
+            "--out", str(blocker / "results")]
+    assert cli_main(args) == 2
+    err = capsys.readouterr().err
+    assert f"jaxvl solve: cannot use '{blocker / 'results'}" in err and "Not a directory" in err
+    monkeypatch.setenv("JAXVL_TRACEBACK", "1")
+    with pytest.raises(NotADirectoryError):
+        cli_main(args)

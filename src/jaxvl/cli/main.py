@@ -86,6 +86,14 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
+    except OSError as e:
+        # A path the command cannot make, read or write (a folder that is not there, no
+        # permission, a full disk): the path and the system's reason, not a traceback.
+        if e.filename is None or os.environ.get("JAXVL_TRACEBACK"):
+            raise
+        print(f"jaxvl {args.command}: cannot use {os.fsdecode(e.filename)!r}: "
+              f"{e.strerror or e}", file=sys.stderr)
+        return 2
     except Exception as e:
         if not _is_user_error(e) or os.environ.get("JAXVL_TRACEBACK"):
             raise

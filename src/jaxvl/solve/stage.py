@@ -109,6 +109,12 @@ class SolveConfig:
             raise ValueError(f"method {self.method!r} is unknown; expected one of {list(METHODS)}")
         if self.iters < 1:
             raise ValueError(f"iters must be >= 1, got {self.iters}")
+        if self.n_samples < 1:
+            raise ValueError(f"n_samples (candidate poses per sample) must be >= 1, got "
+                             f"{self.n_samples}")
+        if self.starts > self.n_samples:
+            raise ValueError(f"starts ({self.starts}) cannot exceed n_samples "
+                             f"({self.n_samples}): each start is a distinct sampled pose")
         if self.starts < 1 or self.probe_iters < 1:
             raise ValueError(f"starts and probe_iters must be >= 1, got {self.starts} and "
                              f"{self.probe_iters}")
