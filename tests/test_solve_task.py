@@ -405,3 +405,24 @@ def test_cli_says_which_path_it_cannot_use(tiny_task, tmp_path, capsys, monkeypa
     monkeypatch.setenv("JAXVL_TRACEBACK", "1")
     with pytest.raises(NotADirectoryError):
         cli_main(args)
+
+
+def test_cli_checks_every_program_before_it_solves_anything(tiny_task, tmp_path):
+    """A program that does not check against its key frames ends `jaxvl solve` at once,
+    naming the stage and the task file, with nothing written: on a multi-stage task a bad
+    late program would otherwise surface only after the earlier stages were solved."""
+    import dataclasses
+
+    t = load_task(tiny_task)
+    bad = PROGRAM.replace("get('red cube')", "get('green cube')")
+    two = Task(name="two", category="move", keyframes=t.keyframes + [t.keyframes[-1]],
+               stages=[t.stages[0], dataclasses.replace(t.stages[0], program=bad)], sim=t.sim)
+    path = save_task(two, tmp_path / "two")
+    out = tmp_path / "r"
+    with pytest.raises(SystemExit) as e:
+        cli_main(["solve", str(path), "--iters", "1", "--quiet", "--out", str(out)])
+    msg = str(e.value)
+    assert msg.startswith("jaxvl solve: the program of stage 1 does not check:\nline 2:9: "
+                          "unknown_object")
+    assert "green cube" in msg and str(path / "task.json") in msg
+    assert not out.exists()

@@ -99,6 +99,18 @@ def run(args) -> int:
         task, args.stage, digest = with_program(task, args.program, args.stage)
         # its own directory, so a solve of another program never resumes or replaces it
         default_out = default_out.with_name(f"{args.method}_program-{digest}")
+    # Every program to be solved is checked against its key frames first, so a bad one in
+    # a late stage ends the command now, not after the earlier stages have been solved.
+    from jaxvl import dsl
+
+    for k in range(len(task.stages)) if args.stage is None else [args.stage]:
+        try:
+            dsl.check(dsl.parse(task.stages[k].program), task.keyframes[k],
+                      task.keyframes[k + 1])
+        except dsl.DSLError as e:
+            raise SystemExit(f"jaxvl solve: the program of stage {k} does not check:\n{e}\n"
+                             f"(in {resolve_task_path(args.task) / 'task.json'}; `jaxvl "
+                             f"tasks validate` checks a whole task)") from None
     out = Path(args.out) if args.out else default_out
     try:
         scfg = SolveConfig(iters=args.iters, n_samples=args.samples, seed=args.seed,
