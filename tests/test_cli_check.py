@@ -52,3 +52,8 @@ def test_program_text_as_the_argument(task_dir, capsys):
     assert main(["check", bad, "--task", str(task_dir), "--quiet"]) == 1
     err = capsys.readouterr().err.strip()
     assert err.startswith("<argument>:1:") and "cub" in err
+    # A program cut short before its first parenthesis is still the program's text: it
+    # gets the checker's syntax message, not "no such file".
+    assert main(["check", "c = ", "--task", str(task_dir), "--quiet"]) == 1
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("<argument>:1:") and "syntax error" in err

@@ -2,7 +2,7 @@
 task's key frames; prints `file:line:col: kind error: message` on a problem.
 
 PROGRAM is a file, `-` for standard input, or the program's own text: an argument that is
-not a file and has a parenthesis in it is read as a program (named `<argument>` in errors),
+not a file and has a parenthesis, `=` or line break in it is read as a program (named `<argument>` in errors),
 so `jaxvl check "stage(...)" --task T` works as users type it."""
 
 from __future__ import annotations
@@ -14,12 +14,13 @@ from pathlib import Path
 
 def read_program_arg(arg: str) -> tuple[str, str]:
     """A program from a command-line argument: (text, name for errors). `-` reads standard
-    input; an argument that is not a file and has a parenthesis in it is the program's
-    text; anything else is a file. Raises OSError (with `strerror`) for an unreadable file."""
+    input; an argument that is not a file and has a parenthesis, an `=` or a line break in
+    it is the program's text (so a broken program gets the checker's message, not "no such
+    file"); anything else is a file. Raises OSError (with `strerror`) for an unreadable file."""
     path = Path(arg)
     if arg == "-":
         return sys.stdin.read(), "<stdin>"
-    if "(" in arg and not path.exists():
+    if any(c in arg for c in "(=\n") and not path.exists():
         return arg, "<argument>"
     return path.read_text(), str(path)
 
