@@ -2,8 +2,8 @@
 task's key frames; prints `file:line:col: kind error: message` on a problem.
 
 PROGRAM is a file, `-` for standard input, or the program's own text: an argument that is
-not a file and has a parenthesis, `=` or line break in it is read as a program (named `<argument>` in errors),
-so `jaxvl check "stage(...)" --task T` works as users type it."""
+not a file and has a parenthesis, `=` or line break in it is read as a program (named
+`<argument>` in errors), so `jaxvl check "stage(...)" --task T` works as users type it."""
 
 from __future__ import annotations
 
