@@ -245,3 +245,6 @@ def test_bad_input_errors():
         sinkhorn_divergence(x, x, jnp.ones(4))
     with pytest.raises(ValueError, match="blur"):
         sinkhorn_divergence(x, x, blur=0.0)
+    # an empty cloud (an object selector that matched no particle) once divided by zero
+    with pytest.raises(ValueError, match=r"at least one point each .* got x \(0, 3\)"):
+        sinkhorn_divergence(jnp.zeros((0, 3)), x)

@@ -69,6 +69,9 @@ def _check_inputs(x, y, wx, wy, p, blur, scaling, block, diameter):
         raise ValueError(
             f"x and y must be (n, d) and (m, d) point clouds; got x {x.shape}, y {y.shape}"
         )
+    if x.shape[0] == 0 or y.shape[0] == 0:
+        raise ValueError(f"x and y must hold at least one point each (a distance to an empty "
+                         f"set is undefined); got x {x.shape}, y {y.shape}")
     for name, w, pts in (("wx", wx, x), ("wy", wy, y)):
         if w is not None and w.shape != pts.shape[:1]:
             raise ValueError(f"{name} must have shape {pts.shape[:1]}; got {w.shape}")
