@@ -34,7 +34,13 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "src"))
 
 from jaxvl.eval.run import machine_info, run_task
-from jaxvl.solve.io import UnreadableFileError, _atomic_bytes, atomic_write_json, read_json
+from jaxvl.solve.io import (
+    ResultsInUseError,
+    UnreadableFileError,
+    _atomic_bytes,
+    atomic_write_json,
+    read_json,
+)
 from jaxvl.solve.stage import SolveConfig
 from jaxvl.solve.warmstart import INITS
 from jaxvl.tasks import load_task
@@ -338,9 +344,12 @@ def _run_job(job) -> str:
     task = load_task(path)
     out = result_dir(task.name, method, iters, init, max_iters, seed, patience)
     t0 = time.perf_counter()
-    s = run_task(task, method, out, SolveConfig(iters=iters, progress=False, init=init,
-                                                max_iters=max_iters, seed=seed,
-                                                patience=patience))
+    try:
+        s = run_task(task, method, out, SolveConfig(iters=iters, progress=False, init=init,
+                                                    max_iters=max_iters, seed=seed,
+                                                    patience=patience))
+    except ResultsInUseError as e:  # another bench (or shard) is solving it: leave it be
+        return f"{task.name:18s} {method:12s} seed {seed} skipped: {e}"
     return (f"{task.name:18s} {method:12s} seed {seed} IoU {s['final']['iou']:.3f} "
             f"success {s['final']['success']!s:5s} {time.perf_counter() - t0:6.0f} s")
 

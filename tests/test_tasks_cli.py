@@ -1,10 +1,12 @@
 """`jaxvl tasks list` and `jaxvl tasks validate` on a small saved task."""
 
+import os
 import shutil
 
 import pytest
 
 from jaxvl.cli.main import main
+from jaxvl.solve.io import exclusive
 from jaxvl.tasks import save_task
 
 
@@ -122,10 +124,13 @@ def test_show_describes_a_shipped_task_and_its_stored_results(tmp_path, capsys):
     (root / "cut_half" / "killed" / "stage_00").mkdir(parents=True)
     (root / "cut_half" / "torn").mkdir()
     (root / "cut_half" / "torn" / "summary.json").write_text('{"method": "ours", "fin')
-    assert main(["tasks", "show", "cut_half", "--results", str(root)]) == 0
+    (root / "cut_half" / "running").mkdir()
+    with exclusive(root / "cut_half" / "running"):  # as a solve holds it while it writes
+        assert main(["tasks", "show", "cut_half", "--results", str(root)]) == 0
     lines = capsys.readouterr().out.splitlines()
     assert any(ln.split()[:3] == ["ours", "ours", "500"] for ln in lines)
     assert "  killed: no summary.json (unfinished?)" in lines
+    assert f"  running: being solved now, by process {os.getpid()} on" in "\n".join(lines)
     assert any(ln.startswith("  torn: summary.json unreadable:") for ln in lines)
     assert main(["tasks", "show", "cut_half", "--no-results"]) == 0
     assert "stored results" not in capsys.readouterr().out

@@ -56,6 +56,7 @@ _USER_ERRORS = [
     ("jaxvl.sim.state", "SimulationError"),
     ("jaxvl.eval.run", "StaleResultError"),
     ("jaxvl.solve.io", "UnreadableFileError"),
+    ("jaxvl.solve.io", "ResultsInUseError"),
 ]
 
 

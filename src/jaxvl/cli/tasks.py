@@ -190,13 +190,18 @@ _REPO_RESULTS = Path(__file__).resolve().parents[3] / "benchmarks" / "results" /
 def stored_results(task_name: str, root: Path | None = None) -> list[dict]:
     """One row per results directory under `root/<task_name>/` that has a readable
     `summary.json`: dir, method, iters, final IoU, success, stages passed, processor.
-    Directories without one, or with one that does not parse, get a row with `error`."""
+    Directories without one, or with one that does not parse, get a row with `error`
+    (one that a solve holds now says so, and by whom)."""
+    from jaxvl.solve.io import held_by
+
     base = (root if root is not None else _REPO_RESULTS) / task_name
     rows = []
     for d in sorted(p for p in base.glob("*") if p.is_dir()) if base.is_dir() else []:
         f = d / "summary.json"
         if not f.is_file():
-            rows.append({"dir": d.name, "error": "no summary.json (unfinished?)"})
+            holder = held_by(d)
+            rows.append({"dir": d.name, "error": f"being solved now, by {holder}" if holder
+                         else "no summary.json (unfinished?)"})
             continue
         try:
             s = json.loads(f.read_text())

@@ -42,6 +42,7 @@ from jaxvl.solve.io import (
     UnreadableFileError,
     atomic_write_json,
     atomic_write_npz,
+    exclusive,
     read_json,
     read_npz,
     set_aside,
@@ -305,10 +306,21 @@ def run_task(task, method: str = "ours", out: Path | None = None, scfg: SolveCon
     for k in todo:
         if not 0 <= k < n_stages:
             raise ValueError(f"task {task.name!r} has stages 0..{n_stages - 1}; asked for {k}")
+    out = None if out is None else Path(out)
+    if out is None or reuse_only:  # reuse_only writes nothing, so it needs no lock
+        return _run_stages(task, method, out, scfg, cfg, todo, reuse_only)
+    # One solve at a time per results directory: a second one (another terminal, a bench
+    # shard given the same task) would interleave its checkpoints and results with ours.
+    with exclusive(out):
+        return _run_stages(task, method, out, scfg, cfg, todo, reuse_only)
+
+
+def _run_stages(task, method: str, out: Path | None, scfg: SolveConfig, cfg: SimConfig,
+                todo: list[int], reuse_only: bool) -> dict:
+    """`run_task` after its arguments are checked (and `out` is held)."""
     config = {"method": method, "solve": solve_record(scfg), "sim": dataclasses.asdict(cfg),
               "stages": todo}
     chash = _config_hash(config)
-    out = None if out is None else Path(out)
     summary = {"task": task.name, "category": task.category, "method": method, "config": config,
                "config_hash": chash, "machine": machine_info(), "code": dict(CODE), "stages": []}
 

@@ -11,14 +11,20 @@ with a merge's conflict markers) raises `UnreadableFileError`, which names the f
 what is wrong with it. The solver never deletes such a file: `set_aside` renames it to
 `<name>.unreadable` (`.unreadable-2`, ... when that is taken) and the work it stood for
 is done again.
+
+`exclusive(dir)` keeps a second solve out of a results directory while one is writing it
+(an advisory `flock` on `dir/.jaxvl.lock`, released by the system when the process ends,
+however it ends, so a killed run never leaves a stale lock).
 """
 
 from __future__ import annotations
 
+import contextlib
 import io
 import json
 import os
 import tempfile
+import time
 import zipfile
 import zlib
 from pathlib import Path
@@ -121,3 +127,64 @@ def set_aside(path: Path) -> Path:
         k += 1
     os.replace(path, dest)
     return dest
+
+
+LOCK_NAME = ".jaxvl.lock"
+
+
+class ResultsInUseError(RuntimeError):
+    """Another process holds a results directory (`exclusive`)."""
+
+
+@contextlib.contextmanager
+def exclusive(directory: Path):
+    """Hold `directory` for this process while the block runs; `ResultsInUseError` at once
+    (no waiting) when another process holds it. The lock file names the holder (process id,
+    host, start time) for the message. Where `fcntl` is missing (Windows) nothing is locked."""
+    try:
+        import fcntl
+    except ImportError:  # pragma: no cover - not on the platforms the tests run on
+        yield
+        return
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    with open(directory / LOCK_NAME, "a+") as f:
+        try:
+            fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            f.seek(0)
+            holder = f.read().strip() or "another process"
+            raise ResultsInUseError(
+                f"{directory} is being written by {holder}; wait for that solve to end, or "
+                f"give this one another results directory (--out)") from None
+        try:
+            f.seek(0)
+            f.truncate()
+            f.write(f"process {os.getpid()} on {os.uname().nodename}, since "
+                    f"{time.strftime('%Y-%m-%d %H:%M:%S')}\n")
+            f.flush()
+            yield
+        finally:
+            fcntl.flock(f.fileno(), fcntl.LOCK_UN)
+
+
+def held_by(directory: Path) -> str | None:
+    """Who holds `directory` (`exclusive`) right now, as its lock file names them, or None
+    when no process does (or the lock cannot be tested)."""
+    try:
+        import fcntl
+    except ImportError:  # pragma: no cover
+        return None
+    lock = Path(directory) / LOCK_NAME
+    if not lock.is_file():
+        return None
+    try:
+        with open(lock) as f:
+            try:
+                fcntl.flock(f.fileno(), fcntl.LOCK_SH | fcntl.LOCK_NB)
+            except BlockingIOError:
+                return f.read().strip() or "another process"
+            fcntl.flock(f.fileno(), fcntl.LOCK_UN)
+    except OSError:
+        return None
+    return None

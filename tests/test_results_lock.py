@@ -1,0 +1,81 @@
+"""One solve at a time per results directory: a second one is refused at once with who
+holds it, and a killed holder leaves no stale lock (the system drops a flock with its
+process)."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from jaxvl.cli.main import main as cli_main
+from jaxvl.eval.run import run_task
+from jaxvl.scene import Scene
+from jaxvl.scene.builders import cube
+from jaxvl.solve.io import LOCK_NAME, ResultsInUseError, exclusive, held_by
+from jaxvl.solve.stage import SolveConfig
+from jaxvl.tasks import Stage, Task, load_task, save_task
+
+PROGRAM = """
+c = get('red cube')
+stage(sample('pusher', touch(c)), optimize(require(similar(c, goal('red cube')))))
+"""
+
+
+@pytest.fixture(scope="module")
+def tiny_task(tmp_path_factory):
+    obj = cube("block", (0.45, 0.25, 0.5), 0.1, color="red", density=4e4)
+    goal = Scene([obj.replace(x=obj.x + np.array([0.04, 0.0, 0.0], np.float32))])
+    task = Task(name="tiny_push", category="move", keyframes=[Scene([obj]), goal],
+                stages=[Stage("Push the red cube right.", PROGRAM, "pusher", horizon=3,
+                              threshold=0.05)],
+                sim={"n_grid": 16, "dt": 4e-4, "substeps": 5})
+    return save_task(task, tmp_path_factory.mktemp("lock") / "tiny_push")
+
+
+def test_a_second_solve_of_a_held_directory_is_refused_at_once(tiny_task, tmp_path, capsys):
+    out = tmp_path / "r"
+    task = load_task(tiny_task)
+    cfg = SolveConfig(iters=2, n_samples=16, progress=False)
+    with exclusive(out):
+        assert held_by(out).startswith(f"process {os.getpid()} on ")
+        t0 = time.perf_counter()
+        with pytest.raises(ResultsInUseError, match=rf"{out} is being written by process "
+                                                    rf"{os.getpid()} on .*another results "
+                                                    r"directory \(--out\)"):
+            run_task(task, "ours", out, cfg)
+        assert time.perf_counter() - t0 < 5.0  # refused, not waited for
+        assert sorted(p.name for p in out.iterdir()) == [LOCK_NAME]  # nothing written
+        assert cli_main(["solve", str(tiny_task), "--iters", "2", "--samples", "16",
+                         "--quiet", "--no-picture", "--out", str(out)]) == 2
+        assert "jaxvl solve: ResultsInUseError: " in capsys.readouterr().err
+        # reading a result back (--verify) writes nothing and needs no lock
+        with pytest.raises(Exception, match="no stored result"):
+            run_task(task, "ours", out, cfg, reuse_only=True)
+    assert held_by(out) is None
+    s = run_task(task, "ours", out, cfg)  # released: the solve goes ahead
+    assert (out / "summary.json").is_file() and s["stages"][0]["metrics"]["iou"] >= 0.0
+    assert held_by(out) is None  # and lets go when it ends
+
+
+def test_a_killed_holder_leaves_no_stale_lock(tmp_path):
+    out = tmp_path / "r"
+    code = ("import sys, time; from jaxvl.solve.io import exclusive\n"
+            "with exclusive(sys.argv[1]):\n    print('held', flush=True); time.sleep(60)\n")
+    proc = subprocess.Popen([sys.executable, "-c", code, str(out)], stdout=subprocess.PIPE,
+                            text=True)
+    try:
+        assert proc.stdout.readline().strip() == "held"
+        assert held_by(out).startswith(f"process {proc.pid} on ")
+        with pytest.raises(ResultsInUseError, match=f"process {proc.pid}"):
+            with exclusive(out):
+                pass
+    finally:
+        proc.send_signal(signal.SIGKILL)  # no cleanup code of its runs
+        proc.wait(timeout=30)
+    assert held_by(out) is None
+    with exclusive(out):
+        assert held_by(out).startswith(f"process {os.getpid()} ")
