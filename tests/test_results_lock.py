@@ -70,9 +70,8 @@ def test_a_killed_holder_leaves_no_stale_lock(tmp_path):
     try:
         assert proc.stdout.readline().strip() == "held"
         assert held_by(out).startswith(f"process {proc.pid} on ")
-        with pytest.raises(ResultsInUseError, match=f"process {proc.pid}"):
-            with exclusive(out):
-                pass
+        with pytest.raises(ResultsInUseError, match=f"process {proc.pid}"), exclusive(out):
+            pass
     finally:
         proc.send_signal(signal.SIGKILL)  # no cleanup code of its runs
         proc.wait(timeout=30)
