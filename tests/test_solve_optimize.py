@@ -255,3 +255,38 @@ def test_a_loss_ranked_checkpoint_is_not_resumed_by_a_ranked_loss(tmp_path):
     fresh = optimize_actions(lf, 4, 3, cfg)
     assert r.best_feasible is True and r.best_iter == fresh.best_iter
     assert bool(read_npz(ck)["ranked"])
+
+
+def test_ctrl_c_ends_at_an_iteration_boundary_with_a_checkpoint_and_resumes_exactly(tmp_path):
+    """A first SIGINT lets the iteration it falls in finish, writes that iteration's
+    checkpoint (not the last multiple of checkpoint_every) and raises KeyboardInterrupt;
+    the same call then resumes and ends where an uninterrupted run ends, to the bit."""
+    import os
+    import signal
+
+    cfg = OptimConfig(iters=40, lr=0.05, checkpoint_every=25, progress=False)
+    full = optimize_actions(quad, 4, 3, cfg)
+    ck = tmp_path / "ck.npz"
+    calls = []
+
+    def interrupt_at_the_third_check(best):  # a `stop` test: called every 3 iterations
+        calls.append(1)
+        if len(calls) == 3:
+            os.kill(os.getpid(), signal.SIGINT)
+        return False
+
+    before = signal.getsignal(signal.SIGINT)
+    with pytest.raises(KeyboardInterrupt, match=r"interrupted after iteration 10; its "
+                                                 r"checkpoint .*ck.npz is saved"):
+        optimize_actions(quad, 4, 3, cfg, checkpoint=ck, stop=interrupt_at_the_third_check,
+                         min_iters=4, check_every=3)
+    assert signal.getsignal(signal.SIGINT) is before  # the handler is given back
+    assert int(read_npz(ck)["iteration"]) == 10  # checkpoint_every alone would keep none
+    resumed = optimize_actions(quad, 4, 3, cfg, checkpoint=ck)
+    np.testing.assert_array_equal(resumed.losses, full.losses)
+    np.testing.assert_array_equal(resumed.actions, full.actions)
+    # Without a checkpoint there is nothing to save: Ctrl-C is Python's own, at once.
+    with pytest.raises(KeyboardInterrupt) as e:
+        optimize_actions(quad, 4, 3, cfg, stop=lambda b: os.kill(os.getpid(), signal.SIGINT),
+                         min_iters=4, check_every=3)
+    assert "checkpoint" not in str(e.value)

@@ -84,8 +84,9 @@ def main(argv: list[str] | None = None) -> int:
     warnings.formatwarning = formatwarning
     try:
         return int(args.func(args) or 0)
-    except KeyboardInterrupt:
-        print("interrupted", file=sys.stderr)
+    except KeyboardInterrupt as e:  # a solve's says which checkpoint it saved
+        print(f"jaxvl {args.command}: interrupted" + (f": {e}" if str(e) else ""),
+              file=sys.stderr)
         return 130
     except OSError as e:
         # A path the command cannot make, read or write (a folder that is not there, no

@@ -43,8 +43,11 @@ finds it again at the same step size; this returns to it and searches it more fi
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import signal
 import sys
+import threading
 import time
 import warnings
 from collections.abc import Callable
@@ -211,6 +214,30 @@ class _Progress:
             sys.stderr.flush()
 
 
+@contextlib.contextmanager
+def _interrupt_after_iteration(active: bool):
+    """While active and in the main thread, a first SIGINT only marks the returned list
+    (truthy once set) and says so on stderr; the caller ends at an iteration boundary. The
+    previous handler is back for a second SIGINT and after the block."""
+    flag: list[bool] = []
+    if not active or threading.current_thread() is not threading.main_thread():
+        yield flag
+        return
+    previous = signal.getsignal(signal.SIGINT)
+
+    def first(signum, frame):
+        flag.append(True)
+        signal.signal(signal.SIGINT, previous)
+        print("\ninterrupt: stopping after this iteration with a checkpoint (Ctrl-C again "
+              "to stop at once)", file=sys.stderr, flush=True)
+
+    signal.signal(signal.SIGINT, first)
+    try:
+        yield flag
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
 def optimize_actions(
     loss_fn: LossFn,
     horizon: int,
@@ -334,45 +361,57 @@ def optimize_actions(
     bar = _Progress(cfg.iters, cfg.progress, cfg.log_every, label)
     t0 = time.perf_counter()
     n_done = start
-    for it in range(start, cfg.iters):
-        if stopped:
-            break
-        evaluated = np.asarray(actions)
-        lrs[it] = cfg.lr * scale
-        actions, opt_state, loss, tvals, ok = update(actions, opt_state, np.float32(scale))
-        loss = float(loss)
-        tvals = {k: float(v) for k, v in tvals.items()}
-        feas = tvals.pop(FEASIBLE_KEY, None)
-        feas = None if feas is None else bool(feas)
-        for k, v in tvals.items():
-            terms.setdefault(k, np.full(cfg.iters, np.nan))[it] = v
-        if bool(ok):
-            losses[it] = loss
-            if feas is not None:
-                feas_curve[it] = float(feas)
-            if _better(feas, loss, best_feasible, best_loss):
-                best_loss, best_iter, best_actions, since = loss, it, evaluated, it
-                best_feasible = feas
-        else:
-            skipped += 1
-            warnings.warn(f"{label}: iteration {it} skipped: non-finite loss or gradient")
-        if (cfg.patience is not None and it - since >= cfg.patience
-                and cfg.lr * scale * cfg.decay >= cfg.min_lr * (1 - 1e-6)
-                and np.isfinite(best_loss) and it + 1 < cfg.iters):
-            # A plateau: back to the best actions, with fresh moments and a smaller step.
-            scale *= cfg.decay
-            since = it + 1
-            restarts.append(it + 1)
-            actions, opt_state = jnp.asarray(best_actions), opt.init(jnp.asarray(best_actions))
-        bar.show(it, loss, best_loss, tvals)
-        n_done = it + 1
-        if (stop is not None and n_done >= min_iters and n_done < cfg.iters
-                and (n_done - min_iters) % check_every == 0 and np.isfinite(best_loss)):
-            stopped = bool(stop(np.asarray(best_actions)))
+    # Ctrl-C ends the run at the end of the iteration it falls in, with a checkpoint of
+    # that iteration, so up to checkpoint_every - 1 iterations are not lost (a second
+    # Ctrl-C stops at once, as without this).
+    with _interrupt_after_iteration(checkpoint is not None) as interrupted:
+        for it in range(start, cfg.iters):
             if stopped:
-                bar.done(it, f"stopped: the stop test passed at iteration {n_done}")
-        if stopped or n_done % cfg.checkpoint_every == 0 or it == cfg.iters - 1:
-            save(n_done)
+                break
+            evaluated = np.asarray(actions)
+            lrs[it] = cfg.lr * scale
+            actions, opt_state, loss, tvals, ok = update(actions, opt_state, np.float32(scale))
+            loss = float(loss)
+            tvals = {k: float(v) for k, v in tvals.items()}
+            feas = tvals.pop(FEASIBLE_KEY, None)
+            feas = None if feas is None else bool(feas)
+            for k, v in tvals.items():
+                terms.setdefault(k, np.full(cfg.iters, np.nan))[it] = v
+            if bool(ok):
+                losses[it] = loss
+                if feas is not None:
+                    feas_curve[it] = float(feas)
+                if _better(feas, loss, best_feasible, best_loss):
+                    best_loss, best_iter, best_actions, since = loss, it, evaluated, it
+                    best_feasible = feas
+            else:
+                skipped += 1
+                warnings.warn(f"{label}: iteration {it} skipped: non-finite loss or gradient")
+            if (cfg.patience is not None and it - since >= cfg.patience
+                    and cfg.lr * scale * cfg.decay >= cfg.min_lr * (1 - 1e-6)
+                    and np.isfinite(best_loss) and it + 1 < cfg.iters):
+                # A plateau: back to the best actions, with fresh moments and a smaller step.
+                scale *= cfg.decay
+                since = it + 1
+                restarts.append(it + 1)
+                actions, opt_state = jnp.asarray(best_actions), opt.init(jnp.asarray(best_actions))
+            bar.show(it, loss, best_loss, tvals)
+            n_done = it + 1
+            if (stop is not None and n_done >= min_iters and n_done < cfg.iters
+                    and (n_done - min_iters) % check_every == 0 and np.isfinite(best_loss)):
+                stopped = bool(stop(np.asarray(best_actions)))
+                if stopped:
+                    bar.done(it, f"stopped: the stop test passed at iteration {n_done}")
+            if stopped or n_done % cfg.checkpoint_every == 0 or it == cfg.iters - 1:
+                save(n_done)
+            if interrupted:
+                save(n_done)
+                raise KeyboardInterrupt(
+                    f"{label}: interrupted after iteration {n_done}; its checkpoint "
+                    f"{checkpoint} is saved, and the same call resumes from it")
+    if interrupted:  # it came after the last iteration's checkpoint: stop all the same
+        raise KeyboardInterrupt(f"{label}: interrupted after its last iteration; its "
+                                f"checkpoint {checkpoint} is saved")
     n_run = min(n_done, cfg.iters) if stopped else cfg.iters
     # The last update's actions were never evaluated; evaluate them once.
     if start < cfg.iters and not stopped:
