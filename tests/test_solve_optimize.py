@@ -290,3 +290,21 @@ def test_ctrl_c_ends_at_an_iteration_boundary_with_a_checkpoint_and_resumes_exac
         optimize_actions(quad, 4, 3, cfg, stop=lambda b: os.kill(os.getpid(), signal.SIGINT),
                          min_iters=4, check_every=3)
     assert "checkpoint" not in str(e.value)
+
+
+def test_the_progress_line_says_how_long_is_left_at_the_pace_after_the_compile(capsys):
+    """The first iteration shown carries the compile, so the pace is taken from the ones
+    after it; the estimate appears once there is a pace, and not on the last line."""
+    from jaxvl.solve.optimize import _Progress
+
+    bar = _Progress(total=100, enabled=True, log_every=1, label="stage 0")
+    bar.first = (0, 0.0)  # the first iteration ended at t = 0 (after a long compile)
+    assert bar.eta(1, 1.0) == ""  # one iteration of pace is not enough
+    assert bar.eta(10, 5.0) == ", ~44s left"  # 0.5 s an iteration, 89 to go
+    assert bar.eta(10, 100.0) == ", ~15 min left"  # 10 s an iteration
+    assert bar.eta(2, 400.0) == ", ~5.4 h left"
+    r = optimize_actions(quad, 4, 3, OptimConfig(iters=5, lr=0.05, log_every=1))
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 5 and lines[-1].startswith("optimise [####################] 5/5")
+    assert "left" in lines[3] and "left" not in lines[-1]
+    assert f"loss={r.losses[-1]:.4g}" in lines[-1]

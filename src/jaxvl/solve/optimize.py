@@ -189,16 +189,32 @@ class _Progress:
         self.total, self.enabled, self.log_every, self.label = total, enabled, log_every, label
         self.tty = sys.stderr.isatty()
         self.t0 = time.perf_counter()
+        self.first: tuple[int, float] | None = None  # (iteration, time) of the first one
+
+    def eta(self, it: int, now: float) -> str:
+        """The time left at the pace since the first iteration shown (which carries the
+        compile, so it is left out), or "" before there is a pace to go by."""
+        if self.first is None or it - self.first[0] < 2:
+            return ""
+        left = (now - self.first[1]) / (it - self.first[0]) * (self.total - 1 - it)
+        return (f", ~{left:.0f}s left" if left < 120 else f", ~{left / 60:.0f} min left"
+                if left < 7200 else f", ~{left / 3600:.1f} h left")
 
     def show(self, it: int, loss: float, best: float, terms: dict[str, float]):
+        now = time.perf_counter()
+        if self.first is None:
+            self.first = (it, now)
         if not self.enabled or (it % self.log_every and it != self.total - 1):
             return
         width = 20
         done = int(width * (it + 1) / self.total)
         bar = "#" * done + "." * (width - done)
         tt = " ".join(f"{k}={v:.3g}" for k, v in terms.items())
-        el = time.perf_counter() - self.t0
-        line = f"{self.label} [{bar}] {it + 1}/{self.total} loss={loss:.4g} best={best:.4g} {tt} ({el:.0f}s)"
+        el = now - self.t0
+        eta = self.eta(it, now) if it < self.total - 1 else ""
+        # the time before the terms: a long line is cut at 200 characters on a terminal
+        line = (f"{self.label} [{bar}] {it + 1}/{self.total} loss={loss:.4g} best={best:.4g} "
+                f"({el:.0f}s{eta}) {tt}")
         if self.tty:
             sys.stderr.write("\r" + line[:200])
             if it == self.total - 1:
