@@ -64,6 +64,10 @@ def test_summary_and_files(solved):
     assert not any(k.startswith("feasible") for k in read_npz(out / "stage_00" / "solution.npz"))
     assert on_disk["stages"][0]["metrics"]["success"] == (
         st["metrics"]["iou"] >= 0.05)  # threshold of the stage
+    # the trajectory keeps the tool's pose frame for frame, from the sampled pose on
+    traj = read_npz(out / "stage_00" / "trajectory.npz")
+    assert str(traj["tool_0"]) == "pusher" and traj["tool_q_0"].shape[0] == traj["x"].shape[0]
+    np.testing.assert_allclose(traj["tool_q_0"][0], st["tool_q0"][0], atol=1e-6)
 
 
 def test_finished_stage_is_not_solved_again(solved, tiny_task, monkeypatch):

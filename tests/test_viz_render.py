@@ -192,6 +192,43 @@ def test_trajectory_to_gif(tmp_path):
         save_video(frames, tmp_path / "t.avi")
 
 
+def test_a_trajectory_draws_each_frames_own_tool(tmp_path):
+    """A stage whose sub-stages use different tools: one name and one pose per frame, each
+    frame drawn with its own tool (here a pusher, then a knife, then none), and a stored
+    trajectory.npz with tool_<j>/tool_q_<j> renders with its tools."""
+    from jaxvl.sim import get_tool
+    from jaxvl.viz.results import render_result, trajectory_tools
+
+    s = _scene()
+    xs = np.stack([s.positions()] * 6)
+    push, knife = get_tool("pusher"), get_tool("knife")
+    qp = np.tile(np.asarray(push.default_pose, np.float32), (3, 1))
+    qk = np.tile(np.asarray(knife.default_pose, np.float32), (2, 1))
+    names = ["pusher"] * 3 + ["knife"] * 2 + [None]
+    poses = list(qp) + list(qk) + [np.zeros(1)]
+    kw = {"width": 120, "height": 90, "bounds": "workspace"}
+    bare = trajectory_frames(xs, s.colors(), **kw)
+    drawn = trajectory_frames(xs, s.colors(), tool=names, tool_q=poses, **kw)
+    # the particles stand still, so a frame differs from its bare twin by its tool alone
+    changed = [not np.array_equal(a, b) for a, b in zip(bare, drawn)]
+    assert changed == [True] * 5 + [False]
+    # where the tool is drawn (frames differ in their step caption, so compare the masks)
+    mask = [np.any(a != b, axis=-1) for a, b in zip(bare, drawn)]
+    assert np.array_equal(mask[0], mask[2]) and not np.array_equal(mask[2], mask[3])
+    with pytest.raises(ValueError, match="one tool name and one pose per frame"):
+        trajectory_frames(xs, s.colors(), tool=names[:4], tool_q=poses, **kw)
+
+    arrays = {"x": xs[:5], "tool_0": np.array("pusher"), "tool_q_0": qp,
+              "tool_1": np.array("knife"), "tool_q_1": qk}
+    got_names, got_poses = trajectory_tools(arrays, 5)
+    assert got_names == names[:5] and np.array_equal(np.stack(got_poses[3:]), qk)
+    assert trajectory_tools(arrays, 6) == (None, None)  # they must add up to the frames
+    assert trajectory_tools({"x": xs}, 6) == (None, None)  # an archive without tools
+    np.savez(tmp_path / "trajectory.npz", colors=s.colors(), **arrays)
+    out = render_result(tmp_path / "trajectory.npz", tmp_path / "t.gif")
+    assert out.exists()
+
+
 def test_mp4_falls_back_to_gif_without_ffmpeg(tmp_path):
     from jaxvl.viz import has_mp4
 

@@ -452,9 +452,15 @@ def _run_stages(task, method: str, out: Path | None, scfg: SolveConfig, cfg: Sim
                    if getattr(s, "feasible_curve", None) is not None},
                 colors=frames[0].colors(), object_ids=object_ids, x_goal=goal_frame.positions(),
             )
+            # the tool's pose in every frame too (tool_<j>, tool_q_<j> per sub-stage, frame
+            # for frame with its part of x), so a video can draw the tool
+            tools = {f"tool_{j}": np.array(s.tool) for j, s in enumerate(sols)
+                     if len(s.traj_q) == len(s.traj_x)}
             atomic_write_npz(sdir / "trajectory.npz",
                              x=np.concatenate([s.traj_x for s in sols], 0).astype(np.float32),
-                             colors=frames[0].colors(), object_ids=object_ids)
+                             colors=frames[0].colors(), object_ids=object_ids, **tools,
+                             **{f"tool_q_{j}": np.asarray(s.traj_q, np.float32)
+                                for j, s in enumerate(sols) if f"tool_{j}" in tools})
             atomic_write_json(sdir / "result.json", result)
         summary["stages"].append(json.loads(json.dumps(result, default=_np_default)))
 

@@ -92,6 +92,23 @@ def _caption(results_dir: Path) -> str | None:
         return None
 
 
+def trajectory_tools(arrays: dict, n_frames: int) -> tuple[list | None, list | None]:
+    """The tool to draw in each frame of a stage's trajectory.npz, from its `tool_<j>` and
+    `tool_q_<j>` (one pair per sub-stage, in the order of its frames): (names, poses), one
+    per frame, or (None, None) when the archive has none (those written before they were
+    kept, or a plain positions archive) or they do not add up to its frames."""
+    names, poses = [], []
+    j = 0
+    while f"tool_{j}" in arrays and f"tool_q_{j}" in arrays:
+        q = np.asarray(arrays[f"tool_q_{j}"])
+        names += [str(arrays[f"tool_{j}"])] * len(q)
+        poses += list(q)
+        j += 1
+    if not names or len(names) != n_frames:
+        return None, None
+    return names, poses
+
+
 def render_result(path, out=None, *, view: str = "iso"):
     """Render a results directory or positions archive (see the module docstring).
 
@@ -121,7 +138,9 @@ def render_result(path, out=None, *, view: str = "iso"):
         rgb = npz_colors(arrays, x.shape[1])
         out = Path(out) if out is not None else base / "trajectory.gif"
         floor_y = float(np.clip(x[0, :, 1].min(), 0.0, 0.1)) if x.shape[1] else 0.0
-        return save_trajectory(x, rgb, out, view=view, title=npz.stem, floor_y=floor_y)
+        tool, tool_q = trajectory_tools(arrays, x.shape[0])
+        return save_trajectory(x, rgb, out, view=view, title=npz.stem, floor_y=floor_y,
+                               tool=tool, tool_q=tool_q)
     if x.ndim != 2 or x.shape[1] != 3:
         raise ValueError(f"{npz}: x must be (n, 3) or (T+1, n, 3), got {x.shape}")
     rgb = npz_colors(arrays, x.shape[0])

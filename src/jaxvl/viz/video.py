@@ -54,8 +54,10 @@ def trajectory_frames(
         x: (T+1, n, 3) particle positions per frame (or a `Trajectory`, whose `x` and
             `tool_q` are used).
         rgb: (n, 3) float colours (e.g. `scene.colors()`).
-        tool: tool name to draw, with `tool_q`.
-        tool_q: (T+1, pose_dim) tool poses per frame.
+        tool: tool name to draw, with `tool_q`; or one name per frame (None: no tool in
+            that frame), for a trajectory whose stages use different tools.
+        tool_q: (T+1, pose_dim) tool poses per frame; with one name per frame, one pose
+            per frame (their sizes may differ from tool to tool).
         view: camera preset.
         width, height: frame size in pixels.
         every: keep one frame in `every` (the last frame is always kept).
@@ -79,18 +81,34 @@ def trajectory_frames(
     keep = list(range(0, xs.shape[0], int(every)))
     if keep[-1] != xs.shape[0] - 1:
         keep.append(xs.shape[0] - 1)
-    qs = None
+    # (name, pose) per frame, or None: no tool drawn
+    per_frame = None
     if tool is not None and tool_q is not None:
-        qs = np.asarray(tool_q, np.float64)
-        if qs.ndim != 2 or qs.shape[0] != xs.shape[0]:
-            raise ValueError(
-                f"tool_q must be (T+1, pose_dim) = ({xs.shape[0]}, ...), got {qs.shape}"
-            )
+        if isinstance(tool, str):
+            qs = np.asarray(tool_q, np.float64)
+            if qs.ndim != 2 or qs.shape[0] != xs.shape[0]:
+                raise ValueError(
+                    f"tool_q must be (T+1, pose_dim) = ({xs.shape[0]}, ...), got {qs.shape}"
+                )
+            per_frame = [(tool, q) for q in qs]
+        else:
+            names, poses = list(tool), list(tool_q)
+            if len(names) != xs.shape[0] or len(poses) != xs.shape[0]:
+                raise ValueError(f"one tool name and one pose per frame are needed "
+                                 f"({xs.shape[0]}); got {len(names)} and {len(poses)}")
+            per_frame = [None if n is None else (str(n), np.asarray(q, np.float64).ravel())
+                         for n, q in zip(names, poses)]
+
+    def bodies_at(t):
+        if per_frame is None or per_frame[t] is None:
+            return ()
+        return tool_bodies(*per_frame[t])
+
     if isinstance(bounds, str):
         if bounds == "auto":
             pts = xs.reshape(-1, 3)
-            if qs is not None:
-                ends = [b for t in (0, xs.shape[0] - 1) for b in tool_bodies(tool, qs[t])]
+            if per_frame is not None:
+                ends = [b for t in (0, xs.shape[0] - 1) for b in bodies_at(t)]
                 pts = np.concatenate([pts] + [np.stack([b.pos - b.bounding_radius,
                                                         b.pos + b.bounding_radius]) for b in ends])
             bounds = _trajectory_bounds(pts)
@@ -102,7 +120,7 @@ def trajectory_frames(
     radius = auto_radius(xs[0])
     frames = []
     for t in keep:
-        bodies = tool_bodies(tool, qs[t]) if qs is not None else ()
+        bodies = bodies_at(t)
         label = f"{title}  (step {t}/{xs.shape[0] - 1})" if title else f"step {t}/{xs.shape[0] - 1}"
         frames.append(render_points(xs[t], rgb, camera=cam, radius=radius, bodies=bodies,
                                     title=label, floor_y=floor_y))
