@@ -430,3 +430,19 @@ def test_cli_checks_every_program_before_it_solves_anything(tiny_task, tmp_path)
                           "unknown_object")
     assert "green cube" in msg and str(path / "task.json") in msg
     assert not out.exists()
+
+
+def test_cli_video_draws_each_stage_with_its_tool(solved, tmp_path, tiny_task, capsys):
+    """`--video` writes every stage's trajectory.gif, one frame per simulated step, with the
+    tool in it (read back from the stored trajectory here: the stage is not solved again)."""
+    import shutil
+
+    import imageio.v3 as iio
+
+    out = shutil.copytree(solved[0], tmp_path / "r")
+    assert cli_main(["solve", str(tiny_task), "--iters", "3", "--samples", "64", "--quiet",
+                     "--no-picture", "--video", "--out", str(out)]) == 0
+    gif = out / "stage_00" / "trajectory.gif"
+    assert f"video: {gif}" in capsys.readouterr().out
+    frames = iio.imread(gif, index=None)
+    assert frames.shape[0] == read_npz(out / "stage_00" / "trajectory.npz")["x"].shape[0] == 5

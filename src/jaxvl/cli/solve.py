@@ -132,6 +132,13 @@ def run(args) -> int:
             print(f"picture: {pic}")
         except ImportError as e:  # viz is optional for solving
             print(f"(no picture: {e})", file=sys.stderr)
+    if args.video:
+        from jaxvl.viz import render_result
+
+        for st in summary["stages"]:
+            traj = out / f"stage_{st['stage']:02d}" / "trajectory.npz"
+            if traj.is_file():  # each stage's frames, with its tools
+                print(f"video: {render_result(traj, traj.with_name('trajectory.gif'))}")
     return 0
 
 
@@ -174,4 +181,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", default=None, help="results directory (default runs/TASK/METHOD)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--no-picture", action="store_true", help="do not render final vs goal")
+    p.add_argument("--video", action="store_true",
+                   help="also draw each stage's trajectory, tool included, to "
+                        "stage_KK/trajectory.gif")
     p.set_defaults(func=run)
