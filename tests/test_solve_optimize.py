@@ -308,3 +308,15 @@ def test_the_progress_line_says_how_long_is_left_at_the_pace_after_the_compile(c
     assert len(lines) == 5 and lines[-1].startswith("optimise [####################] 5/5")
     assert "left" in lines[3] and "left" not in lines[-1]
     assert f"loss={r.losses[-1]:.4g}" in lines[-1]
+
+
+def test_a_resumed_run_says_where_it_resumes(tmp_path, capsys):
+    ck = tmp_path / "ck.npz"
+    optimize_actions(quad, 4, 3, OptimConfig(iters=10, lr=0.05, checkpoint_every=5,
+                                             progress=False), checkpoint=ck)
+    best = float(read_npz(ck)["best_loss"])
+    optimize_actions(quad, 4, 3, OptimConfig(iters=12, lr=0.05, checkpoint_every=5,
+                                             log_every=100), checkpoint=ck, label="stage 0")
+    err = capsys.readouterr().err
+    assert err.startswith(f"stage 0: resuming from {ck} at iteration 10 of 12 (best loss "
+                          f"{best:.4g} at ")

@@ -375,6 +375,10 @@ def optimize_actions(
         )
 
     bar = _Progress(cfg.iters, cfg.progress, cfg.log_every, label)
+    if start and cfg.progress:
+        print(f"{label}: resuming from {checkpoint} at iteration {start} of {cfg.iters}"
+              + (f" (best loss {best_loss:.4g} at {best_iter})" if np.isfinite(best_loss)
+                 else ""), file=sys.stderr, flush=True)
     t0 = time.perf_counter()
     n_done = start
     # Ctrl-C ends the run at the end of the iteration it falls in, with a checkpoint of
