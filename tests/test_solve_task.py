@@ -70,16 +70,22 @@ def test_summary_and_files(solved):
     np.testing.assert_allclose(traj["tool_q_0"][0], st["tool_q0"][0], atol=1e-6)
 
 
-def test_finished_stage_is_not_solved_again(solved, tiny_task, monkeypatch):
+def test_finished_stage_is_not_solved_again(solved, tiny_task, monkeypatch, capsys):
+    """Whether the progress bar is shown changes nothing that is solved: a result solved
+    quietly is read back by a run that shows it (`jaxvl solve` without --quiet), which
+    says so."""
     out, s = solved
 
     def boom(*a, **k):
         raise AssertionError("a finished stage was solved again")
 
     monkeypatch.setattr(run_mod, "solve_stage", boom)
-    again = run_task(load_task(tiny_task), "ours", out,
-                     SolveConfig(iters=3, n_samples=64, progress=False))
-    assert again["stages"][0]["metrics"] == s["stages"][0]["metrics"]
+    for progress in (False, True):
+        again = run_task(load_task(tiny_task), "ours", out,
+                         SolveConfig(iters=3, n_samples=64, progress=progress))
+        assert again["stages"][0]["metrics"] == s["stages"][0]["metrics"]
+    assert capsys.readouterr().err == f"tiny_push stage 0: solved before, read back from " \
+                                      f"{out / 'stage_00'}\n"
 
 
 def test_cli_solve_prints_the_table(solved, tiny_task, capsys):

@@ -28,6 +28,7 @@ import hashlib
 import json
 import platform
 import subprocess
+import sys
 import time
 import warnings
 from pathlib import Path
@@ -136,6 +137,11 @@ _RECORD_IF_SET = {"init": "zero", "max_iters": None, "check_every": 20, "patienc
 def solve_record(scfg: SolveConfig) -> dict:
     """The solver settings as stored in a result's config (and hashed into its key)."""
     d = dataclasses.asdict(scfg)
+    # The progress bar changes nothing that is solved. It was once hashed as it was set, so
+    # `jaxvl solve T --quiet` did not reuse `jaxvl solve T` (and deleted its checkpoints as
+    # another problem's); it is recorded as False for every run, the value of every stored
+    # benchmark result, whose keys are thus unchanged.
+    d["progress"] = False
     for k, default in _RECORD_IF_SET.items():
         if d.get(k) == default:
             d.pop(k)
@@ -367,6 +373,9 @@ def _run_stages(task, method: str, out: Path | None, scfg: SolveConfig, cfg: Sim
                 else:
                     x_cur = None  # not kept; no later stage needs it
                 summary["stages"].append(prev)
+                if scfg.progress and not reuse_only:
+                    print(f"{task.name} stage {k}: solved before, read back from {sdir}",
+                          file=sys.stderr, flush=True)
                 continue
             why = ("stored with another config" if prev.get("config_hash") != chash else
                    ranking if ranking and prev.get("stage_key") == skey else
