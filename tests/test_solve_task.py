@@ -164,6 +164,24 @@ def test_max_iters_goes_on_until_the_key_frame_is_reached(tiny_task, tmp_path, t
     assert "max_iters" not in run_mod.solve_record(SolveConfig(iters=3))
 
 
+def test_settings_that_change_nothing_solved_do_not_change_the_key():
+    """A result is keyed by what was solved: the progress bar, the probes' length with one
+    start, CPDeform's rounds for ours and the check interval without early stopping are
+    left out of it; each keys the result where the run uses it."""
+    rec = run_mod.solve_record
+    base = rec(SolveConfig(iters=5))
+    assert base["progress"] is False  # as every stored benchmark result has it
+    for unused in ({"progress": True}, {"probe_iters": 3}, {"cpdeform_rounds": 5},
+                   {"check_every": 7}):
+        assert rec(SolveConfig(iters=5, **unused)) == base, unused
+    assert rec(SolveConfig(iters=5, starts=2, probe_iters=3)) != rec(
+        SolveConfig(iters=5, starts=2))
+    assert rec(SolveConfig(iters=5, method="cpdeform", cpdeform_rounds=5)) != rec(
+        SolveConfig(iters=5, method="cpdeform"))
+    assert rec(SolveConfig(iters=5, max_iters=9, check_every=7)) != rec(
+        SolveConfig(iters=5, max_iters=9))
+
+
 def test_patience_restarts_are_recorded_and_keyed(tiny_task, tmp_path, capsys):
     """A run with plateau restarts records them and its settings; the constant step's
     record has neither, so results stored before restarts existed keep their keys."""

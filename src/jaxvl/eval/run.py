@@ -142,6 +142,15 @@ def solve_record(scfg: SolveConfig) -> dict:
     # another problem's); it is recorded as False for every run, the value of every stored
     # benchmark result, whose keys are thus unchanged.
     d["progress"] = False
+    # Likewise the settings that the run does not use: the probes' length with one start,
+    # CPDeform's rounds for another method, the check interval without early stopping.
+    plain = SolveConfig()
+    if d["starts"] == 1:
+        d["probe_iters"] = plain.probe_iters
+    if d["method"] != "cpdeform":
+        d["cpdeform_rounds"] = plain.cpdeform_rounds
+    if d.get("max_iters") is None:
+        d["check_every"] = plain.check_every
     for k, default in _RECORD_IF_SET.items():
         if d.get(k) == default:
             d.pop(k)
