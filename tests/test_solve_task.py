@@ -99,7 +99,8 @@ def test_cli_solve_prints_the_table(solved, tiny_task, capsys):
 
 def test_cli_demo_solves_and_draws(tiny_task, tmp_path, capsys):
     """`jaxvl demo` (the README's main job) end to end on a small task: it solves with the
-    solve command's defaults, prints the table and writes results and the picture."""
+    solve command's defaults, prints the table and writes results, the picture and the
+    video of the trajectory."""
     out = tmp_path / "demo"
     rc = cli_main(["demo", "--task", str(tiny_task), "--iters", "2", "--out", str(out)])
     assert rc == 0
@@ -108,6 +109,7 @@ def test_cli_demo_solves_and_draws(tiny_task, tmp_path, capsys):
     s = json.loads((out / "summary.json").read_text())
     assert s["config"]["solve"]["iters"] == 2 and s["config"]["solve"]["n_samples"] == 1000
     assert (out / "final_vs_goal.png").stat().st_size > 0
+    assert (out / "stage_00" / "trajectory.gif").stat().st_size > 0
 
 
 def test_bad_stage_and_method_are_clear_errors(tiny_task):

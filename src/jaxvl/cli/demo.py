@@ -12,21 +12,22 @@ import argparse
 DEMO_TASK = "deform_press"
 
 
-def solve_args(task: str, iters: int, out: str) -> argparse.Namespace:
-    """`jaxvl solve TASK --iters N --out OUT` as the solve command itself parses it, so the
-    demo gets every option's default from the one place that defines them (a namespace
-    written out here fell behind when `solve` gained options)."""
+def solve_args(task: str, iters: int, out: str, video: bool = True) -> argparse.Namespace:
+    """`jaxvl solve TASK --iters N --out OUT [--video]` as the solve command itself parses
+    it, so the demo gets every option's default from the one place that defines them (a
+    namespace written out here fell behind when `solve` gained options)."""
     from jaxvl.cli import solve
 
     parser = argparse.ArgumentParser(prog="jaxvl")
     solve.register(parser.add_subparsers())
-    return parser.parse_args(["solve", task, "--iters", str(iters), "--out", out])
+    return parser.parse_args(["solve", task, "--iters", str(iters), "--out", out]
+                             + (["--video"] if video else []))
 
 
 def run(args) -> int:
     from jaxvl.cli.solve import run as solve_run
 
-    return solve_run(solve_args(args.task, args.iters, args.out))
+    return solve_run(solve_args(args.task, args.iters, args.out, video=not args.no_video))
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -34,4 +35,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--task", default=DEMO_TASK, help=f"task to solve (default {DEMO_TASK})")
     p.add_argument("--iters", type=int, default=80, help="Adam iterations (default 80)")
     p.add_argument("--out", default="runs/demo")
+    p.add_argument("--no-video", action="store_true",
+                   help="skip the video of the solved trajectory (OUT/stage_00/trajectory.gif)")
     p.set_defaults(func=run)
