@@ -472,3 +472,7 @@ def test_cli_video_draws_each_stage_with_its_tool(solved, tmp_path, tiny_task, c
     assert f"video: {gif}" in capsys.readouterr().out
     frames = iio.imread(gif, index=None)
     assert frames.shape[0] == read_npz(out / "stage_00" / "trajectory.npz")["x"].shape[0] == 5
+    from jaxvl.viz.results import _trajectory_title
+
+    assert _trajectory_title(out / "stage_00" / "trajectory.npz") == "tiny_push stage 0 (ours)"
+    assert _trajectory_title(tmp_path / "loose.npz") == "loose"

@@ -74,6 +74,22 @@ def find_npz(path) -> Path:
     return found[0]
 
 
+def _trajectory_title(npz: Path) -> str:
+    """"<task> stage K (<method>)" for a stage's trajectory.npz in a results directory
+    (from the summary.json above it), else the file's stem."""
+    import re
+
+    m = re.fullmatch(r"stage_(\d+)", npz.parent.name)
+    f = npz.parent.parent / "summary.json"
+    if m and f.is_file():
+        try:
+            s = json.loads(f.read_text())
+            return f"{s['task']} stage {int(m.group(1))} ({s['method']})"
+        except (OSError, ValueError, TypeError, KeyError):
+            pass
+    return npz.stem
+
+
 def _caption(results_dir: Path) -> str | None:
     f = results_dir / "summary.json"
     if not f.is_file():
@@ -139,8 +155,8 @@ def render_result(path, out=None, *, view: str = "iso"):
         out = Path(out) if out is not None else base / "trajectory.gif"
         floor_y = float(np.clip(x[0, :, 1].min(), 0.0, 0.1)) if x.shape[1] else 0.0
         tool, tool_q = trajectory_tools(arrays, x.shape[0])
-        return save_trajectory(x, rgb, out, view=view, title=npz.stem, floor_y=floor_y,
-                               tool=tool, tool_q=tool_q)
+        return save_trajectory(x, rgb, out, view=view, title=_trajectory_title(npz),
+                               floor_y=floor_y, tool=tool, tool_q=tool_q)
     if x.ndim != 2 or x.shape[1] != 3:
         raise ValueError(f"{npz}: x must be (n, 3) or (T+1, n, 3), got {x.shape}")
     rgb = npz_colors(arrays, x.shape[0])
