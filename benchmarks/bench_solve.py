@@ -309,32 +309,22 @@ def verify_results(tasks) -> list[str]:
     or goal changed since it was stored, or a task that no longer exists, is reported. A
     table built from such a result would show a figure nobody can reproduce.
     """
-    from jaxvl.eval.run import StaleResultError
+    from jaxvl.eval.run import check_stored
 
     by_name = {t.name: t for t in tasks}
     stale = []
     for f in sorted((RESULTS / "solve").glob("*/*/summary.json")):
         try:
-            s = read_json(f)
+            name = read_json(f)["task"]
         except UnreadableFileError as e:
             stale.append(f"{f.parent}: {e.path.name} cannot be read: {e.reason}")
             continue
-        task = by_name.get(s["task"])
-        if task is None:
-            stale.append(f"{f.parent}: task {s['task']!r} is not in the task set")
+        if name not in by_name:
+            stale.append(f"{f.parent}: task {name!r} is not in the task set")
             continue
-        rec = {k: v for k, v in s["config"]["solve"].items()
-               if k not in ("init_version", "method", "plateau")}
-        try:
-            scfg = SolveConfig(**rec)
-            again = run_task(task, s["method"], f.parent, scfg, stages=s["config"].get("stages"),
-                             reuse_only=True)
-        except (StaleResultError, TypeError, ValueError) as e:
-            stale.append(f"{f.parent}: {e}")
-            continue
-        if again["final"]["iou"] != s["final"]["iou"]:
-            stale.append(f"{f.parent}: final IoU {s['final']['iou']} stored, "
-                         f"{again['final']['iou']} from its stages")
+        why = check_stored(by_name[name], f.parent)
+        if why is not None:
+            stale.append(f"{f.parent}: {why}")
     return stale
 
 

@@ -116,6 +116,7 @@ def test_show_describes_a_shipped_task_and_its_stored_results(tmp_path, capsys):
     assert f"doing nothing: {m['initial_iou']:.3f}" in out
     row = next(ln for ln in out.splitlines() if ln.split()[:1] == ["ours_500it"])
     assert row.split()[1:5] == ["ours", "500", f"{m['iou']:.3f}", "yes"]
+    assert row.split()[-1] == "yes"  # current: today's code reads it back whole
 
     # another results root: a finished run, an unfinished one, a corrupt one
     root = tmp_path / "results"
@@ -130,6 +131,9 @@ def test_show_describes_a_shipped_task_and_its_stored_results(tmp_path, capsys):
     lines = capsys.readouterr().out.splitlines()
     assert any(ln.split()[:3] == ["ours", "ours", "500"] for ln in lines)
     assert "  killed: no summary.json (unfinished?)" in lines
+    # a summary without its stages' files is no result today's code can read back
+    assert any(ln.startswith("  ours: not current: cut_half (ours): stage 0 would be solved "
+                             "again: no stored result") for ln in lines), lines
     assert f"  running: being solved now, by process {os.getpid()} on" in "\n".join(lines)
     assert any(ln.startswith("  torn: summary.json unreadable:") for ln in lines)
     assert main(["tasks", "show", "cut_half", "--no-results"]) == 0

@@ -194,3 +194,22 @@ def test_the_command_line_says_warning_and_error_in_its_own_words(tiny, tmp_path
     assert cli_main(["render", str(out)]) == 2
     err = capsys.readouterr().err
     assert "jaxvl render: " in err and "final_state.npz: not a readable .npz archive" in err
+
+
+def test_check_stored_says_whether_a_result_is_current_and_why_not(tiny, tmp_path):
+    from jaxvl.eval.run import check_stored
+
+    task_dir, solved, _ = tiny
+    task = load_task(task_dir)
+    assert check_stored(task, solved) is None
+    out = shutil.copytree(solved, tmp_path / "r")
+    _cut(out / "stage_00" / "solution.npz")
+    assert check_stored(task, out).startswith("tiny_push (ours): stage 0 would be solved "
+                                              "again: its solution.npz cannot be read")
+    assert not list(out.rglob("*.unreadable"))  # asking changes nothing
+    (out / "summary.json").write_text("{")
+    assert check_stored(task, out).startswith("summary.json cannot be read: not valid JSON")
+    other = Task(name="other", category="move", keyframes=task.keyframes, stages=task.stages,
+                 sim=task.sim)
+    assert check_stored(other, solved) == "it is a result of task 'tiny_push', not 'other'"
+    assert check_stored(task, tmp_path) == "no summary.json"

@@ -187,11 +187,13 @@ def _cmd_validate(args) -> int:
 _REPO_RESULTS = Path(__file__).resolve().parents[3] / "benchmarks" / "results" / "solve"
 
 
-def stored_results(task_name: str, root: Path | None = None) -> list[dict]:
+def stored_results(task_name: str, root: Path | None = None, task=None) -> list[dict]:
     """One row per results directory under `root/<task_name>/` that has a readable
     `summary.json`: dir, method, iters, final IoU, success, stages passed, processor.
     Directories without one, or with one that does not parse, get a row with `error`
-    (one that a solve holds now says so, and by whom)."""
+    (one that a solve holds now says so, and by whom). Given the `task` itself, each row
+    also says whether today's code reads the result back whole (`stale`: None, or why not;
+    `jaxvl.eval.run.check_stored`)."""
     from jaxvl.solve.io import held_by
 
     base = (root if root is not None else _REPO_RESULTS) / task_name
@@ -217,6 +219,10 @@ def stored_results(task_name: str, root: Path | None = None) -> list[dict]:
                 "stages": len(stages), "seconds": float(s["final"].get("seconds", 0.0)),
                 "cpu": s.get("machine", {}).get("cpu", "-"),
             })
+            if task is not None:
+                from jaxvl.eval.run import check_stored
+
+                rows[-1]["stale"] = check_stored(task, d)
         except (OSError, ValueError, KeyError, TypeError) as e:
             rows.append({"dir": d.name, "error": f"summary.json unreadable: {e}"})
     return rows
@@ -275,15 +281,20 @@ def format_task(task, results: list[dict] | None = None, results_root: Path | No
             lines.append(f"no stored results in {where}")
         else:
             lines.append(f"stored results ({where}):")
+            checked = any("stale" in r for r in results)
             rows = [("dir", "method", "iters", "final IoU", "success", "stages passed",
-                     "s", "processor")]
+                     "s", "processor") + (("current",) if checked else ())]
             for r in (r for r in results if "error" not in r):
                 rows.append((r["dir"], r["method"], r["iters"], f"{r['iou']:.3f}",
                              "yes" if r["success"] else "no",
                              f"{r['passed']} of {r['stages']}", f"{r['seconds']:.0f}",
-                             r["cpu"]))
+                             r["cpu"])
+                            + ((("yes" if r.get("stale") is None else "no"),) if checked
+                               else ()))
             lines += ["  " + r for r in _table(rows)] if len(rows) > 1 else []
             lines += [f"  {r['dir']}: {r['error']}" for r in results if "error" in r]
+            lines += [f"  {r['dir']}: not current: {r['stale']}" for r in results
+                      if r.get("stale") is not None]
     return "\n".join(lines)
 
 
@@ -293,7 +304,7 @@ def _cmd_show(args) -> int:
 
     task = load_task(resolve_task_path(args.task))
     root = Path(args.results) if args.results else None
-    results = None if args.no_results else stored_results(task.name, root)
+    results = None if args.no_results else stored_results(task.name, root, task=task)
     print(format_task(task, results, root))
     return 0
 

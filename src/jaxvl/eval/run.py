@@ -510,6 +510,33 @@ def _run_stages(task, method: str, out: Path | None, scfg: SolveConfig, cfg: Sim
     return summary
 
 
+def check_stored(task, results_dir: Path) -> str | None:
+    """Whether a stored result still answers `task` with today's code: None when every
+    stage is read back whole (`run_task(reuse_only=True)`, which solves and writes
+    nothing) and gives the stored final IoU, else why not (a stage would be solved again,
+    a file cannot be read, the summary is not for this task)."""
+    results_dir = Path(results_dir)
+    try:
+        s = read_json(results_dir / "summary.json")
+    except FileNotFoundError:
+        return "no summary.json"
+    except UnreadableFileError as e:
+        return f"{e.path.name} cannot be read: {e.reason}"
+    try:
+        if s["task"] != task.name:
+            return f"it is a result of task {s['task']!r}, not {task.name!r}"
+        rec = {k: v for k, v in s["config"]["solve"].items()
+               if k not in ("init_version", "method", "plateau")}
+        again = run_task(task, s["method"], results_dir, SolveConfig(**rec),
+                         stages=s["config"].get("stages"), reuse_only=True)
+    except (StaleResultError, TypeError, ValueError, KeyError) as e:
+        return str(e) if not isinstance(e, KeyError) else f"summary.json lacks {e}"
+    if again["final"]["iou"] != s["final"]["iou"]:
+        return (f"final IoU {s['final']['iou']} stored, {again['final']['iou']} from its "
+                f"stages")
+    return None
+
+
 def _np_default(o):
     if isinstance(o, np.ndarray):
         return o.tolist()
