@@ -215,9 +215,9 @@ def _read_stored_stage(sdir: Path, has_sol: bool) -> tuple[dict, dict | None]:
     what reusing them needs; `UnreadableFileError` names the file that does not."""
     prev = read_json(sdir / "result.json")
     if not isinstance(prev, dict) or not isinstance(prev.get("metrics"), dict) \
-            or not {"iou", "success"} <= prev["metrics"].keys():
+            or not {"iou", "success"} <= prev["metrics"].keys() or "seconds" not in prev:
         raise UnreadableFileError(sdir / "result.json", "not a stage result (no metrics with "
-                                                         "iou and success)")
+                                                         "iou and success, or no seconds)")
     sol = None
     if has_sol:
         sol = read_npz(sdir / "solution.npz")
