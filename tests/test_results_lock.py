@@ -78,3 +78,18 @@ def test_a_killed_holder_leaves_no_stale_lock(tmp_path):
     assert held_by(out) is None
     with exclusive(out):
         assert held_by(out).startswith(f"process {os.getpid()} ")
+
+
+def test_a_file_system_without_locks_only_warns(tmp_path, monkeypatch):
+    import errno
+    import fcntl
+
+    def no_locks(fd, op):
+        raise OSError(errno.ENOLCK, "No locks available")
+
+    monkeypatch.setattr(fcntl, "flock", no_locks)
+    ran = []
+    with pytest.warns(UserWarning, match="cannot lock it .No locks available.; solving "
+                                         "without the guard"), exclusive(tmp_path / "r"):
+        ran.append(True)
+    assert ran == [True]

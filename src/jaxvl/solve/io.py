@@ -157,6 +157,13 @@ def exclusive(directory: Path):
             raise ResultsInUseError(
                 f"{directory} is being written by {holder}; wait for that solve to end, or "
                 f"give this one another results directory (--out)") from None
+        except OSError as e:  # a file system without locks (some network mounts)
+            import warnings
+
+            warnings.warn(f"{directory}: cannot lock it ({e.strerror}); solving without the "
+                          "guard against a second solve in the same directory", stacklevel=3)
+            yield
+            return
         try:
             f.seek(0)
             f.truncate()
