@@ -1,6 +1,7 @@
 """The Adam trajectory optimiser: convergence, projection, NaN skipping, best-kept, resume."""
 
 import dataclasses
+import re
 import warnings
 
 import jax.numpy as jnp
@@ -257,39 +258,74 @@ def test_a_loss_ranked_checkpoint_is_not_resumed_by_a_ranked_loss(tmp_path):
     assert bool(read_npz(ck)["ranked"])
 
 
+CTRL_C_SCRIPT = r"""
+import json, os, signal, sys
+import jax.numpy as jnp
+import numpy as np
+from jaxvl.solve.io import read_npz
+from jaxvl.solve.optimize import OptimConfig, optimize_actions
+
+TARGET = jnp.asarray(np.linspace(-0.5, 0.5, 12).reshape(4, 3), jnp.float32)
+
+def quad(a):
+    d = jnp.sum((a - TARGET) ** 2)
+    return d, {"d": d}
+
+cfg = OptimConfig(iters=40, lr=0.05, checkpoint_every=25, progress=False)
+full = optimize_actions(quad, 4, 3, cfg)
+ck = sys.argv[1]
+calls = []
+
+def interrupt_at_the_third_check(best):  # a `stop` test: called every 3 iterations
+    calls.append(1)
+    if len(calls) == 3:
+        os.kill(os.getpid(), signal.SIGINT)  # what Ctrl-C sends
+    return False
+
+before = signal.getsignal(signal.SIGINT)
+out = {}
+try:
+    optimize_actions(quad, 4, 3, cfg, checkpoint=ck, stop=interrupt_at_the_third_check,
+                     min_iters=4, check_every=3)
+except KeyboardInterrupt as e:
+    out["message"] = str(e)
+out["handler_back"] = signal.getsignal(signal.SIGINT) is before
+out["saved_at"] = int(read_npz(ck)["iteration"])
+resumed = optimize_actions(quad, 4, 3, cfg, checkpoint=ck)
+out["same_losses"] = bool(np.array_equal(resumed.losses, full.losses))
+out["same_actions"] = bool(np.array_equal(resumed.actions, full.actions))
+try:  # without a checkpoint there is nothing to save: Python's own Ctrl-C, at once
+    optimize_actions(quad, 4, 3, cfg, stop=lambda b: os.kill(os.getpid(), signal.SIGINT),
+                     min_iters=4, check_every=3)
+except KeyboardInterrupt as e:
+    out["plain"] = str(e)
+print("@@" + json.dumps(out))
+"""
+
+
 def test_ctrl_c_ends_at_an_iteration_boundary_with_a_checkpoint_and_resumes_exactly(tmp_path):
     """A first SIGINT lets the iteration it falls in finish, writes that iteration's
     checkpoint (not the last multiple of checkpoint_every) and raises KeyboardInterrupt;
-    the same call then resumes and ends where an uninterrupted run ends, to the bit."""
+    the same call then resumes and ends where an uninterrupted run ends, to the bit. In a
+    process of its own: signals reach only a main thread, and a test runner's worker may
+    run tests elsewhere or ignore SIGINT."""
+    import json
     import os
-    import signal
+    import subprocess
+    import sys
 
-    cfg = OptimConfig(iters=40, lr=0.05, checkpoint_every=25, progress=False)
-    full = optimize_actions(quad, 4, 3, cfg)
     ck = tmp_path / "ck.npz"
-    calls = []
-
-    def interrupt_at_the_third_check(best):  # a `stop` test: called every 3 iterations
-        calls.append(1)
-        if len(calls) == 3:
-            os.kill(os.getpid(), signal.SIGINT)
-        return False
-
-    before = signal.getsignal(signal.SIGINT)
-    with pytest.raises(KeyboardInterrupt, match=r"interrupted after iteration 10; its "
-                                                 r"checkpoint .*ck.npz is saved"):
-        optimize_actions(quad, 4, 3, cfg, checkpoint=ck, stop=interrupt_at_the_third_check,
-                         min_iters=4, check_every=3)
-    assert signal.getsignal(signal.SIGINT) is before  # the handler is given back
-    assert int(read_npz(ck)["iteration"]) == 10  # checkpoint_every alone would keep none
-    resumed = optimize_actions(quad, 4, 3, cfg, checkpoint=ck)
-    np.testing.assert_array_equal(resumed.losses, full.losses)
-    np.testing.assert_array_equal(resumed.actions, full.actions)
-    # Without a checkpoint there is nothing to save: Ctrl-C is Python's own, at once.
-    with pytest.raises(KeyboardInterrupt) as e:
-        optimize_actions(quad, 4, 3, cfg, stop=lambda b: os.kill(os.getpid(), signal.SIGINT),
-                         min_iters=4, check_every=3)
-    assert "checkpoint" not in str(e.value)
+    run = subprocess.run([sys.executable, "-c", CTRL_C_SCRIPT, str(ck)], capture_output=True,
+                         text=True, check=False, timeout=600,
+                         env={**os.environ, "JAX_PLATFORMS": "cpu"})
+    assert run.returncode == 0, run.stderr[-3000:]
+    out = json.loads(run.stdout.rsplit("@@", 1)[1])
+    assert re.fullmatch(r"optimise: interrupted after iteration 10; its checkpoint .*ck.npz "
+                        r"is saved, and the same call resumes from it", out["message"]), out
+    assert out["handler_back"]  # the handler is given back
+    assert out["saved_at"] == 10  # checkpoint_every alone would have kept none by then
+    assert out["same_losses"] and out["same_actions"]
+    assert "checkpoint" not in out["plain"]
 
 
 def test_the_progress_line_says_how_long_is_left_at_the_pace_after_the_compile(capsys):
