@@ -274,6 +274,9 @@ def quad(a):
 cfg = OptimConfig(iters=40, lr=0.05, checkpoint_every=25, progress=False)
 full = optimize_actions(quad, 4, 3, cfg)
 ck = sys.argv[1]
+# Ctrl-C as in a terminal: a shell's background job (CI's, say) starts with SIGINT ignored,
+# and a process told to ignore it is left so (checked last)
+signal.signal(signal.SIGINT, signal.default_int_handler)
 calls = []
 
 def interrupt_at_the_third_check(best):  # a `stop` test: called every 3 iterations
@@ -299,6 +302,11 @@ try:  # without a checkpoint there is nothing to save: Python's own Ctrl-C, at o
                      min_iters=4, check_every=3)
 except KeyboardInterrupt as e:
     out["plain"] = str(e)
+signal.signal(signal.SIGINT, signal.SIG_IGN)
+calls.clear()
+r = optimize_actions(quad, 4, 3, cfg, checkpoint=ck + ".3", stop=interrupt_at_the_third_check,
+                     min_iters=4, check_every=3)  # the SIGINT is ignored: the run goes on
+out["ignored_runs_on"] = r.iters_run == 40 and signal.getsignal(signal.SIGINT) is signal.SIG_IGN
 print("@@" + json.dumps(out))
 """
 
@@ -326,6 +334,7 @@ def test_ctrl_c_ends_at_an_iteration_boundary_with_a_checkpoint_and_resumes_exac
     assert out["saved_at"] == 10  # checkpoint_every alone would have kept none by then
     assert out["same_losses"] and out["same_actions"]
     assert "checkpoint" not in out["plain"]
+    assert out["ignored_runs_on"]  # told to ignore SIGINT, it is not made to stop
 
 
 def test_the_progress_line_says_how_long_is_left_at_the_pace_after_the_compile(capsys):

@@ -240,6 +240,9 @@ def _interrupt_after_iteration(active: bool):
         yield flag
         return
     previous = signal.getsignal(signal.SIGINT)
+    if previous in (signal.SIG_IGN, None):  # a process told to ignore Ctrl-C (a shell's
+        yield flag                          # background job) is left as it was told
+        return
 
     def first(signum, frame):
         flag.append(True)
