@@ -252,6 +252,7 @@ def collect(tasks, methods) -> list[dict]:
                      "seed": int(s["config"]["solve"].get("seed", 0)),
                      "max_iters": s["config"]["solve"].get("max_iters"),
                      "patience": s["config"]["solve"].get("patience"),
+                     "starts": int(s["config"]["solve"].get("starts", 1)),
                      # Iterations actually run, summed over stages (None for results
                      # stored before they were recorded).
                      "iters_run": (sum(sum(st["iters_run"]) for st in s.get("stages", []))
@@ -282,7 +283,7 @@ def budget_tag(iters: int, max_iters: int | None = None) -> str:
 
 def result_dir(task: str, method: str, iters: int, init: str = "zero",
                max_iters: int | None = None, seed: int = 0,
-               patience: int | None = None) -> Path:
+               patience: int | None = None, starts: int = 1) -> Path:
     """Where one (task, method, budget, warm start) solve keeps its results.
 
     The quick budget (60 iterations) keeps the plain <task>/<method> directory; every
@@ -291,13 +292,16 @@ def result_dir(task: str, method: str, iters: int, init: str = "zero",
     (a 500-iteration `--full` run once shared the quick table's directories on the five
     quick tasks and would have replaced their results). A budget that stops on reaching
     the key frame is <method>_<iters>to<max_iters>it. Restarts on a plateau of P
-    iterations (`SolveConfig.patience`) add _p<P>, and a seed k other than 0 _s<k>.
+    iterations (`SolveConfig.patience`) add _p<P>, K > 1 probed starts
+    (`SolveConfig.starts`) _k<K>, and a seed k other than 0 _s<k>.
     """
     name = method if init == "zero" else f"{method}-{init}"
-    plain = iters == 60 and max_iters is None and patience is None
+    plain = iters == 60 and max_iters is None and patience is None and starts == 1
     d = name if plain else f"{name}_{budget_tag(iters, max_iters)}"
     if patience is not None:
         d += f"_p{int(patience)}"
+    if starts != 1:
+        d += f"_k{int(starts)}"
     return RESULTS / "solve" / task / (d if seed == 0 else f"{d}_s{int(seed)}")
 
 
@@ -330,14 +334,14 @@ def verify_results(tasks) -> list[str]:
 
 def _run_job(job) -> str:
     """One (task, method) solve in a worker process (results go to disk)."""
-    path, method, iters, init, max_iters, seed, patience = job
+    path, method, iters, init, max_iters, seed, patience, starts = job
     task = load_task(path)
-    out = result_dir(task.name, method, iters, init, max_iters, seed, patience)
+    out = result_dir(task.name, method, iters, init, max_iters, seed, patience, starts)
     t0 = time.perf_counter()
     try:
         s = run_task(task, method, out, SolveConfig(iters=iters, progress=False, init=init,
                                                     max_iters=max_iters, seed=seed,
-                                                    patience=patience))
+                                                    patience=patience, starts=starts))
     except ResultsInUseError as e:  # another bench (or shard) is solving it: leave it be
         return f"{task.name:18s} {method:12s} seed {seed} skipped: {e}"
     return (f"{task.name:18s} {method:12s} seed {seed} IoU {s['final']['iou']:.3f} "
@@ -357,6 +361,10 @@ def main(argv=None) -> int:
                     help="go back to the best actions with half the step after this many "
                          "iterations without a new best (SolveConfig.patience); own "
                          "results/table")
+    ap.add_argument("--starts", type=int, default=1,
+                    help="probe this many of the sampler's best distinct poses for a few "
+                         "iterations and solve from the best (SolveConfig.starts; the "
+                         "methods that sample a pose); own results/table")
     ap.add_argument("--shard", default="1/1", help="i/n: run every n-th (task, method) from i")
     ap.add_argument("--table-only", action="store_true")
     ap.add_argument("--verify", action="store_true",
@@ -383,6 +391,8 @@ def main(argv=None) -> int:
         ap.error(f"--max-iters {args.max_iters} is below --iters {iters}")
     if args.patience is not None and args.patience < 1:
         ap.error(f"--patience must be >= 1; got {args.patience}")
+    if args.starts < 1:
+        ap.error(f"--starts must be >= 1; got {args.starts}")
     try:
         seeds = sorted({int(v) for v in args.seeds.split(",")})
     except ValueError:
@@ -426,8 +436,8 @@ def main(argv=None) -> int:
     jobs = jobs[i - 1 :: n]
     t0 = time.perf_counter()
     if not args.table_only:
-        work = [(str(TASKS / t.name), m, iters, args.init, args.max_iters, k, args.patience)
-                for t, m in jobs for k in seeds]
+        work = [(str(TASKS / t.name), m, iters, args.init, args.max_iters, k, args.patience,
+                 args.starts) for t, m in jobs for k in seeds]
         print(f"{len(work)} solves, {budget_tag(iters, args.max_iters)} each, "
               f"{args.jobs} process(es)", flush=True)
         if args.jobs <= 1:
@@ -445,20 +455,24 @@ def main(argv=None) -> int:
     names = {t.name for t in table_tasks}
     rows = [r for r in collect(tasks, set(SINGLE_METHODS + MULTI_METHODS))
             if r["task"] in names and r["iters"] == iters and r["max_iters"] == args.max_iters
-            and r["patience"] == args.patience and r["seed"] in seeds]
+            and r["patience"] == args.patience and r["starts"] == args.starts
+            and r["seed"] in seeds]
     table, md = build_table(rows)
     info = {"machine": machine_info(), "mode": "full" if full else "quick", "iters": iters,
-            "max_iters": args.max_iters, "patience": args.patience, "seeds": seeds,
+            "max_iters": args.max_iters, "patience": args.patience, "starts": args.starts,
+            "seeds": seeds,
             "tasks": sorted(names), "rows": rows, "table": table,
             "seconds": time.perf_counter() - t0, "jax_devices": str(jax.devices())}
     # A run at another budget than its mode's default gets its own table, so a reduced
     # full-set run never overwrites (or is mistaken for) the full-budget one.
     default_budget = (args.iters in (None, 500 if full else 60) and args.max_iters is None
-                      and args.patience is None)
+                      and args.patience is None and args.starts == 1)
     tag = ("full" if full else "quick") + ("" if default_budget
                                            else f"_{budget_tag(iters, args.max_iters)}")
     if args.patience is not None:
         tag += f"_p{args.patience}"
+    if args.starts != 1:
+        tag += f"_k{args.starts}"
     if seeds != [0]:  # several draws (or another one): never the one-draw table's files
         tag += "_seeds" + "-".join(str(k) for k in seeds)
     budget = (f"{iters} Adam iterations per stage" if args.max_iters is None else
@@ -466,6 +480,9 @@ def main(argv=None) -> int:
     if args.patience is not None:
         budget += (f", back to the best with half the step after {args.patience} "
                    f"iterations without a new best")
+    if args.starts != 1:
+        budget += (f", solved from the best of {args.starts} sampled poses after "
+                   f"{SolveConfig().probe_iters} probe iterations each")
     header = (f"Solve quality ({tag}: {len(names)} tasks, {budget}, "
               f"task-set CPU scale) on {info['machine']['device']} "
               f"({info['machine']['cpu_count']} cores); solved on {solved_on(rows)}; "

@@ -77,6 +77,12 @@ def test_budgets_and_warm_starts_never_share_a_directory(bench):
     # Restarts on a plateau keep their own results, at the quick budget too.
     assert bench.result_dir("t", "ours", 60, patience=20).name == "ours_60it_p20"
     assert bench.result_dir("t", "ours", 500, patience=20, seed=1).name == "ours_500it_p20_s1"
+    # So do probed starts; one start is the plain directory.
+    assert bench.result_dir("t", "ours", 500, starts=4).name == "ours_500it_k4"
+    assert bench.result_dir("t", "ours", 60, starts=4).name == "ours_60it_k4"
+    assert bench.result_dir("t", "ours", 500, starts=1) == bench.result_dir("t", "ours", 500)
+    assert (bench.result_dir("t", "ours", 500, patience=20, seed=1, starts=4).name
+            == "ours_500it_p20_k4_s1")
 
 
 def test_solve_time_rows_merge_by_scale_and_device():
@@ -287,6 +293,31 @@ def test_plateau_runs_have_their_own_table(bench, tmp_path, monkeypatch, capsys)
     with pytest.raises(SystemExit):
         bench.main(args + ["--patience", "0"])
     assert "--patience must be >= 1" in capsys.readouterr().err
+
+
+def test_multi_start_runs_have_their_own_table(bench, tmp_path, monkeypatch, capsys):
+    """Results solved from the best of K probed starts (--starts K) make their own table,
+    and the single start's table keeps only its own results (older summaries, which did
+    not record starts, count as one start)."""
+    for starts, iou in ((None, 0.64), (4, 0.88)):
+        d = bench.result_dir("cut_left", "ours", 500, starts=starts or 1)
+        d = tmp_path / d.relative_to(bench.RESULTS)
+        d.mkdir(parents=True)
+        solve = {"iters": 500, **({} if starts is None else {"starts": starts})}
+        (d / "summary.json").write_text(json.dumps({
+            "task": "cut_left", "method": "ours", "config": {"solve": solve},
+            "final": {"success": iou > 0.72, "iou": iou, "seconds": 1.0}}))
+    monkeypatch.setattr(bench, "RESULTS", tmp_path)
+    args = ["--full", "--stages", "single", "--table-only"]
+    assert bench.main(args + ["--starts", "4"]) == 0 and bench.main(args) == 0
+    multi = json.loads((tmp_path / "solve_table_full_500it_k4.json").read_text())
+    assert multi["starts"] == 4 and multi["table"]["ours"]["Cut"]["iou"] == 0.88
+    assert "best of 4 sampled poses" in (tmp_path / "solve_table_full_500it_k4.md").read_text()
+    one = json.loads((tmp_path / "solve_table_full.json").read_text())
+    assert one["table"]["ours"]["Cut"]["iou"] == 0.64
+    with pytest.raises(SystemExit):
+        bench.main(args + ["--starts", "0"])
+    assert "--starts must be >= 1" in capsys.readouterr().err
 
 
 def test_paired_rows_compare_on_the_tasks_both_were_solved_on(bench):
