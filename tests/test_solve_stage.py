@@ -134,6 +134,31 @@ def test_multi_start_solve_records_its_probe(monkeypatch):
     assert probe["chosen"] == int(np.argmin(probe["probe_best_loss"]))
 
 
+def test_a_probe_that_keeps_the_sampler_best_is_the_single_start_solve():
+    # The multi-start adds a choice and nothing else: where the probe keeps the sampler's
+    # own best pose (seed 1 here), the solve that follows is the single-start solve to the
+    # last bit (benchmarks/probe_choice.py relies on it); where it picks another (seed 0),
+    # the stage starts from that pose instead.
+    cfg = dataclasses.replace(CFG, gravity=(0.0, 0.0, 0.0))
+    st = stage_towards_goal()
+    st = Stage(st.tool, Sample("pusher", st.sample.constraints[:2]), st.objective)  # x free
+
+    def solve(seed, starts):
+        return solve_stage(cfg, MAT, X0, st, GOAL, horizon=6,
+                           scfg=SolveConfig(iters=3, lr=0.3, n_samples=64, progress=False,
+                                            seed=seed, starts=starts, probe_iters=2))
+
+    one, many = solve(1, 1), solve(1, 3)
+    assert many.sample_info["probe"]["chosen"] == 0
+    for f in ("tool_q0", "actions", "losses", "x_final", "tool_q_final"):
+        np.testing.assert_array_equal(getattr(one, f), getattr(many, f), err_msg=f)
+    assert one.best_loss == many.best_loss
+    one, many = solve(0, 1), solve(0, 3)
+    assert many.sample_info["probe"]["chosen"] != 0
+    assert not np.array_equal(one.tool_q0, many.tool_q0)
+    np.testing.assert_array_equal(one.tool_q0, many.sample_info["probe"]["poses"][0])
+
+
 def test_starts_must_be_positive():
     with pytest.raises(ValueError, match="starts and probe_iters must be >= 1"):
         SolveConfig(starts=0)
