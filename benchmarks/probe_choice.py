@@ -80,7 +80,8 @@ def main(argv=None) -> int:
         unknown = set(wanted) - {t.name for t in tasks}
         if unknown:
             ap.error(f"not single-stage tasks of the task set: {sorted(unknown)}")
-        tasks = [t for t in tasks if t.name in wanted]
+        by_name = {t.name: t for t in tasks}
+        tasks = [by_name[n] for n in dict.fromkeys(wanted)]  # in the order asked
     out = RESULTS / f"probe_choice_k{args.starts}.json"
     try:
         old = read_json(out)["rows"] if out.exists() else []
