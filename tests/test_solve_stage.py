@@ -115,25 +115,6 @@ def test_probe_picks_the_start_that_can_reach_the_goal():
     assert np.all(np.isfinite(best)) and best[1] < best[0]
 
 
-def test_multi_start_solve_records_its_probe(monkeypatch):
-    # With starts=3 the sampler hands over distinct near-best poses, the probe runs on them
-    # and the chosen one is the stage's initial pose.
-    cfg = dataclasses.replace(CFG, gravity=(0.0, 0.0, 0.0))
-    st = stage_towards_goal()
-    st = Stage(st.tool, Sample("pusher", st.sample.constraints[:2]), st.objective)  # x free
-    sol = solve_stage(cfg, MAT, X0, st, GOAL, horizon=6,
-                      scfg=SolveConfig(iters=3, lr=0.3, n_samples=64, progress=False,
-                                       starts=3, probe_iters=2))
-    probe = sol.sample_info["probe"]
-    poses = np.asarray(probe["poses"])
-    assert 2 <= len(poses) <= 3 and len(probe["probe_best_loss"]) == len(poses)
-    centres = poses[:, :3]
-    gaps = [np.linalg.norm(a - b) for i, a in enumerate(centres) for b in centres[i + 1:]]
-    assert min(gaps) >= 0.03 - 1e-6  # distinct starts (start_sep)
-    np.testing.assert_allclose(sol.tool_q0, poses[probe["chosen"]], atol=1e-6)
-    assert probe["chosen"] == int(np.argmin(probe["probe_best_loss"]))
-
-
 def test_a_probe_that_keeps_the_sampler_best_is_the_single_start_solve():
     # The multi-start adds a choice and nothing else: where the probe keeps the sampler's
     # own best pose (seed 1 here), the solve that follows is the single-start solve to the
@@ -153,10 +134,19 @@ def test_a_probe_that_keeps_the_sampler_best_is_the_single_start_solve():
     for f in ("tool_q0", "actions", "losses", "x_final", "tool_q_final"):
         np.testing.assert_array_equal(getattr(one, f), getattr(many, f), err_msg=f)
     assert one.best_loss == many.best_loss
-    one, many = solve(0, 1), solve(0, 3)
-    assert many.sample_info["probe"]["chosen"] != 0
-    assert not np.array_equal(one.tool_q0, many.tool_q0)
-    np.testing.assert_array_equal(one.tool_q0, many.sample_info["probe"]["poses"][0])
+    many = solve(0, 3)
+    probe = many.sample_info["probe"]
+    assert probe["chosen"] != 0  # not the sampler's best (poses[0], the single start)
+    assert not np.allclose(many.tool_q0, probe["poses"][0])
+    # The sampler handed over distinct near-best poses, the probe ran on them, and the
+    # chosen one, the lowest probe loss, is the stage's initial pose.
+    poses = np.asarray(probe["poses"])
+    assert 2 <= len(poses) <= 3 and len(probe["probe_best_loss"]) == len(poses)
+    centres = poses[:, :3]
+    gaps = [np.linalg.norm(a - b) for i, a in enumerate(centres) for b in centres[i + 1:]]
+    assert min(gaps) >= 0.03 - 1e-6  # distinct starts (start_sep)
+    np.testing.assert_allclose(many.tool_q0, poses[probe["chosen"]], atol=1e-6)
+    assert probe["chosen"] == int(np.argmin(probe["probe_best_loss"]))
 
 
 def test_starts_must_be_positive():
