@@ -31,6 +31,8 @@ from pathlib import Path
 
 import numpy as np
 
+from jaxvl import atomic
+
 HERE = Path(__file__).resolve().parent
 BLUR = 0.01
 
@@ -250,10 +252,7 @@ def main(argv: list[str] | None = None) -> dict:
     }
     _print_table(result)
     out = Path(a.out or HERE / "results" / ("geom_quick.json" if a.quick else "geom.json"))
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_suffix(".tmp")
-    tmp.write_text(json.dumps(result, indent=2))
-    tmp.replace(out)  # atomic: a killed run leaves the last full result
+    atomic.write_text(out, json.dumps(result, indent=2))  # a killed run leaves the last one
     print(f"wrote {out}")
     return result
 

@@ -34,7 +34,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxvl import sim
+from jaxvl import atomic, sim
 
 HERE = Path(__file__).resolve().parent
 OUT = HERE / "results" / "sim.json"
@@ -251,8 +251,7 @@ def main(argv=None):
     reduced = bench_reduced(args.repeats)
     machine["load_avg_end"] = os.getloadavg()
     result = {"machine": machine, "rows": rows, "reduced": reduced}
-    OUT.parent.mkdir(parents=True, exist_ok=True)
-    OUT.write_text(json.dumps(result, indent=1))
+    atomic.write_text(OUT, json.dumps(result, indent=1))
 
     print(
         f"\njaxvl.sim on {machine['processor']} x{machine['cpu_count']} ({machine['device']}), "

@@ -33,11 +33,11 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "src"))
 
+from jaxvl import atomic
 from jaxvl.eval.run import machine_info, run_task
 from jaxvl.solve.io import (
     ResultsInUseError,
     UnreadableFileError,
-    _atomic_bytes,
     atomic_write_json,
     read_json,
 )
@@ -498,7 +498,7 @@ def main(argv=None) -> int:
                "on (the cells above average over different tasks):\n\n" + pmd)
     if len(seeds) > 1:
         md += "\n\nEvery seed's final IoU:\n\n" + build_seed_table(rows)
-    _atomic_bytes(RESULTS / f"solve_table_{tag}.md", (header + md + "\n").encode())
+    atomic.write_text(RESULTS / f"solve_table_{tag}.md", header + md + "\n")
     print(header + md)
     if any(r["stages"] > 1 for r in rows):
         # one draw per cell: the multi-stage table shows the lowest seed's runs
@@ -511,7 +511,7 @@ def main(argv=None) -> int:
                    + (f"seed {seeds[0]}; " if len(seeds) > 1 else "") +
                    "cells: final IoU against the last key frame "
                    "(best in bold); no action: the first key frame against the last\n\n")
-        _atomic_bytes(RESULTS / f"solve_multi_{tag}.md", (mheader + mmd + "\n").encode())
+        atomic.write_text(RESULTS / f"solve_multi_{tag}.md", mheader + mmd + "\n")
         print("\n" + mheader + mmd)
     return 0
 

@@ -18,9 +18,10 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import tempfile
 from pathlib import Path
 from typing import Any
+
+from jaxvl import atomic
 
 CACHE_FORMAT = 1
 
@@ -68,16 +69,6 @@ class ResponseCache:
     def put(self, key: str, key_data: dict[str, Any], response: dict[str, Any]) -> Path:
         """Store `response` for `key` atomically; returns the file written."""
         path = self.path(key)
-        path.parent.mkdir(parents=True, exist_ok=True)
         record = {"format": CACHE_FORMAT, "key": key, "key_data": key_data, "response": response}
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{key[:8]}.", suffix=".tmp")
-        try:
-            with os.fdopen(fd, "w", encoding="utf-8") as f:
-                json.dump(record, f, indent=1, sort_keys=True, ensure_ascii=False)
-                f.flush()
-                os.fsync(f.fileno())
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+        atomic.write_text(path, json.dumps(record, indent=1, sort_keys=True, ensure_ascii=False))
         return path

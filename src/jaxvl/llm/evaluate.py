@@ -26,13 +26,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
-import tempfile
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from jaxvl import atomic
 from jaxvl.llm.client import resolve_model
 from jaxvl.llm.errors import APIKeyError, LLMTransportError, TranslationError
 from jaxvl.llm.normalize import NormalizeError, canonical, tokens
@@ -233,19 +232,8 @@ def format_table(report: dict) -> str:
 
 
 def write_report(report: dict, path) -> Path:
-    """Write the report as JSON atomically (temporary file, then rename)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            json.dump(report, f, indent=2, ensure_ascii=False)
-            f.write("\n")
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+    """Write the report as JSON atomically (`jaxvl.atomic`)."""
+    return atomic.write_text(path, json.dumps(report, indent=2, ensure_ascii=False) + "\n")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -2,8 +2,8 @@
 
 Everything a solve writes goes through `atomic_write_*`: the data is written to a
 temporary file in the same directory, flushed and fsync'ed, then renamed over the
-target, so a run killed at any moment leaves either the old file or the new one,
-never a torn one. Checkpoints of a long optimisation use the same path, so a
+target (`jaxvl.atomic`), so a run killed at any moment leaves either the old file or the
+new one, never a torn one, with the permissions a plain write would give it. Checkpoints of a long optimisation use the same path, so a
 killed run resumes from its last checkpoint.
 
 A file that cannot be read back all the same (cut short by a copy, edited by hand, left
@@ -23,7 +23,6 @@ import contextlib
 import io
 import json
 import os
-import tempfile
 import time
 import zipfile
 import zlib
@@ -32,21 +31,11 @@ from typing import Any
 
 import numpy as np
 
+from jaxvl import atomic
+
 
 def _atomic_bytes(path: Path, data: bytes) -> None:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    atomic.write_bytes(path, data)
 
 
 def _jsonable(obj: Any) -> Any:

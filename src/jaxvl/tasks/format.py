@@ -54,6 +54,7 @@ from pathlib import Path
 
 import numpy as np
 
+from jaxvl import atomic
 from jaxvl.scene.core import PALETTE, Scene, SceneError, SceneObject
 
 FORMAT_VERSION = 1
@@ -236,19 +237,6 @@ def _write_file(path: Path, data: bytes) -> None:
         os.fsync(f.fileno())
 
 
-def _fsync_dir(path: Path) -> None:
-    try:
-        fd = os.open(path, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass  # some filesystems do not support fsync on directories
-    finally:
-        os.close(fd)
-
-
 def save_task(task: Task, path) -> Path:
     """Write `task` to the directory `path` atomically; returns the path.
 
@@ -260,20 +248,23 @@ def save_task(task: Task, path) -> Path:
     meta = task_json(task)
     frames = [_frame_arrays(kf, task.keyframes[0].objects) for kf in task.keyframes]
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.tmp-", dir=path.parent))
+    # The mode os.mkdir would give, or that of the directory it replaces.
+    tmp = atomic.make_dir(f".{path.name}.tmp-", path.parent)
+    if path.is_dir():
+        os.chmod(tmp, path.stat().st_mode & 0o7777)
     try:
         text = json.dumps(meta, indent=2, sort_keys=False, allow_nan=False) + "\n"
         _write_file(tmp / TASK_FILE, text.encode("utf-8"))
         for fname, arrays in zip(meta["keyframes"], frames):
             _write_file(tmp / fname, _npz_bytes(arrays))
-        _fsync_dir(tmp)
+        atomic.fsync_dir(tmp)
         load_task(tmp)  # refuse to publish a task that does not load
         old = None
         if path.exists():
             old = Path(tempfile.mkdtemp(prefix=f".{path.name}.old-", dir=path.parent))
             os.rename(path, old / "task")
         os.rename(tmp, path)
-        _fsync_dir(path.parent)
+        atomic.fsync_dir(path.parent)
         if old is not None:
             shutil.rmtree(old, ignore_errors=True)
     except BaseException:

@@ -1,0 +1,94 @@
+"""Atomic file writes that leave the permissions a plain write would.
+
+`write_bytes(path, data)` writes to a temporary file beside `path`, fsyncs it, renames it
+over `path` and fsyncs the directory, so that a process killed at any moment (or a machine
+that loses power after the call returns) leaves the old file or the new one, never a torn
+or an empty one. Every file jaxvl writes for a user (results, checkpoints, the LLM cache,
+reports, task files) goes through here.
+
+`tempfile.mkstemp` creates its file with mode 0600 whatever the umask is; renamed into
+place as it is, every result would be unreadable to the rest of a group sharing a results
+directory. So the new file gets the mode `open(path, "w")` would give it: the mode of the
+file it replaces, or 0666 less the process's umask for a new one. `make_dir` does the same
+for a directory made with `tempfile.mkdtemp` (0700) and then published by a rename.
+
+Imports none of jaxvl's subpackages, so that every layer can use it.
+"""
+
+from __future__ import annotations
+
+import os
+import stat
+import tempfile
+from pathlib import Path
+
+
+def umask() -> int:
+    """The process's umask, read without changing it where the system says it (Linux
+    4.7+ reports it in /proc/self/status); elsewhere set and restored at once."""
+    try:
+        with open("/proc/self/status", encoding="ascii") as f:
+            for line in f:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError):
+        pass
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+def plain_mode(directory: bool = False) -> int:
+    """The mode a new file (or directory) made with `open` (or `os.mkdir`) gets now."""
+    return (0o777 if directory else 0o666) & ~umask()
+
+
+def fsync_dir(path: Path) -> None:
+    """Make a rename into `path` durable (a no-op where directories cannot be fsynced)."""
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def write_bytes(path: Path, data: bytes) -> Path:
+    """Replace `path` by `data` atomically and durably (see the module docstring); the
+    parent directory is made when missing. Returns `path`."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        mode = stat.S_IMODE(path.stat().st_mode)
+    except FileNotFoundError:
+        mode = plain_mode()
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            os.fchmod(f.fileno(), mode)
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    fsync_dir(path.parent)
+    return path
+
+
+def write_text(path: Path, text: str) -> Path:
+    """`write_bytes` of `text` in UTF-8."""
+    return write_bytes(path, text.encode("utf-8"))
+
+
+def make_dir(prefix: str, parent: Path) -> Path:
+    """A new, uniquely named directory in `parent` (as `tempfile.mkdtemp`) with the mode
+    `os.mkdir` would give it, for a directory that is filled and then renamed into place."""
+    d = Path(tempfile.mkdtemp(prefix=prefix, dir=parent))
+    os.chmod(d, plain_mode(directory=True))
+    return d
