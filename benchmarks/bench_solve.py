@@ -156,6 +156,44 @@ def build_paired_table(rows: list[dict]) -> tuple[dict, str]:
     return table, "\n".join(lines) if table else ""
 
 
+def build_task_table(rows: list[dict], tasks) -> tuple[dict, str]:
+    """Every single-stage task with a result: its final IoU under each method (one draw:
+    the lowest seed), "(miss)" where the stage did not succeed, the task's best in bold,
+    "-" where the method has not been run on it. The category and paired tables summarise
+    this one; a reader checking a claim about one task needs it."""
+    by_name = {t.name: t for t in tasks}
+    first = {}
+    for r in sorted((r for r in rows if r["stages"] == 1), key=lambda r: r.get("seed", 0)):
+        first.setdefault((r["task"], r["method"]), r)
+    order = [v for m in SINGLE_METHODS for v in (m, m + GRASP_LABEL)]
+    methods = [m for m in order if any(mm == m for (_, mm) in first)]
+    cat_rank = {c.lower(): i for i, c in enumerate(CATEGORIES)}
+    task_rank = {t.name: i for i, t in enumerate(tasks)}
+    names = sorted({t for (t, _) in first},
+                   key=lambda n: (cat_rank.get(by_name[n].category.lower(), len(cat_rank)),
+                                  task_rank[n]))
+    table: dict = {}
+    lines = ["| task (threshold) | " + " | ".join(methods) + " |", "|---" * (len(methods) + 1)
+             + "|"]
+    for n in names:
+        got = {m: first[(n, m)] for m in methods if (n, m) in first}
+        best = max(r["iou"] for r in got.values())
+        cells = []
+        for m in methods:
+            r = got.get(m)
+            if r is None:
+                cells.append("-")
+                continue
+            v = f"{r['iou']:.3f}"
+            cells.append((f"**{v}**" if r["iou"] == best else v)
+                         + ("" if r["success"] else " (miss)"))
+        threshold = by_name[n].stages[0].threshold
+        table[n] = {"threshold": threshold, **{m: {"iou": r["iou"], "success": r["success"]}
+                                                for m, r in got.items()}}
+        lines.append(f"| `{n}` ({threshold:.2f}) | " + " | ".join(cells) + " |")
+    return table, "\n".join(lines) if table else ""
+
+
 MULTI_ORDER = ("ours", "ours" + GRASP_LABEL, "final-only", "no-sample", "single")
 
 
@@ -492,10 +530,15 @@ def main(argv=None) -> int:
               + "\n\n")
     paired, pmd = build_paired_table(rows)
     info["paired"] = paired
-    atomic_write_json(RESULTS / f"solve_table_{tag}.json", info)
     if pmd:
         md += ("\n\nOurs against each baseline on the single-stage tasks both were solved "
                "on (the cells above average over different tasks):\n\n" + pmd)
+    info["per_task"], tmd = build_task_table(rows, tasks)
+    atomic_write_json(RESULTS / f"solve_table_{tag}.json", info)
+    if tmd:
+        md += ("\n\nEvery single-stage task: final IoU (lowest seed; best in bold, "
+               "\"(miss)\" below the task's threshold or torn where it must stay whole, "
+               "\"-\" not run):\n\n" + tmd)
     if len(seeds) > 1:
         md += "\n\nEvery seed's final IoU:\n\n" + build_seed_table(rows)
     atomic.write_text(RESULTS / f"solve_table_{tag}.md", header + md + "\n")

@@ -346,3 +346,30 @@ def test_paired_rows_compare_on_the_tasks_both_were_solved_on(bench):
     assert lines[2] == "| no-optimize | 1 | 1/1 / 0.800 | 0/1 / 0.800 | 0 / 0 | none |"
     assert lines[3] == "| cpdeform | 2 | 1/2 / 0.700 | 1/2 / 0.675 | 1 / 1 | `a` |"
     assert bench.build_paired_table([_row("a", "cut", "ours", True, 0.9)]) == ({}, "")
+
+
+def test_every_task_row_shows_each_method_its_misses_and_its_best(bench):
+    """The per-task table: one row per single-stage task with a result, in the category
+    order, the lowest seed's IoU per method, "(miss)" on a failed stage, the best in bold,
+    "-" for a method not run there; multi-stage tasks are left to their own table."""
+    class T:
+        def __init__(self, name, cat, threshold):
+            self.name, self.category = name, cat
+            self.stages = [type("S", (), {"threshold": threshold})()]
+
+    tasks = [T("c", "cut", 0.8), T("a", "deform", 0.75), T("b", "deform", 0.5),
+             T("m", "multi", 0.6)]
+    rows = [_row("c", "cut", "ours", True, 0.9), _row("c", "cut", "cpdeform", False, 0.6),
+            _row("a", "deform", "ours", False, 0.7), _row("a", "deform", "no-sample", True, 0.8),
+            _row("m", "multi", "ours", True, 0.9, stages=3)]
+    rows.append({**_row("c", "cut", "cpdeform", True, 0.95), "seed": 1})  # not the draw
+    table, md = bench.build_task_table(rows, tasks)
+    assert list(table) == ["a", "c"]  # Deform before Cut; b has no result, m is multi-stage
+    assert table["c"] == {"threshold": 0.8, "ours": {"iou": 0.9, "success": True},
+                          "cpdeform": {"iou": 0.6, "success": False}}
+    lines = md.splitlines()
+    assert lines[0] == "| task (threshold) | ours | no-sample | cpdeform |"
+    assert lines[2] == "| `a` (0.75) | 0.700 (miss) | **0.800** | - |"
+    assert lines[3] == "| `c` (0.80) | **0.900** | - | 0.600 (miss) |"
+    assert bench.build_task_table([_row("m", "multi", "ours", True, 0.9, stages=3)],
+                                  tasks) == ({}, "")
