@@ -128,6 +128,7 @@ def _page_says(d, text: str) -> bool:
     return text in d.find_element(By.TAG_NAME, "body").text
 
 
+@pytest.mark.slow
 def test_build_a_two_keyframe_task_in_the_browser(app, driver, tmp_path):
     from jaxvl.tasks import load_task
 

@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from jaxvl import compile_cache
 
@@ -42,6 +43,7 @@ def _env(tmp_path, **extra):
     return env
 
 
+@pytest.mark.slow
 def test_a_solve_from_the_cache_is_the_solve_that_filled_it(tmp_path, monkeypatch):
     from jaxvl.scene import Scene
     from jaxvl.scene.builders import cube

@@ -90,6 +90,7 @@ def test_readme_lists_every_task():
         assert f"| {p.name} |" in text, p.name
 
 
+@pytest.mark.slow
 def test_generator_reproduces_one_task(tasks, mt):
     """Regenerate the smallest single-stage task and compare it with the committed one."""
     name = min(
@@ -134,6 +135,7 @@ def test_rest_check_tells_a_falling_object_from_a_resting_one(mt):
     assert rest_motion(lifted, "pusher", mt.SIM_CFG)["cube"] > 2 * REST_TOL
 
 
+@pytest.mark.slow
 def test_gripper_goals_are_at_rest(tasks):
     """Every goal a gripper stage puts something down in is at rest: the placed object
     sits on its support, not mid-bounce (move_stack's cube and multi_tower's base once
@@ -172,6 +174,7 @@ def test_rest_check_padding_leaves_the_scene_as_it_was(tasks):
                                 t.sim_config()) is not None, (name, k)
 
 
+@pytest.mark.slow
 def test_generator_reproduces_a_task_whose_program_follows_its_horizon(tasks, mt):
     """The knife stages' programs say when the knife must be down as a fraction of the
     horizon, which is known only after the demonstration has run: the generator must still

@@ -71,6 +71,7 @@ def _images(nb) -> int:
     )
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.stem)
 def test_notebook_runs(path, kernel_env, tmp_path, monkeypatch):
     if path.stem == "04_language_to_program":

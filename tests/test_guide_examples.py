@@ -9,6 +9,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 REPO = Path(__file__).resolve().parents[1]
 
 RUNNER = r"""
@@ -23,6 +25,7 @@ print("@@" + json.dumps(failed))
 """
 
 
+@pytest.mark.slow
 def test_every_python_block_of_the_guide_runs(tmp_path):
     blocks = re.findall(r"```python\n(.*?)\n```", (REPO / "docs" / "guide.md").read_text(),
                         re.DOTALL)

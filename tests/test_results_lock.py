@@ -36,6 +36,7 @@ def tiny_task(tmp_path_factory):
     return save_task(task, tmp_path_factory.mktemp("lock") / "tiny_push")
 
 
+@pytest.mark.slow
 def test_a_second_solve_of_a_held_directory_is_refused_at_once(tiny_task, tmp_path, capsys):
     out = tmp_path / "r"
     task = load_task(tiny_task)

@@ -237,6 +237,7 @@ def test_contact_sdf_and_normal_match_geom_autodiff():
         np.testing.assert_allclose(n, ref_n, atol=1e-5, err_msg=body.kind)
 
 
+@pytest.mark.slow
 def test_windowed_contact_equals_contact_on_every_node():
     from jaxvl.sim.contact import collide_body, collide_tool
 

@@ -3,6 +3,7 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 from jax.test_util import check_grads
 
 from jaxvl import sim
@@ -26,6 +27,7 @@ def _tiny_scene(dtype):
     return cfg, spec, st
 
 
+@pytest.mark.slow
 def test_check_grads_wrt_actions_and_E_float64():
     with jax.enable_x64(True):
         cfg, spec, st = _tiny_scene(jnp.float64)
@@ -51,6 +53,7 @@ def test_check_grads_wrt_actions_and_E_float64():
         check_grads(f, (acts, 5.0), order=1, modes=("rev",), eps=1e-6, atol=1e-6, rtol=1e-5)
 
 
+@pytest.mark.slow
 def test_gradients_finite_through_80_step_rollout():
     cfg = sim.SimConfig.reduced()
     spec = sim.get_tool("gripper")
@@ -74,6 +77,7 @@ def test_gradients_finite_through_80_step_rollout():
     assert np.abs(np.asarray(g_a)).max() > 0
 
 
+@pytest.mark.slow
 def test_vmap_equals_loop_and_no_retrace():
     cfg, spec, st = _tiny_scene(jnp.float32)
     mat = sim.Materials.uniform(st.n, "dough")

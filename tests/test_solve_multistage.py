@@ -24,6 +24,7 @@ def task():
     return Task("two", "multistage", frames, stages, {"n_grid": 16, "dt": 4e-4, "substeps": 4})
 
 
+@pytest.mark.slow
 def test_stages_chain_through_final_states(task, tmp_path, monkeypatch):
     from jaxvl.eval import run as run_mod
 
@@ -60,6 +61,7 @@ def test_stages_chain_through_final_states(task, tmp_path, monkeypatch):
     assert run_task(task, "ours", no_last, scfg, reuse_only=True)["final"] == s["final"]
 
 
+@pytest.mark.slow
 def test_single_baseline_uses_only_the_final_goal(task, tmp_path):
     s = run_task(task, "single", None, SolveConfig(iters=2, n_samples=32, progress=False))
     assert len(s["stages"]) == 1  # one optimisation over the summed horizon
@@ -68,6 +70,7 @@ def test_single_baseline_uses_only_the_final_goal(task, tmp_path):
     assert 0.0 <= s["final"]["iou"] <= 1.0
 
 
+@pytest.mark.slow
 def test_an_edited_program_re_solves_its_stage_and_every_later_one(task, tmp_path, monkeypatch):
     # A finished stage is reused only for the same config, program, start state and goal.
     # Editing stage 0's program must re-solve stage 0, and stage 1 too (its start state

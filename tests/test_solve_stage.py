@@ -66,6 +66,7 @@ def stage_towards_goal():
     return Stage("pusher", Sample("pusher", cons), objective)
 
 
+@pytest.mark.slow
 def test_stage_solve_moves_towards_the_goal():
     method = "ours"
     # Gravity is off so the block hangs where it is: the test is about pushing, not falling.
@@ -99,6 +100,7 @@ def test_cpdeform_contact_point_is_where_material_must_move():
     assert info["n_feasible"] > 0 and info["min_sdf"] > 0.015 and info["radius"] > 0.1
 
 
+@pytest.mark.slow
 def test_probe_picks_the_start_that_can_reach_the_goal():
     # Two starts at the block's height: left of it (a push to the right reaches the goal)
     # and right of it (it would have to go around). Ten probe iterations tell them apart.
@@ -115,6 +117,7 @@ def test_probe_picks_the_start_that_can_reach_the_goal():
     assert np.all(np.isfinite(best)) and best[1] < best[0]
 
 
+@pytest.mark.slow
 def test_a_probe_that_keeps_the_sampler_best_is_the_single_start_solve():
     # The multi-start adds a choice and nothing else: where the probe keeps the sampler's
     # own best pose (seed 1 here), the solve that follows is the single-start solve to the

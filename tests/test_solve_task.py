@@ -43,6 +43,7 @@ def solved(tiny_task, tmp_path_factory):
     return out, summary
 
 
+@pytest.mark.slow
 def test_summary_and_files(solved):
     out, s = solved
     st = s["stages"][0]
@@ -97,6 +98,7 @@ def test_cli_solve_prints_the_table(solved, tiny_task, capsys):
     assert "IoU end" in text and "tiny_push" in text and "pusher" in text
 
 
+@pytest.mark.slow
 def test_cli_demo_solves_and_draws(tiny_task, tmp_path, capsys):
     """`jaxvl demo` (the README's main job) end to end on a small task: it solves with the
     solve command's defaults, prints the table and writes results, the picture and the
@@ -317,6 +319,7 @@ def test_code_info_names_this_checkout_and_its_edits(tmp_path, monkeypatch):
     assert run_mod.code_info() == {"version": jaxvl.__version__, "commit": None, "dirty": None}
 
 
+@pytest.mark.slow
 def test_no_break_results_record_their_ranking_and_loss_ranked_ones_are_named(tiny_task,
                                                                               tmp_path):
     """A program with a no_break is solved with the feasible-first ranking, and its result
@@ -364,6 +367,7 @@ OWN_PROGRAM = ("c = get('red cube')\n"
                "stage(sample('pusher', touch(c)), optimize(require(similar(c, goal('red cube')))))")
 
 
+@pytest.mark.slow
 def test_cli_solve_with_a_program_of_ones_own(tiny_task, tmp_path, monkeypatch, capsys):
     """`jaxvl solve TASK --program TEXT` solves the stage with that program, not the
     reference: the result records the program it was solved with, in its own directory
