@@ -370,6 +370,99 @@ def verify_results(tasks) -> list[str]:
     return stale
 
 
+def cell_progress(d: Path, n_stages: int, method: str, iters: int) -> dict:
+    """How far the solve that writes results directory `d` has come, from its files alone.
+
+    Returns {"state": ...}: "done" (with iou, success, seconds from its summary.json),
+    "unreadable" (a summary.json that does not parse: `why`), "running" (a process holds
+    the directory now: `holder`), "stopped" (stage results or checkpoints, and nobody at
+    work on them: the next run resumes there) or "missing". The two unfinished states
+    carry `stages_done` and `stage_frac`, the share of the current stage's iterations its
+    checkpoints have reached (CPDeform's rounds summed; a checkpoint of an edited program
+    counts too, although the solve will drop it).
+    """
+    from jaxvl.solve.io import held_by
+
+    if (d / "summary.json").is_file():
+        try:
+            s = read_json(d / "summary.json")
+            return {"state": "done", "iou": float(s["final"]["iou"]),
+                    "success": bool(s["final"]["success"]),
+                    "seconds": float(s["final"]["seconds"])}
+        except UnreadableFileError as e:
+            return {"state": "unreadable", "why": f"{e.path.name}: {e.reason}"}
+        except (KeyError, TypeError, ValueError) as e:
+            return {"state": "unreadable", "why": f"summary.json: no final metrics ({e!r})"}
+    holder = held_by(d) if d.is_dir() else None
+    done = 0
+    while done < n_stages and (d / f"stage_{done:02d}" / "result.json").is_file():
+        done += 1
+    sdir = d / f"stage_{done:02d}"
+    reached = 0
+    for ck in list(sdir.glob("checkpoint_*.npz")) + list(sdir.glob("sub*/checkpoint_*.npz")):
+        try:
+            with np.load(ck) as z:
+                reached += int(z["iteration"])
+        except (OSError, KeyError, ValueError, EOFError):  # torn or foreign: counts nothing
+            pass
+    rounds = SolveConfig().cpdeform_rounds if method == "cpdeform" else 1
+    frac = min(1.0, reached / max(1, (iters // rounds) * rounds))
+    state = "running" if holder else ("stopped" if done or reached else "missing")
+    return {"state": state, "holder": holder, "stages_done": done, "stage_frac": frac}
+
+
+def _duration(seconds: float) -> str:
+    return f"{seconds / 3600:.1f} h" if seconds >= 7200 else f"{seconds / 60:.0f} min"
+
+
+def status_report(cells: list[tuple[str, str, int, Path, int]], iters: int) -> str:
+    """What `--status` prints: every (task, method, seed) of the selection as done, being
+    solved (and how far), stopped part-way, or not started, and an estimate of the solve
+    time left from the stored results' time per stage (the same method's median, else
+    every method's)."""
+    prog = [(t, m, k, d, n, cell_progress(d, n, m, iters)) for t, m, k, d, n in cells]
+    by_state = defaultdict(list)
+    for c in prog:
+        by_state[c[5]["state"]].append(c)
+    pace = defaultdict(list)  # method -> seconds per stage of its done cells
+    for t, m, k, d, n, p in by_state["done"]:
+        pace[m].append(p["seconds"] / n)
+    every = [s for v in pace.values() for s in v]
+    left = 0.0
+    for t, m, k, d, n, p in prog:
+        if p["state"] != "done" and every:
+            share = (p.get("stages_done", 0) + p.get("stage_frac", 0.0)) / n
+            left += float(np.median(pace.get(m) or every)) * n * (1.0 - share)
+    counts = ", ".join(f"{len(by_state[s])} {s}" for s in
+                       ("done", "running", "stopped", "missing", "unreadable") if by_state[s])
+    lines = [f"{len(prog)} solves ({budget_tag(iters)} each): {counts}"]
+
+    def where(state, t, m, k, p, n):
+        seed = f" seed {k}" if k else ""
+        at = (f"stage {p['stages_done'] + 1} of {n}, " if n > 1 else "") + \
+            f"{100 * p['stage_frac']:.0f} % of its iterations"
+        return f"  {state:8s} {t:24s} {m:12s}{seed} {at}"
+
+    for t, m, k, d, n, p in by_state["running"]:
+        lines.append(where("running", t, m, k, p, n) + f" (by {p['holder']})")
+    for t, m, k, d, n, p in by_state["stopped"]:
+        lines.append(where("stopped", t, m, k, p, n) + "; the next run resumes it")
+    for t, m, k, d, n, p in by_state["unreadable"]:
+        lines.append(f"  unreadable {t} {m}: {d}: {p['why']}")
+    missing = defaultdict(list)
+    for t, m, k, d, n, p in by_state["missing"]:
+        missing[m].append(t + (f" (seed {k})" if k else ""))
+    for m, ts in missing.items():
+        lines.append(f"  not started, {m} ({len(ts)}): {', '.join(ts)}")
+    if len(by_state["done"]) < len(prog):
+        lines.append(
+            f"about {_duration(left)} of solve time left (one solve after another) at "
+            f"the pace of the {len(every)} stored ones: the same method's median time per "
+            f"stage, or every method's where it has none" if every else
+            "no stored solve at this budget to estimate the time left from")
+    return "\n".join(lines)
+
+
 def _run_job(job) -> str:
     """One (task, method) solve in a worker process (results go to disk)."""
     path, method, iters, init, max_iters, seed, patience, starts = job
@@ -408,6 +501,10 @@ def main(argv=None) -> int:
     ap.add_argument("--verify", action="store_true",
                     help="solve nothing: list the stored results that today's tasks and code "
                          "would solve again (exit 1 if any)")
+    ap.add_argument("--status", action="store_true",
+                    help="solve nothing: say which of the selected solves are done, being "
+                         "solved (how far), stopped part-way or not started, and about how "
+                         "much solve time is left")
     ap.add_argument("--methods", default=None,
                     help="comma-separated subset of the methods (default: all of them)")
     ap.add_argument("--stages", choices=("all", "single", "multi"), default="all",
@@ -472,6 +569,12 @@ def main(argv=None) -> int:
                 jobs.append((t, m))
     i, n = (int(v) for v in args.shard.split("/"))
     jobs = jobs[i - 1 :: n]
+    if args.status:
+        print(status_report([(t.name, m, k, result_dir(t.name, m, iters, args.init,
+                                                       args.max_iters, k, args.patience,
+                                                       args.starts), len(t.stages))
+                             for t, m in jobs for k in seeds], iters))
+        return 0
     t0 = time.perf_counter()
     if not args.table_only:
         work = [(str(TASKS / t.name), m, iters, args.init, args.max_iters, k, args.patience,

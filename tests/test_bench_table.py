@@ -2,6 +2,7 @@
 
 import importlib.util
 import json
+import os
 from pathlib import Path
 
 import pytest
@@ -373,3 +374,61 @@ def test_every_task_row_shows_each_method_its_misses_and_its_best(bench):
     assert lines[3] == "| `c` (0.80) | **0.900** | - | 0.600 (miss) |"
     assert bench.build_task_table([_row("m", "multi", "ours", True, 0.9, stages=3)],
                                   tasks) == ({}, "")
+
+
+def test_status_says_what_is_done_running_stopped_and_left(bench, tmp_path, monkeypatch, capsys):
+    """--status solves nothing and reads each selected solve's state from its files: a
+    summary (done), a held directory (running, how far its checkpoint is), checkpoints
+    nobody holds (stopped), a torn summary (unreadable), nothing (not started), and the
+    time left at the stored solves' pace per stage."""
+    import numpy as np
+
+    from jaxvl.solve.io import exclusive
+
+    res = tmp_path / "solve"
+
+    def summary(task, method, body):
+        d = res / task / f"{method}_100it"
+        d.mkdir(parents=True)
+        (d / "summary.json").write_text(body)
+
+    summary("move_push", "ours", json.dumps({
+        "task": "move_push", "method": "ours", "config": {"solve": {"iters": 100}},
+        "final": {"success": True, "iou": 0.9, "seconds": 100.0}}))
+    summary("move_push", "no-sample", '{"task": "move_push", "meth')
+
+    def checkpoint(task, method, stage, r, it):
+        d = res / task / f"{method}_100it" / f"stage_{stage:02d}"
+        d.mkdir(parents=True, exist_ok=True)
+        np.savez(d / f"checkpoint_{r}.npz", iteration=np.int64(it))
+        return d.parent
+
+    # CPDeform's three rounds of 33 iterations: 66 of 99 reached
+    checkpoint("move_push", "cpdeform", 0, 0, 33)
+    checkpoint("move_push", "cpdeform", 0, 1, 33)
+    held = checkpoint("move_push", "no-optimize", 0, 0, 25)
+    multi = checkpoint("multi_rope_u", "ours", 1, 0, 50)
+    (multi / "stage_00" / "result.json").parent.mkdir(parents=True)
+    (multi / "stage_00" / "result.json").write_text("{}")
+    monkeypatch.setattr(bench, "RESULTS", tmp_path)
+    argv = ["--full", "--iters", "100", "--tasks", "move_push,wind_arc,multi_rope_u",
+            "--status"]
+    with exclusive(held):
+        assert bench.main(argv) == 0
+    out = capsys.readouterr().out
+    lines = out.splitlines()
+    assert lines[0] == ("12 solves (100it each): 1 done, 1 running, 2 stopped, "
+                        "7 missing, 1 unreadable")
+    assert any(ln.split()[:4] == ["running", "move_push", "no-optimize", "25"]
+               and f"by process {os.getpid()} on " in ln for ln in lines)
+    assert any(ln.split()[:4] == ["stopped", "move_push", "cpdeform", "67"] for ln in lines)
+    assert any(ln.split()[:7] == ["stopped", "multi_rope_u", "ours", "stage", "2", "of", "3,"]
+               and "50 % of its iterations" in ln for ln in lines)
+    assert "not started, ours (1): wind_arc" in out
+    assert "not started, final-only (1): multi_rope_u" in out
+    assert "unreadable move_push no-sample" in out and "not valid JSON" in out
+    # 100 s a stage (the one stored solve): wind_arc 4 x 100, move_push's cpdeform
+    # 100/3, no-optimize 75 and no-sample 100, multi_rope_u's ours 150 and its three
+    # other methods 300 each: 1658 s
+    assert "about 28 min of solve time left" in out
+    assert not (res / "wind_arc").exists()  # nothing was solved or made
