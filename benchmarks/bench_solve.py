@@ -34,7 +34,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "src"))
 
 from jaxvl import atomic
-from jaxvl.eval.run import machine_info, run_task
+from jaxvl.eval.run import machine_info, progress, run_task
 from jaxvl.solve.io import (
     ResultsInUseError,
     UnreadableFileError,
@@ -381,8 +381,6 @@ def cell_progress(d: Path, n_stages: int, method: str, iters: int) -> dict:
     checkpoints have reached (CPDeform's rounds summed; a checkpoint of an edited program
     counts too, although the solve will drop it).
     """
-    from jaxvl.solve.io import held_by
-
     if (d / "summary.json").is_file():
         try:
             s = read_json(d / "summary.json")
@@ -393,18 +391,8 @@ def cell_progress(d: Path, n_stages: int, method: str, iters: int) -> dict:
             return {"state": "unreadable", "why": f"{e.path.name}: {e.reason}"}
         except (KeyError, TypeError, ValueError) as e:
             return {"state": "unreadable", "why": f"summary.json: no final metrics ({e!r})"}
-    holder = held_by(d) if d.is_dir() else None
-    done = 0
-    while done < n_stages and (d / f"stage_{done:02d}" / "result.json").is_file():
-        done += 1
-    sdir = d / f"stage_{done:02d}"
-    reached = 0
-    for ck in list(sdir.glob("checkpoint_*.npz")) + list(sdir.glob("sub*/checkpoint_*.npz")):
-        try:
-            with np.load(ck) as z:
-                reached += int(z["iteration"])
-        except (OSError, KeyError, ValueError, EOFError):  # torn or foreign: counts nothing
-            pass
+    p = progress(d)
+    done, reached, holder = min(p["stages_done"], n_stages), p["iterations"], p["held_by"]
     rounds = SolveConfig().cpdeform_rounds if method == "cpdeform" else 1
     frac = min(1.0, reached / max(1, (iters // rounds) * rounds))
     state = "running" if holder else ("stopped" if done or reached else "missing")

@@ -3,6 +3,7 @@
 import os
 import shutil
 
+import numpy as np
 import pytest
 
 from jaxvl.cli.main import main
@@ -125,7 +126,12 @@ def test_show_describes_a_shipped_task_and_its_stored_results(tmp_path, capsys):
     (root / "cut_half" / "killed" / "stage_00").mkdir(parents=True)
     (root / "cut_half" / "torn").mkdir()
     (root / "cut_half" / "torn" / "summary.json").write_text('{"method": "ours", "fin')
-    (root / "cut_half" / "running").mkdir()
+    (root / "cut_half" / "stopped" / "stage_00").mkdir(parents=True)
+    np.savez(root / "cut_half" / "stopped" / "stage_00" / "checkpoint_0.npz",
+             iteration=np.int64(120))
+    (root / "cut_half" / "running" / "stage_00").mkdir(parents=True)
+    np.savez(root / "cut_half" / "running" / "stage_00" / "checkpoint_0.npz",
+             iteration=np.int64(30))
     with exclusive(root / "cut_half" / "running"):  # as a solve holds it while it writes
         assert main(["tasks", "show", "cut_half", "--results", str(root)]) == 0
     lines = capsys.readouterr().out.splitlines()
@@ -134,7 +140,11 @@ def test_show_describes_a_shipped_task_and_its_stored_results(tmp_path, capsys):
     # a summary without its stages' files is no result today's code can read back
     assert any(ln.startswith("  ours: not current: cut_half (ours): stage 0 would be solved "
                              "again: no stored result") for ln in lines), lines
-    assert f"  running: being solved now, by process {os.getpid()} on" in "\n".join(lines)
+    running = next(ln for ln in lines if ln.startswith("  running: "))
+    assert running.startswith(f"  running: being solved now, by process {os.getpid()} on")
+    assert running.endswith("; 0 stages done, the next one's checkpoint at iteration 30")
+    assert ("  stopped: no summary.json: stopped part-way, 0 stages done, the next one's "
+            "checkpoint at iteration 120; solving it again resumes there") in lines
     assert any(ln.startswith("  torn: summary.json unreadable:") for ln in lines)
     assert main(["tasks", "show", "cut_half", "--no-results"]) == 0
     assert "stored results" not in capsys.readouterr().out

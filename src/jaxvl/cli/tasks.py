@@ -194,16 +194,24 @@ def stored_results(task_name: str, root: Path | None = None, task=None) -> list[
     (one that a solve holds now says so, and by whom). Given the `task` itself, each row
     also says whether today's code reads the result back whole (`stale`: None, or why not;
     `jaxvl.eval.run.check_stored`)."""
-    from jaxvl.solve.io import held_by
+    from jaxvl.eval.run import progress
 
     base = (root if root is not None else _REPO_RESULTS) / task_name
     rows = []
     for d in sorted(p for p in base.glob("*") if p.is_dir()) if base.is_dir() else []:
         f = d / "summary.json"
         if not f.is_file():
-            holder = held_by(d)
-            rows.append({"dir": d.name, "error": f"being solved now, by {holder}" if holder
-                         else "no summary.json (unfinished?)"})
+            p = progress(d)
+            n = p["stages_done"]
+            at = (f"{n} stage{'s' if n != 1 else ''} done, the next one's checkpoint at "
+                  f"iteration {p['iterations']}" if n or p["iterations"] else "")
+            if p["held_by"]:
+                why = f"being solved now, by {p['held_by']}" + (f"; {at}" if at else "")
+            elif at:
+                why = f"no summary.json: stopped part-way, {at}; solving it again resumes there"
+            else:
+                why = "no summary.json (unfinished?)"
+            rows.append({"dir": d.name, "error": why})
             continue
         try:
             s = json.loads(f.read_text())

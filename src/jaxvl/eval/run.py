@@ -537,6 +537,34 @@ def check_stored(task, results_dir: Path) -> str | None:
     return None
 
 
+def progress(results_dir: Path) -> dict:
+    """How far an unfinished solve of `results_dir` has come, from its files alone (it reads
+    and writes nothing else, and takes no lock, so it can watch a running solve).
+
+    Returns {"stages_done": the leading stages with a result.json, "iterations": the
+    iterations the next stage's checkpoints have reached (CPDeform's rounds and --max-iters'
+    extensions summed; 0 when none has been written), "held_by": the process that holds
+    the directory now, or None}. A checkpoint that cannot be read counts nothing; one left
+    by an edited program counts although the solve will drop it.
+    """
+    from jaxvl.solve.io import held_by
+
+    results_dir = Path(results_dir)
+    done = 0
+    while (results_dir / f"stage_{done:02d}" / "result.json").is_file():
+        done += 1
+    sdir = results_dir / f"stage_{done:02d}"
+    reached = 0
+    for ck in sorted(sdir.glob("checkpoint_*.npz")) + sorted(sdir.glob("sub*/checkpoint_*.npz")):
+        try:
+            with np.load(ck) as z:
+                reached += int(z["iteration"])
+        except (OSError, KeyError, ValueError, EOFError):  # torn or foreign
+            pass
+    return {"stages_done": done, "iterations": reached,
+            "held_by": held_by(results_dir) if results_dir.is_dir() else None}
+
+
 def _np_default(o):
     if isinstance(o, np.ndarray):
         return o.tolist()
