@@ -403,7 +403,8 @@ def _duration(seconds: float) -> str:
     return f"{seconds / 3600:.1f} h" if seconds >= 7200 else f"{seconds / 60:.0f} min"
 
 
-def status_report(cells: list[tuple[str, str, int, Path, int]], iters: int) -> str:
+def status_report(cells: list[tuple[str, str, int, Path, int]], iters: int,
+                  max_iters: int | None = None) -> str:
     """What `--status` prints: every (task, method, seed) of the selection as done, being
     solved (and how far), stopped part-way, or not started, and an estimate of the solve
     time left from the stored results' time per stage (the same method's median, else
@@ -423,7 +424,7 @@ def status_report(cells: list[tuple[str, str, int, Path, int]], iters: int) -> s
             left += float(np.median(pace.get(m) or every)) * n * (1.0 - share)
     counts = ", ".join(f"{len(by_state[s])} {s}" for s in
                        ("done", "running", "stopped", "missing", "unreadable") if by_state[s])
-    lines = [f"{len(prog)} solves ({budget_tag(iters)} each): {counts}"]
+    lines = [f"{len(prog)} solves ({budget_tag(iters, max_iters)} each): {counts}"]
 
     def where(state, t, m, k, p, n):
         seed = f" seed {k}" if k else ""
@@ -557,18 +558,21 @@ def main(argv=None) -> int:
                 jobs.append((t, m))
     i, n = (int(v) for v in args.shard.split("/"))
     jobs = jobs[i - 1 :: n]
+    cells = [(t.name, m, k, result_dir(t.name, m, iters, args.init, args.max_iters, k,
+                                       args.patience, args.starts), len(t.stages))
+             for t, m in jobs for k in seeds]
     if args.status:
-        print(status_report([(t.name, m, k, result_dir(t.name, m, iters, args.init,
-                                                       args.max_iters, k, args.patience,
-                                                       args.starts), len(t.stages))
-                             for t, m in jobs for k in seeds], iters))
+        print(status_report(cells, iters, args.max_iters))
         return 0
     t0 = time.perf_counter()
     if not args.table_only:
         work = [(str(TASKS / t.name), m, iters, args.init, args.max_iters, k, args.patience,
                  args.starts) for t, m in jobs for k in seeds]
-        print(f"{len(work)} solves, {budget_tag(iters, args.max_iters)} each, "
-              f"{args.jobs} process(es)", flush=True)
+        report = status_report(cells, iters, args.max_iters).splitlines()
+        # what is stored is read back, not solved again; say so, and what is left
+        print(f"{report[0]}; {args.jobs} process(es)"
+              + (f"\n{report[-1]}" if report[-1].startswith(("about", "no stored")) else ""),
+              flush=True)
         if args.jobs <= 1:
             for w in work:
                 print(_run_job(w), flush=True)

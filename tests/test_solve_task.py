@@ -270,8 +270,10 @@ def test_a_last_stage_without_its_solution_file_is_still_reused(solved, tiny_tas
 
 
 def test_reading_a_result_back_keeps_its_machine_and_time(solved, tiny_task, tmp_path):
-    """A call that solves nothing rewrites summary.json with the stored machine and the
-    stages' own time (it once wrote its own machine and its own 0 s over them)."""
+    """A call that solves nothing reports the stored machine and time and leaves
+    summary.json as it is (it once wrote its own machine and its own 0 s over them, and
+    later the stages' summed time and a "code": null over an older result's record);
+    without a summary.json it writes one with the stages' own time."""
     import shutil
 
     out = tmp_path / "copy"
@@ -281,14 +283,20 @@ def test_reading_a_result_back_keeps_its_machine_and_time(solved, tiny_task, tmp
     assert s["final"]["seconds"] == pytest.approx(st["wall_s"]) and st["wall_s"] >= st["seconds"]
     s["machine"]["cpu"] = "the processor that solved it"
     s["code"]["commit"] = "the commit that solved it"
-    (out / "summary.json").write_text(json.dumps(s))
-    again = run_task(load_task(tiny_task), "ours", out,
-                     SolveConfig(iters=3, n_samples=64, progress=False))
+    s["final"]["seconds"] = 1234.5  # as an older version measured it
+    text = json.dumps(s)
+    (out / "summary.json").write_text(text)
+    scfg = SolveConfig(iters=3, n_samples=64, progress=False)
+    again = run_task(load_task(tiny_task), "ours", out, scfg)
+    assert (out / "summary.json").read_text() == text
+    assert again["machine"]["cpu"] == "the processor that solved it"
+    assert again["code"]["commit"] == "the commit that solved it"
+    assert again["final"]["seconds"] == 1234.5
+    (out / "summary.json").unlink()
+    again = run_task(load_task(tiny_task), "ours", out, scfg)
     on_disk = json.loads((out / "summary.json").read_text())
-    for d in (again, on_disk):
-        assert d["machine"]["cpu"] == "the processor that solved it"
-        assert d["code"]["commit"] == "the commit that solved it"
-        assert d["final"]["seconds"] == pytest.approx(st["wall_s"])
+    assert on_disk["final"]["seconds"] == again["final"]["seconds"] == pytest.approx(st["wall_s"])
+    assert on_disk["final"]["iou"] == s["final"]["iou"]
 
 
 def test_code_info_names_this_checkout_and_its_edits(tmp_path, monkeypatch):

@@ -490,6 +490,7 @@ def _run_stages(task, method: str, out: Path | None, scfg: SolveConfig, cfg: Sim
         # only reads stored stages back reports the time they took, not its own.
         "seconds": float(sum(s.get("wall_s", s["seconds"]) for s in summary["stages"])),
     }
+    keep_summary = False
     if not solved_now and out is not None and (out / "summary.json").exists():
         # Nothing solved here: the stored summary's machine solved it, not this one.
         try:
@@ -502,11 +503,21 @@ def _run_stages(task, method: str, out: Path | None, scfg: SolveConfig, cfg: Sim
         if isinstance(stored, dict):
             summary["machine"] = stored.get("machine", summary["machine"])
             summary["code"] = stored.get("code")
+            final = stored.get("final")
+            if (isinstance(final, dict) and stored.get("config_hash") == chash
+                    and final.get("iou") == summary["final"]["iou"]
+                    and final.get("success") == summary["final"]["success"]):
+                # The stored summary says what this call found: leave the file as it is
+                # (a result stored under older conventions once had its time and its
+                # fields rewritten by a run that only read it back), and report its time.
+                summary["final"]["seconds"] = final.get("seconds", summary["final"]["seconds"])
+                keep_summary = True
     if out is not None and not reuse_only:
         if x_cur is not None:
             atomic_write_npz(out / "final_state.npz", x=x_cur, colors=frames[0].colors(),
                              object_ids=object_ids, x_goal=frames[(todo[-1] + 1)].positions())
-        atomic_write_json(out / "summary.json", summary)
+        if not keep_summary:
+            atomic_write_json(out / "summary.json", summary)
     return summary
 
 
