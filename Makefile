@@ -5,7 +5,7 @@ VPY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 EXTRAS ?= dev,llm,gui
 
-.PHONY: setup demo solve test test-quick lint bench bench-full clean
+.PHONY: setup demo solve test test-quick lint bench bench-full bench-status clean
 
 $(STAMP): pyproject.toml
 	test -x $(VPY) || $(PY) -m venv $(VENV)
@@ -42,6 +42,11 @@ bench: $(STAMP)
 bench-full: $(STAMP)
 	$(VPY) -m pip install -q -e ".[bench]"
 	$(VPY) benchmarks/run_all.py --full
+
+# What of the full run is stored, being solved, stopped part-way or not started, and
+# about how long the rest takes (solves nothing).
+bench-status: $(STAMP)
+	$(VPY) benchmarks/bench_solve.py --full --status
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache
