@@ -452,6 +452,22 @@ def status_report(cells: list[tuple[str, str, int, Path, int]], iters: int,
     return "\n".join(lines)
 
 
+# jaxlib reads XLA_CLIENT_MEM_FRACTION, and the older XLA_PYTHON_CLIENT_MEM_FRACTION too
+ALLOCATOR_VARS = ("XLA_PYTHON_CLIENT_PREALLOCATE", "XLA_CLIENT_MEM_FRACTION",
+                  "XLA_PYTHON_CLIENT_MEM_FRACTION", "XLA_PYTHON_CLIENT_ALLOCATOR")
+
+
+def worker_env(jobs: int, environ) -> dict[str, str]:
+    """What the worker processes' environment adds. On a GPU each JAX process reserves
+    75 % of the device's memory when its backend starts (JAX's documentation names several
+    processes on one GPU as the common cause of running out of memory), so of two workers
+    the second would find a quarter left; each gets 90 % / jobs instead, unless the user
+    has chosen the allocator's settings. A CPU ignores these variables."""
+    if jobs <= 1 or any(v in environ for v in ALLOCATOR_VARS):
+        return {}
+    return {"XLA_CLIENT_MEM_FRACTION": f"{0.9 / jobs:.3f}"}
+
+
 def _run_job(job) -> str:
     """One (task, method) solve in a worker process (results go to disk)."""
     path, method, iters, init, max_iters, seed, patience, starts = job
@@ -578,7 +594,10 @@ def main(argv=None) -> int:
                 print(_run_job(w), flush=True)
         else:
             import multiprocessing as mp
+            import os
             from concurrent.futures import ProcessPoolExecutor, as_completed
+
+            os.environ.update(worker_env(args.jobs, os.environ))  # the workers inherit it
 
             with ProcessPoolExecutor(args.jobs, mp_context=mp.get_context("spawn")) as ex:
                 for f in as_completed([ex.submit(_run_job, w) for w in work]):

@@ -432,3 +432,23 @@ def test_status_says_what_is_done_running_stopped_and_left(bench, tmp_path, monk
     # other methods 300 each: 1658 s
     assert "about 28 min of solve time left" in out
     assert not (res / "wind_arc").exists()  # nothing was solved or made
+
+
+def test_workers_share_a_gpu_s_memory_unless_the_user_chose(bench, monkeypatch):
+    """Two workers on one GPU would each reserve JAX's default 75 % of its memory; they get
+    0.45 each (0.225 for four), and nothing is set for one worker or where the user has
+    set an allocator variable."""
+    assert bench.worker_env(2, {}) == {"XLA_CLIENT_MEM_FRACTION": "0.450"}
+    assert bench.worker_env(4, {"PATH": "/bin"}) == {"XLA_CLIENT_MEM_FRACTION": "0.225"}
+    assert bench.worker_env(1, {}) == {}
+    for var in bench.ALLOCATOR_VARS:
+        assert bench.worker_env(2, {var: "false"}) == {}
+    # this jaxlib's GPU client options take it (a name it ignored would leave the 75 %);
+    # they are read from the environment, so no GPU is needed to see that
+    import jaxlib.xla_client as xc
+
+    for var in bench.ALLOCATOR_VARS:
+        monkeypatch.delenv(var, raising=False)
+    for var, value in bench.worker_env(2, {}).items():
+        monkeypatch.setenv(var, value)
+    assert xc.generate_pjrt_gpu_plugin_options()["memory_fraction"] == pytest.approx(0.45)
