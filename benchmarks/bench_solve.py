@@ -674,4 +674,11 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    try:
+        code = main()
+        sys.stdout.flush()
+    except BrokenPipeError:  # `--status | head`: the reader has what it wanted
+        from jaxvl.cli.main import stdout_closed
+
+        code = stdout_closed()
+    raise SystemExit(code)

@@ -2,6 +2,8 @@
 
 import os
 import shutil
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -31,6 +33,20 @@ def test_list(root, capsys):
     assert main(["tasks", "list", "--root", str(root)]) == 0
     out = capsys.readouterr().out
     assert "toy" in out and "move" in out and "gripper, knife" in out
+
+
+def test_a_closed_pipe_ends_the_listing_without_a_traceback(root):
+    # `jaxvl tasks list | head -1`: the reader closes the pipe before the command writes
+    # (here, before it has even started), so its first write meets a closed pipe. Python
+    # ignores SIGPIPE, so without the handler that is a BrokenPipeError traceback on
+    # stderr after the lines the reader wanted, and a status of 1.
+    r, w = os.pipe()
+    os.close(r)
+    proc = subprocess.run([sys.executable, "-m", "jaxvl", "tasks", "list", "--root", str(root)],
+                          stdout=w, stderr=subprocess.PIPE, text=True, timeout=120, check=False)
+    os.close(w)
+    assert "Traceback" not in proc.stderr and "BrokenPipe" not in proc.stderr, proc.stderr
+    assert proc.returncode == 141  # 128 + SIGPIPE, what a shell reports for a piped tool
 
 
 def test_validate_ok_and_failures(root, tmp_path, capsys):

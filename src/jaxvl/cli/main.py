@@ -65,6 +65,23 @@ def _is_user_error(e: BaseException) -> bool:
     return any(isinstance(e, c) for c in classes if isinstance(c, type))
 
 
+def stdout_closed() -> int:
+    """The reader of stdout went away (`jaxvl tasks list | head -3`): say nothing more.
+
+    Python ignores SIGPIPE, so the next write raises BrokenPipeError, and so would the
+    flush of stdout at exit, with a traceback after the lines the reader already has.
+    Pointing stdout at /dev/null first is the fix in Python's `signal` documentation.
+    Returns 141 (128 + SIGPIPE), the status a shell reports for a tool killed by the pipe.
+    """
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
+    except (OSError, ValueError):  # no stdout file descriptor (an embedding host)
+        pass
+    return 141
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -83,11 +100,15 @@ def main(argv: list[str] | None = None) -> int:
 
     warnings.formatwarning = formatwarning
     try:
-        return int(args.func(args) or 0)
+        code = int(args.func(args) or 0)
+        sys.stdout.flush()  # a closed pipe raises here, not in Python's flush at exit
+        return code
     except KeyboardInterrupt as e:  # a solve's says which checkpoint it saved
         print(f"jaxvl {args.command}: interrupted" + (f": {e}" if str(e) else ""),
               file=sys.stderr)
         return 130
+    except BrokenPipeError:
+        return stdout_closed()
     except OSError as e:
         # A path the command cannot make, read or write (a folder that is not there, no
         # permission, a full disk): the path and the system's reason, not a traceback.
