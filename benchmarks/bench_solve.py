@@ -291,6 +291,7 @@ def collect(tasks, methods) -> list[dict]:
                      "max_iters": s["config"]["solve"].get("max_iters"),
                      "patience": s["config"]["solve"].get("patience"),
                      "starts": int(s["config"]["solve"].get("starts", 1)),
+                     "hinge_width": float(s["config"]["solve"].get("hinge_width", 0.0)),
                      # Iterations actually run, summed over stages (None for results
                      # stored before they were recorded).
                      "iters_run": (sum(sum(st["iters_run"]) for st in s.get("stages", []))
@@ -321,7 +322,7 @@ def budget_tag(iters: int, max_iters: int | None = None) -> str:
 
 def result_dir(task: str, method: str, iters: int, init: str = "zero",
                max_iters: int | None = None, seed: int = 0,
-               patience: int | None = None, starts: int = 1) -> Path:
+               patience: int | None = None, starts: int = 1, hinge_width: float = 0.0) -> Path:
     """Where one (task, method, budget, warm start) solve keeps its results.
 
     The quick budget (60 iterations) keeps the plain <task>/<method> directory; every
@@ -331,15 +332,19 @@ def result_dir(task: str, method: str, iters: int, init: str = "zero",
     quick tasks and would have replaced their results). A budget that stops on reaching
     the key frame is <method>_<iters>to<max_iters>it. Restarts on a plateau of P
     iterations (`SolveConfig.patience`) add _p<P>, K > 1 probed starts
-    (`SolveConfig.starts`) _k<K>, and a seed k other than 0 _s<k>.
+    (`SolveConfig.starts`) _k<K>, rounded hinges of width W (`SolveConfig.hinge_width`)
+    _h<W>, and a seed k other than 0 _s<k>.
     """
     name = method if init == "zero" else f"{method}-{init}"
-    plain = iters == 60 and max_iters is None and patience is None and starts == 1
+    plain = (iters == 60 and max_iters is None and patience is None and starts == 1
+             and not hinge_width)
     d = name if plain else f"{name}_{budget_tag(iters, max_iters)}"
     if patience is not None:
         d += f"_p{int(patience)}"
     if starts != 1:
         d += f"_k{int(starts)}"
+    if hinge_width:
+        d += f"_h{float(hinge_width):g}"
     return RESULTS / "solve" / task / (d if seed == 0 else f"{d}_s{int(seed)}")
 
 
@@ -470,14 +475,16 @@ def worker_env(jobs: int, environ) -> dict[str, str]:
 
 def _run_job(job) -> str:
     """One (task, method) solve in a worker process (results go to disk)."""
-    path, method, iters, init, max_iters, seed, patience, starts = job
+    path, method, iters, init, max_iters, seed, patience, starts, hinge_width = job
     task = load_task(path)
-    out = result_dir(task.name, method, iters, init, max_iters, seed, patience, starts)
+    out = result_dir(task.name, method, iters, init, max_iters, seed, patience, starts,
+                     hinge_width)
     t0 = time.perf_counter()
     try:
         s = run_task(task, method, out, SolveConfig(iters=iters, progress=False, init=init,
                                                     max_iters=max_iters, seed=seed,
-                                                    patience=patience, starts=starts))
+                                                    patience=patience, starts=starts,
+                                                    hinge_width=hinge_width))
     except ResultsInUseError as e:  # another bench (or shard) is solving it: leave it be
         return f"{task.name:18s} {method:12s} seed {seed} skipped: {e}"
     return (f"{task.name:18s} {method:12s} seed {seed} IoU {s['final']['iou']:.3f} "
@@ -501,6 +508,10 @@ def main(argv=None) -> int:
                     help="probe this many of the sampler's best distinct poses for a few "
                          "iterations and solve from the best (SolveConfig.starts; the "
                          "methods that sample a pose); own results/table")
+    ap.add_argument("--hinge-width", type=float, default=0.0,
+                    help="round the kink of the programs' comparisons over this width "
+                         "(SolveConfig.hinge_width; 0: the original's relu); own "
+                         "results/table")
     ap.add_argument("--shard", default="1/1", help="i/n: run every n-th (task, method) from i")
     ap.add_argument("--table-only", action="store_true")
     ap.add_argument("--verify", action="store_true",
@@ -533,6 +544,8 @@ def main(argv=None) -> int:
         ap.error(f"--patience must be >= 1; got {args.patience}")
     if args.starts < 1:
         ap.error(f"--starts must be >= 1; got {args.starts}")
+    if not args.hinge_width >= 0:
+        ap.error(f"--hinge-width must be >= 0; got {args.hinge_width}")
     try:
         seeds = sorted({int(v) for v in args.seeds.split(",")})
     except ValueError:
@@ -575,7 +588,8 @@ def main(argv=None) -> int:
     i, n = (int(v) for v in args.shard.split("/"))
     jobs = jobs[i - 1 :: n]
     cells = [(t.name, m, k, result_dir(t.name, m, iters, args.init, args.max_iters, k,
-                                       args.patience, args.starts), len(t.stages))
+                                       args.patience, args.starts, args.hinge_width),
+              len(t.stages))
              for t, m in jobs for k in seeds]
     if args.status:
         print(status_report(cells, iters, args.max_iters))
@@ -583,7 +597,7 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     if not args.table_only:
         work = [(str(TASKS / t.name), m, iters, args.init, args.max_iters, k, args.patience,
-                 args.starts) for t, m in jobs for k in seeds]
+                 args.starts, args.hinge_width) for t, m in jobs for k in seeds]
         report = status_report(cells, iters, args.max_iters).splitlines()
         # what is stored is read back, not solved again; say so, and what is left
         print(f"{report[0]}; {args.jobs} process(es)"
@@ -608,23 +622,27 @@ def main(argv=None) -> int:
     rows = [r for r in collect(tasks, set(SINGLE_METHODS + MULTI_METHODS))
             if r["task"] in names and r["iters"] == iters and r["max_iters"] == args.max_iters
             and r["patience"] == args.patience and r["starts"] == args.starts
+            and r["hinge_width"] == args.hinge_width
             and r["seed"] in seeds]
     table, md = build_table(rows)
     info = {"machine": machine_info(), "mode": "full" if full else "quick", "iters": iters,
             "max_iters": args.max_iters, "patience": args.patience, "starts": args.starts,
+            "hinge_width": args.hinge_width,
             "seeds": seeds,
             "tasks": sorted(names), "rows": rows, "table": table,
             "seconds": time.perf_counter() - t0, "jax_devices": str(jax.devices())}
     # A run at another budget than its mode's default gets its own table, so a reduced
     # full-set run never overwrites (or is mistaken for) the full-budget one.
     default_budget = (args.iters in (None, 500 if full else 60) and args.max_iters is None
-                      and args.patience is None and args.starts == 1)
+                      and args.patience is None and args.starts == 1 and not args.hinge_width)
     tag = ("full" if full else "quick") + ("" if default_budget
                                            else f"_{budget_tag(iters, args.max_iters)}")
     if args.patience is not None:
         tag += f"_p{args.patience}"
     if args.starts != 1:
         tag += f"_k{args.starts}"
+    if args.hinge_width:
+        tag += f"_h{args.hinge_width:g}"
     if seeds != [0]:  # several draws (or another one): never the one-draw table's files
         tag += "_seeds" + "-".join(str(k) for k in seeds)
     budget = (f"{iters} Adam iterations per stage" if args.max_iters is None else
@@ -635,6 +653,8 @@ def main(argv=None) -> int:
     if args.starts != 1:
         budget += (f", solved from the best of {args.starts} sampled poses after "
                    f"{SolveConfig().probe_iters} probe iterations each")
+    if args.hinge_width:
+        budget += f", comparisons' hinges rounded over {args.hinge_width:g}"
     header = (f"Solve quality ({tag}: {len(names)} tasks, {budget}, "
               f"task-set CPU scale) on {info['machine']['device']} "
               f"({info['machine']['cpu_count']} cores); solved on {solved_on(rows)}; "

@@ -84,6 +84,9 @@ def test_budgets_and_warm_starts_never_share_a_directory(bench):
     assert bench.result_dir("t", "ours", 500, starts=1) == bench.result_dir("t", "ours", 500)
     assert (bench.result_dir("t", "ours", 500, patience=20, seed=1, starts=4).name
             == "ours_500it_p20_k4_s1")
+    # And rounded hinges; width 0 (the relu) is the plain directory.
+    assert bench.result_dir("t", "ours", 100, hinge_width=0.02).name == "ours_100it_h0.02"
+    assert bench.result_dir("t", "ours", 500, hinge_width=0.0) == bench.result_dir("t", "ours", 500)
 
 
 def test_solve_time_rows_merge_by_scale_and_device():

@@ -502,3 +502,37 @@ def test_feasible_is_the_hard_no_break_test_at_the_terms_last_frame():
     # no no_break: nothing to keep, no test
     assert dsl.compile_program("stage(sample('knife'), optimize(require(similar('rope', "
                                "goal('rope')))))", sc, sc).stages[0].feasible is None
+
+
+@pytest.mark.parametrize("width", [0.05, 0.5])
+def test_rounded_hinges_are_huber_and_still_zero_where_a_comparison_holds(width):
+    from jaxvl.dsl.compiler import huber_hinge
+
+    cfg = dsl.CompileConfig(hinge_width=width)
+    # z = x(com(a)) - c for lt(x(com(a)), c): x(com(a)) = 0.2 (module docstring). By hand,
+    # h_w(z) = z^2 / 2w below w, z - w/2 above, 0 for z <= 0, for a z on each side.
+    for c, z in [(0.1, 0.1), (0.19, 0.01), (0.2, 0.0), (0.3, -0.1)]:
+        h = 0.0 if z <= 0 else (z * z / (2 * width) if z < width else z - width / 2)
+        assert value(f"lt(x(com('a')), {c})", config=cfg) == pytest.approx(h, rel=RTOL, abs=1e-7)
+        # gt is the same hinge of the other difference
+        assert value(f"gt({c}, x(com('a')))", config=cfg) == pytest.approx(h, rel=RTOL, abs=1e-7)
+    # Width 0 is the relu, and with a width the value never leaves relu by more than w/2.
+    assert value("lt(x(com('a')), 0.1)") == pytest.approx(0.1, rel=RTOL)
+    z = jnp.linspace(-1.0, 1.0, 2001)
+    gap = jax.nn.relu(z) - huber_hinge(z, width)
+    assert float(jnp.min(gap)) >= 0.0 and float(jnp.max(gap)) <= width / 2 + 1e-7
+    # Its derivative is min(relu(z) / w, 1), continuous at 0 and at w where relu's jumps
+    # from 0 to 1; the adjoint is checked against central differences away from the two
+    # joints (float32 values of order 1: rounding 6e-8 over 2 eps = 2e-3 gives 6e-5; the
+    # quadratic part's second-order error is 0 for a central difference).
+    g = jax.vmap(jax.grad(lambda t: huber_hinge(t, width)))(z)
+    assert np.allclose(g, np.minimum(np.maximum(np.asarray(z), 0) / width, 1.0), atol=1e-6)
+    pts = jnp.asarray([-0.3, 0.3 * width, 0.7 * width, width + 0.2], jnp.float32)
+    check_grads(lambda t: huber_hinge(t, width), (pts,), order=1, modes=("rev",), eps=1e-3,
+                atol=1e-3, rtol=1e-3)
+
+
+def test_a_negative_or_nan_hinge_width_is_refused():
+    for bad in (-0.01, float("nan")):
+        with pytest.raises(ValueError, match="hinge_width"):
+            value("lt(x(com('a')), 0.1)", config=dsl.CompileConfig(hinge_width=bad))

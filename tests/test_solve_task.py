@@ -216,6 +216,37 @@ def test_patience_restarts_are_recorded_and_keyed(tiny_task, tmp_path, capsys):
         cli_main(["solve", str(tiny_task), "--patience", "0"])
 
 
+def test_hinge_width_reaches_the_compiled_program_and_keys_only_where_set(tiny_task):
+    """SolveConfig.hinge_width is what the runner compiles the stage's program with, and
+    only a width other than 0 is recorded (so the stored results keep their keys)."""
+    import dataclasses
+
+    import jax.numpy as jnp
+
+    from jaxvl.sim import Trajectory
+
+    task = load_task(tiny_task)
+    # x(com(c)) is about 0.45 (the cube's sampled particles), over 0.4 by z ~ 0.05: relu z,
+    # Huber at width 0.5 z^2 / 1, each times the temporal weight 20.
+    st = dataclasses.replace(task.stages[0], program=(
+        "c = get('red cube')\nstage(sample('pusher'), optimize(require(x(com(c)) < 0.4)))"))
+    x = task.keyframes[0].positions()
+    traj = Trajectory(x=jnp.asarray(x)[None], tool_q=jnp.zeros((1, 6), jnp.float32))
+    z = float(np.mean(x[:, 0], dtype=np.float64)) - 0.4
+    assert 0.04 < z < 0.06
+    for width, want in ((0.0, 20 * z), (0.5, 20 * z * z)):
+        prog = run_mod._compile(st, task.keyframes[0], task.keyframes[1],
+                                SolveConfig(hinge_width=width))
+        loss, _ = prog.stages[0].objective(traj)
+        assert float(loss) == pytest.approx(want, rel=1e-4), width
+    assert "hinge_width" not in run_mod.solve_record(SolveConfig())
+    assert run_mod.solve_record(SolveConfig(hinge_width=0.02))["hinge_width"] == 0.02
+    with pytest.raises(ValueError, match="hinge_width"):
+        SolveConfig(hinge_width=-1.0)
+    with pytest.raises(SystemExit, match="hinge_width"):
+        cli_main(["solve", str(tiny_task), "--hinge-width", "-0.1"])
+
+
 def test_max_iters_below_iters_is_a_clear_error(tiny_task):
     with pytest.raises(ValueError, match="max_iters"):
         SolveConfig(iters=10, max_iters=5)

@@ -117,7 +117,8 @@ def run(args) -> int:
                            teleport=args.teleport, progress=not args.quiet,
                            starts=args.starts, probe_iters=args.probe_iters, init=args.init,
                            max_iters=args.max_iters, check_every=args.check_every,
-                           patience=args.patience, select=args.select)
+                           patience=args.patience, select=args.select,
+                           hinge_width=args.hinge_width)
     except ValueError as e:
         raise SystemExit(f"jaxvl solve: {e}") from None
     stages = None if args.stage is None else [args.stage]
@@ -168,6 +169,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="which iterate is the result: 'feasible' ranks those that keep the "
                         "program's no_break conditions (no tear) first, then by loss; "
                         "'loss' is the original's lowest loss")
+    p.add_argument("--hinge-width", type=float, default=0.0,
+                   help="round the kink of the program's comparisons (lt/gt ...) over this "
+                        "width (a Huber hinge, still 0 where they hold); default 0: the "
+                        "original's relu")
     p.add_argument("--samples", type=int, default=1000, help="tool-pose candidates")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--starts", type=int, default=1,

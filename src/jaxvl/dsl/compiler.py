@@ -50,8 +50,9 @@ no_break(o)     0.2     relu(max over the start's neighbour pairs of (|x_i - x_j
                         lengths from traj.x[0]; the original used the raw length, which
                         is not 0 for an intact object)
 l2(a, b)        1       |a - b|
-lt/le(a, b)     1       relu(a - b) (summed over components for Vecs)
-gt/ge(a, b)     1       relu(b - a)
+lt/le(a, b)     1       relu(a - b) (summed over components for Vecs); with
+                        ``hinge_width`` w > 0 the Huber hinge h_w(a - b) (below)
+gt/ge(a, b)     1       relu(b - a), or h_w(b - a)
 vertical()      1       mean over bodies of 1 - R_yy^2 (the body y axis' world-y
                         component; 0 when the main axis is vertical)
 horizontal()    1       mean over bodies of R_yy^2
@@ -121,6 +122,12 @@ class CompileConfig:
         frame_batch: a keep evaluates its frames `frame_batch` at a time (vmapped within
             a batch, batches in sequence: `jax.lax.map`), which bounds the memory of a
             keep(similar(...)) over a long horizon.
+        hinge_width: 0 (the original's relu) or w > 0: the comparisons lt/le/gt/ge use
+            the Huber hinge h_w(z) = 0 for z <= 0, z^2 / 2w for 0 < z < w, z - w/2
+            beyond. It is differentiable where relu has its kink, so a step that crosses
+            a just-met comparison costs z^2 / 2w instead of z; it is still exactly 0
+            where the comparison holds, and within w/2 of relu elsewhere. Not in the
+            original; in unit-cube lengths (radians for angles).
     """
 
     weights: tuple = struct.field(pytree_node=False, default=())
@@ -132,6 +139,7 @@ class CompileConfig:
     no_break_k: int = struct.field(pytree_node=False, default=10)
     no_break_r: float = struct.field(pytree_node=False, default=0.029)
     frame_batch: int = struct.field(pytree_node=False, default=16)
+    hinge_width: float = struct.field(pytree_node=False, default=0.0)
 
     def weight(self, fn: str) -> float:
         table = dict(DEFAULT_WEIGHTS)
@@ -227,6 +235,16 @@ class Frame(NamedTuple):
     q: jax.Array  # (pose_dim,) tool pose now
     x0: jax.Array  # (n, 3) particle positions at the stage's first frame
     q0: jax.Array  # (pose_dim,) tool pose at the stage's first frame
+
+
+def huber_hinge(z: jax.Array, width: float) -> jax.Array:
+    """relu(z) for width 0; else 0 for z <= 0, z^2 / 2 width below width, z - width / 2
+    above (`CompileConfig.hinge_width`). Elementwise; its gradient is min(relu(z) / width, 1).
+    """
+    r = jax.nn.relu(z)
+    if width <= 0:
+        return r
+    return jnp.where(r < width, 0.5 * r * r / width, r - 0.5 * width)
 
 
 def _wrap(a):
@@ -346,10 +364,10 @@ class _StageCompiler:
             return lambda f: k * geom.safe_norm(a(f) - b(f))
         if op == "hinge":
             a, b, fn = self.value(v.args[0]), self.value(v.args[1]), v.params[0]
-            k = w(fn)
+            k, width = w(fn), float(self.cfg.hinge_width)
             if fn in ("lt", "le"):
-                return lambda f: k * jnp.sum(jax.nn.relu(a(f) - b(f)))
-            return lambda f: k * jnp.sum(jax.nn.relu(b(f) - a(f)))
+                return lambda f: k * jnp.sum(huber_hinge(a(f) - b(f), width))
+            return lambda f: k * jnp.sum(huber_hinge(b(f) - a(f), width))
         if op == "and":
             parts = [self.value(a) for a in v.args]
             return lambda f: sum((p(f) for p in parts[1:]), parts[0](f))
@@ -562,6 +580,9 @@ def _config(weights, temporal_weight, keep_reduce, config) -> CompileConfig:
     config = config.replace(**changes) if changes else config
     if int(config.frame_batch) < 1:
         raise ValueError(f"frame_batch={config.frame_batch!r}; expected an integer >= 1")
+    if not (math.isfinite(config.hinge_width) and config.hinge_width >= 0):
+        raise ValueError(f"hinge_width={config.hinge_width!r}; expected a length >= 0 "
+                         f"(0: the original's relu)")
     if config.keep_reduce not in ("mean", "sum"):
         raise ValueError(f"keep_reduce={config.keep_reduce!r}; expected 'mean' or 'sum'")
     return config

@@ -131,7 +131,7 @@ def sim_config_of(task, override: dict | None = None) -> SimConfig:
 # and the run neither stops early nor restarts on a plateau (`stale_selection` finds the
 # stored results where it may not).
 _RECORD_IF_SET = {"init": "zero", "max_iters": None, "check_every": 20, "patience": None,
-                  "select": "feasible"}
+                  "select": "feasible", "hinge_width": 0.0}
 
 
 def solve_record(scfg: SolveConfig) -> dict:
@@ -265,17 +265,23 @@ def stale_selection(prev: dict, stage, method: str, scfg: SolveConfig) -> str | 
     return None
 
 
-def _compile(stage, scene, goal_scene):
+def _compile_config(scfg: SolveConfig | None):
+    from jaxvl.dsl.compiler import CompileConfig
+
+    return CompileConfig(hinge_width=float(scfg.hinge_width) if scfg else 0.0)
+
+
+def _compile(stage, scene, goal_scene, scfg: SolveConfig | None = None):
     from jaxvl.dsl import compile_program
 
-    return compile_program(stage.program, scene, goal_scene)
+    return compile_program(stage.program, scene, goal_scene, config=_compile_config(scfg))
 
 
-def _recompile(program, j, scene, goal_scene):
+def _recompile(program, j, scene, goal_scene, scfg: SolveConfig | None = None):
     """Sub-stage j of a program, compiled from where the previous sub-stage ended."""
     from jaxvl.dsl.compiler import compile_stage
 
-    return compile_stage(program.checked, j, scene, goal_scene)
+    return compile_stage(program.checked, j, scene, goal_scene, config=_compile_config(scfg))
 
 
 class StaleResultError(RuntimeError):
@@ -402,7 +408,7 @@ def _run_stages(task, method: str, out: Path | None, scfg: SolveConfig, cfg: Sim
             sdir.mkdir(parents=True, exist_ok=True)
             _stale_checkpoints(sdir, skey)
         scene = frames[k].with_positions(x_cur)
-        program = _compile(st, scene, goal_frame)
+        program = _compile(st, scene, goal_frame, scfg)
         compiled = list(program.stages)
         horizon = sum(task.stages[j].horizon for j in todo) if method == "single" else st.horizon
         goal_x = goal_frame.positions()
@@ -420,7 +426,7 @@ def _run_stages(task, method: str, out: Path | None, scfg: SolveConfig, cfg: Sim
         sols = []
         for j, cs in enumerate(compiled):
             if j > 0:
-                cs = _recompile(program, j, frames[k].with_positions(x_cur), goal_frame)
+                cs = _recompile(program, j, frames[k].with_positions(x_cur), goal_frame, scfg)
             if method in ("single", "final-only"):
                 cs = dataclasses.replace(cs, objective=emd_objective(goal_x), feasible=None)
             # Only the last sub-stage ends where the key frame is judged; earlier ones run

@@ -23,6 +23,7 @@ makes the comparison one of tool choice rather than of pose sampling.
 from __future__ import annotations
 
 import dataclasses
+import math
 import warnings
 from collections.abc import Callable
 from pathlib import Path
@@ -103,6 +104,9 @@ class SolveConfig:
     # only where the lowest-loss iterate tears an object that the program says to keep
     # whole. See `jaxvl.solve.optimize`.
     select: str = "feasible"
+    # The comparisons' hinges (lt/le/gt/ge of the program): 0 is the original's relu; a
+    # width w > 0 rounds each one's kink over w (`jaxvl.dsl.CompileConfig.hinge_width`).
+    hinge_width: float = 0.0
 
     def __post_init__(self):
         if self.method not in METHODS:
@@ -128,6 +132,9 @@ class SolveConfig:
             raise ValueError(f"select {self.select!r} is unknown; expected one of {list(SELECTS)}")
         if self.init not in INITS:
             raise ValueError(f"init {self.init!r} is unknown; expected one of {list(INITS)}")
+        if not (math.isfinite(self.hinge_width) and self.hinge_width >= 0):
+            raise ValueError(f"hinge_width must be a length >= 0 (0: relu), got "
+                             f"{self.hinge_width}")
 
 
 @dataclasses.dataclass
