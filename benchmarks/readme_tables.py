@@ -1,0 +1,175 @@
+"""Keep the README's copies of the stored solve tables in step with the stored results.
+
+    python benchmarks/readme_tables.py           # rewrite the marked blocks in README.md
+    python benchmarks/readme_tables.py --check   # exit 1 and name each block that is stale
+
+The README quotes parts of `benchmarks/results/solve_table_<tag>.{md,json}`, which
+`bench_solve.py --table-only` rebuilds from the stored results. Each quoted part sits
+between two HTML comments, invisible on a rendered page:
+
+    <!-- readme_tables: full tasks -->       ... <!-- /readme_tables -->
+    <!-- readme_tables: full paired -->      ... <!-- /readme_tables -->
+    <!-- readme_tables: full paired-summary -->  ... <!-- /readme_tables -->
+
+`tasks` is the per-task table (the last table of the .md), keeping the rows where at
+least one baseline has a result; `paired` is the ours-against-each-baseline table;
+`paired-summary` is the sentence that sums the paired rows up. The text between the
+markers is replaced whole, so a figure typed there by hand does not survive; the prose
+around them is the writer's. `--check` is what the test suite runs: a result added
+without the README regenerated fails it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import sys
+import textwrap
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "src"))
+
+from jaxvl import atomic
+
+RESULTS = ROOT / "benchmarks" / "results"
+README = ROOT / "README.md"
+# in bench_solve.SINGLE_METHODS's order
+BASELINE_NAMES = {"no-sample": '"- Sample"', "no-optimize": '"- Optimize"',
+                  "cpdeform": "CPDeform"}
+WIDTH = 90  # the README's prose wraps here
+NBSP = "\u00a0"  # keeps '"- Sample"' on one line while wrapping
+
+BLOCK = re.compile(r"(<!-- readme_tables: (?P<tag>\S+) (?P<kind>[\w-]+) -->\n)(?P<body>.*?)"
+                   r"(<!-- /readme_tables -->)", re.DOTALL)
+
+
+class StaleError(Exception):
+    pass
+
+
+def md_tables(md: str) -> list[list[str]]:
+    """The Markdown tables of a file, each as its lines, in order."""
+    tables, cur = [], []
+    for line in md.splitlines():
+        if line.startswith("|"):
+            cur.append(line)
+        elif cur:
+            tables.append(cur)
+            cur = []
+    if cur:
+        tables.append(cur)
+    return tables
+
+
+def _table_with_header(tables: list[list[str]], first_cell: str) -> list[str]:
+    for t in tables:
+        if t[0].startswith(f"| {first_cell} |"):
+            return t
+    raise StaleError(f"no table whose first column is {first_cell!r}")
+
+
+def tasks_block(md: str) -> str:
+    """The per-task table, rows where no baseline has a result left out."""
+    t = _table_with_header(md_tables(md), "task (threshold)")
+    head = [c.strip() for c in t[0].strip("|").split("|")]
+    try:
+        ours = head.index("ours")
+    except ValueError:
+        raise StaleError("the per-task table has no 'ours' column") from None
+    rows = [r for r in t[2:]
+            if any(c.strip() != "-" for i, c in enumerate(r.strip("|").split("|"))
+                   if i not in (0, ours))]
+    return "\n".join(t[:2] + rows) + "\n"
+
+
+def paired_block(md: str) -> str:
+    return "\n".join(_table_with_header(md_tables(md), "ours against")) + "\n"
+
+
+def summary_block(info: dict) -> str:
+    """One sentence over all paired rows, then one clause per baseline."""
+    paired = info.get("paired") or {}
+    if not paired:
+        raise StaleError("the stored table has no paired rows")
+    n = sum(len(p["tasks"]) for p in paired.values())
+    higher = sum(p["ours_higher"] for p in paired.values())
+    ours_ok = sum(p["ours"]["success"] for p in paired.values())
+    base_ok = sum(p["baseline"]["success"] for p in paired.values())
+    parts = []
+    order = [b for b in BASELINE_NAMES if b in paired] + sorted(set(paired) - set(BASELINE_NAMES))
+    for b in order:
+        p = paired[b]
+        k = len(p["tasks"])
+        name = BASELINE_NAMES.get(b, b).replace(" ", NBSP)
+        parts.append(f"ours {p['ours']['success']} of {k} against "
+                     f"{name}'s {p['baseline']['success']} of {k} "
+                     f"(mean IoU {p['ours']['iou']:.3f} against {p['baseline']['iou']:.3f})")
+    return textwrap.fill(f"**On the tasks each baseline was run on, ours has the higher IoU on {higher} of "
+            f"{n} pairs and succeeds on {ours_ok} of {n}; the baselines succeed on "
+            f"{base_ok}.** By baseline: " + ", ".join(parts) + ".",
+                         WIDTH, break_on_hyphens=False).replace(NBSP, " ") + "\n"
+
+
+def render(tag: str, kind: str, results: Path = RESULTS) -> str:
+    md_path, js_path = results / f"solve_table_{tag}.md", results / f"solve_table_{tag}.json"
+    if kind in ("tasks", "paired"):
+        if not md_path.exists():
+            raise StaleError(f"{md_path} does not exist")
+        md = md_path.read_text()
+        return tasks_block(md) if kind == "tasks" else paired_block(md)
+    if kind == "paired-summary":
+        if not js_path.exists():
+            raise StaleError(f"{js_path} does not exist")
+        return summary_block(json.loads(js_path.read_text()))
+    raise StaleError(f"unknown block kind {kind!r} (tasks, paired, paired-summary)")
+
+
+def sync(text: str, results: Path = RESULTS) -> tuple[str, list[str]]:
+    """(the text with every marked block regenerated, a line per block that changed)."""
+    changed = []
+
+    def repl(m: re.Match) -> str:
+        line = text.count("\n", 0, m.start()) + 1
+        try:
+            body = render(m["tag"], m["kind"], results)
+        except StaleError as e:
+            raise StaleError(f"README line {line}, block {m['tag']} {m['kind']}: {e}") from None
+        if body != m["body"]:
+            changed.append(f"line {line}: {m['tag']} {m['kind']}")
+        return m.group(1) + body + m.group(5)
+
+    out = BLOCK.sub(repl, text)
+    return out, changed
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--check", action="store_true", help="change nothing; exit 1 if stale")
+    ap.add_argument("--readme", type=Path, default=README)
+    ap.add_argument("--results", type=Path, default=RESULTS,
+                    help="where the solve_table_<tag>.{md,json} files are")
+    args = ap.parse_args(argv)
+    text = args.readme.read_text()
+    if not BLOCK.search(text):
+        print(f"{args.readme}: no '<!-- readme_tables: TAG KIND -->' blocks", file=sys.stderr)
+        return 1
+    try:
+        out, changed = sync(text, args.results)
+    except StaleError as e:
+        print(f"{args.readme}: {e}", file=sys.stderr)
+        return 1
+    if args.check:
+        for c in changed:
+            print(f"{args.readme} {c} differs from the stored results; run "
+                  f"python benchmarks/readme_tables.py", file=sys.stderr)
+        return 1 if changed else 0
+    if changed:
+        atomic.write_text(args.readme, out)
+    print("\n".join(changed) or "README tables already current")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,113 @@
+"""benchmarks/readme_tables.py: the README's copies of the stored solve tables stay current."""
+
+import importlib.util
+import json
+from pathlib import Path
+from types import SimpleNamespace
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _load(name):
+    spec = importlib.util.spec_from_file_location(name, REPO / "benchmarks" / f"{name}.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+@pytest.fixture(scope="module")
+def rt():
+    return _load("readme_tables")
+
+
+@pytest.fixture(scope="module")
+def bench():
+    return _load("bench_solve")
+
+
+def test_the_committed_readme_matches_the_stored_results(rt):
+    """The guard itself: a result committed without `python benchmarks/readme_tables.py`
+    (or a figure edited by hand between the markers) fails here."""
+    text = (REPO / "README.md").read_text()
+    assert rt.BLOCK.search(text), "README.md has no readme_tables blocks"
+    out, changed = rt.sync(text)
+    assert changed == [], f"stale README blocks: {changed}"
+    assert out == text
+
+
+def _row(task, method, success, iou):
+    return {"task": task, "category": "cut", "method": method, "stages": 1,
+            "success": success, "iou": iou, "iters": 500, "seconds": 1.0, "seed": 0}
+
+
+def _write_results(bench, d: Path, rows):
+    """solve_table_t.{md,json} as bench_solve writes them, from the real table builders."""
+    tasks = [SimpleNamespace(name=n, category="cut", stages=[SimpleNamespace(threshold=0.8)])
+             for n in sorted({r["task"] for r in rows})]
+    paired, pmd = bench.build_paired_table(rows)
+    _, tmd = bench.build_task_table(rows, tasks)
+    d.mkdir(exist_ok=True)
+    (d / "solve_table_t.md").write_text("header\n\n| method | Cut |\n|---|---|\n\n" + pmd
+                                        + "\n\n" + tmd + "\n")
+    (d / "solve_table_t.json").write_text(json.dumps({"paired": paired}))
+
+
+README = """intro
+
+<!-- readme_tables: t tasks -->
+old
+<!-- /readme_tables -->
+
+prose the writer keeps
+
+<!-- readme_tables: t paired-summary -->
+**old sentence**
+<!-- /readme_tables -->
+"""
+
+
+def test_blocks_are_regenerated_and_rows_without_a_baseline_left_out(rt, bench, tmp_path):
+    rows = [_row("a", "ours", True, 0.9), _row("a", "cpdeform", False, 0.5),
+            _row("a", "no-sample", True, 0.95), _row("b", "ours", False, 0.7)]
+    _write_results(bench, tmp_path, rows)
+    out, changed = rt.sync(README, tmp_path)
+    assert changed == ["line 3: t tasks", "line 9: t paired-summary"]
+    assert "prose the writer keeps" in out and "old sentence" not in out and "\nold\n" not in out
+    table = out.split("<!-- readme_tables: t tasks -->\n")[1].split("<!--")[0]
+    # task b has ours only: no comparison to show, so not in the README's copy
+    assert table.splitlines()[2:] == ["| `a` (0.80) | 0.900 | **0.950** | 0.500 (miss) |"]
+    assert ("ours has the higher IoU on 1 of 2 pairs and\nsucceeds on 2 of 2; the baselines "
+            "succeed on 1.**") in out
+    # "- Sample" first (the table's order), its name never split across lines
+    by = out.split("By baseline: ")[1]
+    assert by.index('"- Sample"') < by.index("CPDeform") and '"-\n' not in out
+    # run again: nothing left to change
+    assert rt.sync(out, tmp_path) == (out, [])
+    # a new result makes the README stale again
+    _write_results(bench, tmp_path, rows + [_row("b", "cpdeform", True, 0.85)])
+    # (lines as they stand in the file given: its tasks table is now three lines long)
+    assert rt.sync(out, tmp_path)[1] == ["line 3: t tasks", "line 11: t paired-summary"]
+
+
+def test_check_mode_exits_1_and_names_the_block(rt, bench, tmp_path, capsys):
+    _write_results(bench, tmp_path, [_row("a", "ours", True, 0.9),
+                                     _row("a", "cpdeform", False, 0.5)])
+    readme = tmp_path / "README.md"
+    readme.write_text(README)
+    args = ["--readme", str(readme), "--results", str(tmp_path)]
+    assert rt.main(["--check", *args]) == 1
+    assert "line 3: t tasks differs from the stored results" in capsys.readouterr().err
+    assert readme.read_text() == README  # --check writes nothing
+    assert rt.main(args) == 0
+    assert rt.main(["--check", *args]) == 0
+
+
+def test_a_missing_table_or_unknown_block_says_where(rt, tmp_path):
+    with pytest.raises(rt.StaleError, match=r"README line 3, block t tasks: .*solve_table_t.md"
+                                            r" does not exist"):
+        rt.sync(README, tmp_path)
+    bad = "x\n<!-- readme_tables: t totals -->\n<!-- /readme_tables -->\n"
+    with pytest.raises(rt.StaleError, match="line 2, block t totals: unknown block kind"):
+        rt.sync(bad, tmp_path)
