@@ -375,6 +375,83 @@ def verify_results(tasks) -> list[str]:
     return stale
 
 
+def replay_results(tasks, names=None, out: Path | None = None) -> dict:
+    """Every stored result's actions simulated again (`jaxvl.eval.replay`), its IoUs
+    compared with the stored ones: {results dir: entry}, written to `out` after each
+    result (atomically), and read back from it so an interrupted run goes on where it
+    stopped. A result whose summary.json changed since it was replayed is replayed again.
+    """
+    import hashlib
+
+    from jaxvl.eval.replay import ReplayError, replay_result
+    from jaxvl.sim import SimulationError
+
+    by_name = {t.name: t for t in tasks}
+    done = {}
+    if out is not None and out.exists():
+        try:
+            done = read_json(out).get("results", {})
+        except UnreadableFileError:
+            done = {}
+    cpu = machine_info()["cpu"]
+    for f in sorted((RESULTS / "solve").glob("*/*/summary.json")):
+        rel = str(f.parent.relative_to(RESULTS / "solve"))
+        if names is not None and rel.split("/")[0] not in names:
+            continue
+        digest = hashlib.sha256(f.read_bytes()).hexdigest()[:16]
+        if done.get(rel, {}).get("summary_sha") == digest:
+            continue
+        entry = {"summary_sha": digest, "replayed_on": cpu}
+        try:
+            s = read_json(f)
+            entry["solved_on"] = s.get("machine", {}).get("cpu")
+            task = by_name.get(s["task"])
+            if task is None:
+                raise ReplayError(f"task {s['task']!r} is not in the task set")
+            t0 = time.perf_counter()
+            rep = replay_result(task, f.parent)
+            entry.update(
+                state="replayed", seconds=time.perf_counter() - t0,
+                bit_for_bit=all(st.max_dx == 0.0 and st.d_iou == 0.0 for st in rep.stages),
+                same_success=all(st.success == st.success_stored for st in rep.stages),
+                max_abs_d_iou=max(abs(st.d_iou) for st in rep.stages),
+                stages=[{"stage": st.stage, "iou_stored": st.iou_stored, "iou": st.iou,
+                         "success_stored": st.success_stored, "success": st.success,
+                         "max_dx": st.max_dx} for st in rep.stages])
+        except ReplayError as e:
+            entry.update(state="not replayable", why=str(e))
+        except (UnreadableFileError, SimulationError, KeyError) as e:
+            entry.update(state="failed", why=f"{type(e).__name__}: {e}")
+        done[rel] = entry
+        print(f"{rel}: {entry['state']}" + (
+            ", bit for bit" if entry.get("bit_for_bit") else
+            f", max |dIoU| {entry['max_abs_d_iou']:.4f}" if entry["state"] == "replayed"
+            else f" ({entry['why']})"), flush=True)
+        if out is not None:
+            atomic_write_json(out, {"machine": machine_info(), "results": done})
+    return done
+
+
+def replay_summary(done: dict) -> str:
+    rep = [e for e in done.values() if e["state"] == "replayed"]
+    bit = sum(e["bit_for_bit"] for e in rep)
+    close = sum(not e["bit_for_bit"] and e["max_abs_d_iou"] <= 0.01 and e["same_success"]
+                for e in rep)
+    states = [e["state"] for e in done.values()]
+    lines = [(f"{len(done)} stored results: {len(rep)} replayed, {bit} of them bit for bit, "
+              f"{close} more within 0.01 IoU with the same success, {len(rep) - bit - close} "
+              f"further off; {states.count('not replayable')} without actions to replay, "
+              f"{states.count('failed')} failed")]
+    for k, e in sorted(done.items()):
+        if e["state"] == "replayed" and not e["bit_for_bit"]:
+            lines.append(f"  {k}: max |dIoU| {e['max_abs_d_iou']:.4f}, success "
+                         f"{'kept' if e['same_success'] else 'changed'} (solved on "
+                         f"{e.get('solved_on')}, replayed on {e['replayed_on']})")
+        elif e["state"] == "failed":
+            lines.append(f"  {k}: {e['why']}")
+    return "\n".join(lines)
+
+
 def cell_progress(d: Path, n_stages: int, method: str, iters: int) -> dict:
     """How far the solve that writes results directory `d` has come, from its files alone.
 
@@ -517,6 +594,10 @@ def main(argv=None) -> int:
     ap.add_argument("--verify", action="store_true",
                     help="solve nothing: list the stored results that today's tasks and code "
                          "would solve again (exit 1 if any)")
+    ap.add_argument("--replay", action="store_true",
+                    help="solve nothing: simulate every stored result's actions again (those "
+                         "of --tasks only, if given) and compare its IoUs with the stored "
+                         "ones; resumable, into results/replay.json")
     ap.add_argument("--status", action="store_true",
                     help="solve nothing: say which of the selected solves are done, being "
                          "solved (how far), stopped part-way or not started, and about how "
@@ -560,6 +641,11 @@ def main(argv=None) -> int:
         n = len(list((RESULTS / "solve").glob("*/*/summary.json")))
         print(f"{n - len(stale)} of {n} stored results are current")
         return 1 if stale else 0
+    if args.replay:
+        names = None if args.tasks is None else set(args.tasks.split(","))
+        done = replay_results(tasks, names, RESULTS / "replay.json")
+        print(replay_summary(done))
+        return 0
     todo = tasks if full else pick_quick(tasks)
     if args.stages != "all":
         todo = [t for t in todo if (len(t.stages) == 1) == (args.stages == "single")]

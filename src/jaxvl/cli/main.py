@@ -14,7 +14,7 @@ import sys
 import warnings
 
 # (module, purpose); each module defines register(subparsers).
-_COMMANDS = ["demo", "solve", "check", "compile", "render", "annotate", "tasks"]
+_COMMANDS = ["demo", "solve", "replay", "check", "compile", "render", "annotate", "tasks"]
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -55,6 +55,7 @@ _USER_ERRORS = [
     ("jaxvl.llm.normalize", "NormalizeError"),
     ("jaxvl.sim.state", "SimulationError"),
     ("jaxvl.eval.run", "StaleResultError"),
+    ("jaxvl.eval.replay", "ReplayError"),
     ("jaxvl.solve.io", "UnreadableFileError"),
     ("jaxvl.solve.io", "ResultsInUseError"),
 ]

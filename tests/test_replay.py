@@ -1,0 +1,173 @@
+"""`jaxvl.eval.replay` / `jaxvl replay`: a stored result's actions simulated again."""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from jaxvl.cli.main import main as cli_main
+from jaxvl.eval.replay import ReplayError, replay_result
+from jaxvl.eval.run import run_task
+from jaxvl.scene import Scene
+from jaxvl.scene.builders import cube
+from jaxvl.solve.io import atomic_write_npz, read_npz
+from jaxvl.solve.stage import SolveConfig
+from jaxvl.tasks import Stage, Task, load_task, save_task
+
+PROGRAM = """
+c = get('red cube')
+stage(sample('pusher', touch(c)),
+      optimize(keep(touch(c), end=0.5), require(similar(c, goal('red cube')))))
+"""
+REPO = Path(__file__).resolve().parents[1]
+SCFG = {"iters": 3, "n_samples": 64, "progress": False}
+
+
+@pytest.fixture(scope="module")
+def two_stage(tmp_path_factory):
+    """Two pushes to the right: the second stage starts where the first one ended."""
+    root = tmp_path_factory.mktemp("task")
+    obj = cube("block", (0.45, 0.25, 0.5), 0.1, color="red", density=4e4)
+    frames = [Scene([obj.replace(x=obj.x + np.array([d, 0.0, 0.0], np.float32))])
+              for d in (0.0, 0.03, 0.06)]
+    stage = Stage("Push the red cube to the right with the pusher.", PROGRAM, "pusher",
+                  horizon=4, threshold=0.05)
+    task = Task(name="tiny_two_pushes", category="multistage", keyframes=frames,
+                stages=[stage, stage], sim={"n_grid": 16, "dt": 4e-4, "substeps": 5})
+    save_task(task, root / "tiny_two_pushes")
+    return load_task(root / "tiny_two_pushes")
+
+
+@pytest.fixture(scope="module")
+def solved(two_stage, tmp_path_factory):
+    out = tmp_path_factory.mktemp("out") / "ours"
+    return out, run_task(two_stage, "ours", out, SolveConfig(**SCFG))
+
+
+@pytest.mark.slow
+def test_a_replay_on_the_solving_processor_is_the_solve_bit_for_bit(two_stage, solved):
+    """Same process, same compiled rollout, same inputs: no tolerance is needed, so none is
+    given. Both stages, the second started from the first's replayed state."""
+    out, summary = solved
+    rep = replay_result(two_stage, out)
+    assert [s.stage for s in rep.stages] == [0, 1]
+    for s, st in zip(rep.stages, summary["stages"]):
+        assert s.iou == st["metrics"]["iou"] and s.success == st["metrics"]["success"]
+        assert s.max_dx == 0.0 and s.rollouts == 1 and s.tools == ["pusher"]
+    assert rep.reproduces(iou_tol=0.0)
+    # one rollout per stage, each with its start frame, the tool's pose in every frame
+    assert [len(x) for _, x, _ in rep.rollouts] == [5, 5]
+    assert all(len(q) == len(x) for _, x, q in rep.rollouts)
+    np.testing.assert_array_equal(rep.rollouts[1][1][0], rep.rollouts[0][1][-1])
+
+
+@pytest.mark.slow
+def test_cpdeform_rounds_find_their_contact_points_again(two_stage, tmp_path):
+    """A later CPDeform round's tool pose is not stored; the replay finds it from its own
+    state as the solve did, and still matches it bit for bit."""
+    out = tmp_path / "cp"
+    summary = run_task(two_stage, "cpdeform", out,
+                       SolveConfig(method="cpdeform", cpdeform_rounds=3, iters=6, n_samples=64,
+                                   progress=False), stages=[0])
+    n_rounds = len(read_npz(out / "stage_00" / "solution.npz")["actions_0"]) // 4
+    rep = replay_result(two_stage, out)
+    assert rep.stages[0].rollouts == n_rounds
+    assert rep.stages[0].iou == summary["final"]["iou"] and rep.stages[0].max_dx == 0.0
+
+
+def test_changed_actions_are_caught_and_the_cli_exits_1(two_stage, solved, tmp_path, capsys):
+    out, _ = solved
+    bad = tmp_path / "bad"
+    bad.mkdir()
+    for f in out.rglob("*"):
+        if f.is_file() and "checkpoint" not in f.name:
+            dst = bad / f.relative_to(out)
+            dst.parent.mkdir(parents=True, exist_ok=True)
+            dst.write_bytes(f.read_bytes())
+    sol = read_npz(bad / "stage_00" / "solution.npz")
+    sol["actions_0"] = np.full_like(sol["actions_0"], 1.0)  # the pusher full speed
+    atomic_write_npz(bad / "stage_00" / "solution.npz", **sol)
+    rep = replay_result(two_stage, bad)
+    # the pusher at full speed for all four steps moves the cube ~0.01 further (0.0095 on
+    # the EPYC that wrote this), and a cube 0.1 wide on a 16^3 grid gains or loses voxels
+    # by it: its IoU moved by 0.079 there; 1e-3 is a tenth of that move
+    assert rep.stages[0].max_dx > 1e-3 and rep.stages[0].d_iou != 0.0
+    task_dir = tmp_path / "task"
+    save_task(two_stage, task_dir)
+    assert cli_main(["replay", str(bad), "--task", str(task_dir), "--tol", "0"]) == 1
+    text = capsys.readouterr().out
+    assert "| 0 | pusher |" in text and "| 1 | pusher |" in text
+    assert "does not reproduce the stored result" in text
+
+
+def test_cli_replays_writes_the_frames_and_animates_them(two_stage, solved, tmp_path, capsys):
+    out, _ = solved
+    task_dir = tmp_path / "task"
+    save_task(two_stage, task_dir)
+    npz, gif = tmp_path / "replay.npz", tmp_path / "replay.gif"
+    assert cli_main(["replay", str(out), "--task", str(task_dir), "--out", str(npz),
+                     "--video", str(gif)]) == 0
+    text = capsys.readouterr().out
+    assert "reproduces the stored result" in text and gif.stat().st_size > 0
+    arr = read_npz(npz)
+    assert arr["x"].shape == (10, two_stage.keyframes[0].n, 3)
+    assert str(arr["tool_0"]) == "pusher" and arr["tool_q_1"].shape[0] == 5
+
+
+def test_what_cannot_be_replayed_says_which_file(two_stage, solved, tmp_path, capsys):
+    out, _ = solved
+    with pytest.raises(ReplayError, match="no summary.json"):
+        replay_result(two_stage, tmp_path)
+    old = tmp_path / "old"
+    (old / "stage_00").mkdir(parents=True)
+    (old / "summary.json").write_text((out / "summary.json").read_text())
+    (old / "stage_00" / "result.json").write_text((out / "stage_00" / "result.json").read_text())
+    with pytest.raises(ReplayError, match=r"stage_00: no solution.npz, so no actions"):
+        replay_result(two_stage, old)
+    other = json.loads((out / "summary.json").read_text())
+    other["task"] = "somewhere_else"
+    (old / "summary.json").write_text(json.dumps(other))
+    with pytest.raises(ReplayError, match="result of task 'somewhere_else'"):
+        replay_result(two_stage, old)
+    assert cli_main(["replay", str(tmp_path / "nothing")]) == 2
+    assert "is not a directory" in capsys.readouterr().err
+
+
+def test_bench_replay_goes_through_the_stored_results_and_resumes(two_stage, solved, tmp_path,
+                                                                   monkeypatch):
+    """`bench_solve.py --replay` over a results tree: the replayable result is bit for bit,
+    an old one without actions is named, and a second run replays only what changed."""
+    import importlib.util
+    import shutil
+
+    spec = importlib.util.spec_from_file_location(
+        "bench_solve", REPO / "benchmarks" / "bench_solve.py")
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    out, _ = solved
+    tree = tmp_path / "results"
+    shutil.copytree(out, tree / "solve" / two_stage.name / "ours")
+    old = tree / "solve" / two_stage.name / "old"
+    shutil.copytree(out, old)
+    for f in old.glob("stage_*/solution.npz"):
+        f.unlink()
+    monkeypatch.setattr(bench, "RESULTS", tree)
+    log = tree / "replay.json"
+    done = bench.replay_results([two_stage], out=log)
+    assert done[f"{two_stage.name}/ours"]["bit_for_bit"] is True
+    assert done[f"{two_stage.name}/old"]["state"] == "not replayable"
+    assert "1 replayed, 1 of them bit for bit" in bench.replay_summary(done)
+    assert json.loads(log.read_text())["results"] == json.loads(json.dumps(done))
+    # a second run reads the log back and replays nothing ...
+    monkeypatch.setattr("jaxvl.eval.replay.replay_result",
+                        lambda *a, **k: pytest.fail("replayed again"))
+    assert bench.replay_results([two_stage], out=log) == done
+    # ... unless a summary changed since
+    s = tree / "solve" / two_stage.name / "ours" / "summary.json"
+    s.write_text(s.read_text() + "\n")
+    monkeypatch.undo()
+    monkeypatch.setattr(bench, "RESULTS", tree)
+    again = bench.replay_results([two_stage], out=log)
+    assert again[f"{two_stage.name}/ours"]["summary_sha"] != done[
+        f"{two_stage.name}/ours"]["summary_sha"]
