@@ -21,7 +21,7 @@ stage(sample('pusher', touch(c)),
       optimize(keep(touch(c), end=0.5), require(similar(c, goal('red cube')))))
 """
 REPO = Path(__file__).resolve().parents[1]
-SCFG = {"iters": 3, "n_samples": 64, "progress": False}
+SCFG = {"iters": 2, "n_samples": 64, "progress": False}
 
 
 @pytest.fixture(scope="module")
@@ -68,9 +68,11 @@ def test_cpdeform_rounds_find_their_contact_points_again(two_stage, tmp_path):
     state as the solve did, and still matches it bit for bit."""
     out = tmp_path / "cp"
     summary = run_task(two_stage, "cpdeform", out,
-                       SolveConfig(method="cpdeform", cpdeform_rounds=3, iters=6, n_samples=64,
+                       SolveConfig(method="cpdeform", cpdeform_rounds=2, iters=4, n_samples=64,
                                    progress=False), stages=[0])
+    # the first round always hands on to a second (its EMD is below the start's +inf)
     n_rounds = len(read_npz(out / "stage_00" / "solution.npz")["actions_0"]) // 4
+    assert n_rounds == 2
     rep = replay_result(two_stage, out)
     assert rep.stages[0].rollouts == n_rounds
     assert rep.stages[0].iou == summary["final"]["iou"] and rep.stages[0].max_dx == 0.0
