@@ -41,7 +41,7 @@ from jaxvl.solve.io import (
     atomic_write_json,
     read_json,
 )
-from jaxvl.solve.stage import SolveConfig
+from jaxvl.solve.stage import RANDOM_POSE_VERSION, SolveConfig
 from jaxvl.solve.warmstart import INITS
 from jaxvl.tasks import load_task
 
@@ -51,6 +51,20 @@ CATEGORIES = ("Deform", "Move", "Wind", "Fold", "Cut")
 SINGLE_METHODS = ("ours", "no-sample", "no-optimize", "cpdeform")
 MULTI_METHODS = ("ours", "single", "final-only", "no-sample")
 GRASP_LABEL = "+grasp"  # rows solved with SolveConfig(init="grasp"): "ours+grasp"
+# A "- Sample" result drawn with an earlier version of its random pose (one key on every
+# task, so the same rotation everywhere; see jaxvl.solve.stage.RANDOM_POSE_VERSION) is
+# marked in every table until it is solved again. `--verify` lists it as stale.
+OLD_DRAW = "\u2020"  # a dagger
+OLD_DRAW_NOTE = (f"{OLD_DRAW} a \"- Sample\" result drawn before version "
+                 f"{RANDOM_POSE_VERSION} of its random pose, which drew from one key on every "
+                 f"task (the same rotation on all of them); `--verify` lists it as stale, and "
+                 f"solving it again replaces it.")
+
+
+def old_draw(r: dict) -> bool:
+    """Whether a table row is a "- Sample" result of an earlier random-pose version (rows
+    without a recorded "draw", such as other methods', are not)."""
+    return r.get("draw") is not None and r["draw"] < RANDOM_POSE_VERSION
 
 
 def all_tasks() -> list:
@@ -95,11 +109,15 @@ def build_table(rows: list[dict]) -> tuple[dict, str]:
         iou = float(np.mean([r["iou"] for r in rs]))
         sd = spread(rs)
         entry = {"success": sr, "iou": iou, "n": len(rs)}
+        old = sum(old_draw(r) for r in rs)
+        if old:
+            entry["old_draw"] = old
         if sd is not None:
             entry["iou_sd_across_seeds"] = sd
             entry["seeds"] = len({r.get("seed", 0) for r in rs})
         table.setdefault(m, {})[key] = entry
-        return f"{sr:.2f} / {iou:.3f}" + ("" if sd is None else f" ±{sd:.3f}") + f" ({len(rs)})"
+        return (f"{sr:.2f} / {iou:.3f}" + ("" if sd is None else f" ±{sd:.3f}")
+                + f" ({len(rs)})" + (OLD_DRAW if old else ""))
     cats = [c for c in CATEGORIES if any(c.lower() == r["category"].lower() for r in rows)]
     if any(r["stages"] > 1 for r in rows):
         cats.append("Multi-stage")
@@ -147,9 +165,12 @@ def build_paired_table(rows: list[dict]) -> tuple[dict, str]:
                  "baseline": {"success": sum(y["success"] for y in z), "iou": float(np.mean(
                      [y["iou"] for y in z]))},
                  "ours_higher": higher, "ours_lower": len(ahead), "baseline_ahead_on": ahead}
+        old = sum(old_draw(y) for y in z)
+        if old:
+            entry["old_draw"] = old
         table[b] = entry
         n = len(both)
-        lines.append(f"| {b} | {n} | {entry['ours']['success']}/{n} / {entry['ours']['iou']:.3f} "
+        lines.append(f"| {b}{OLD_DRAW if old else ''} | {n} | {entry['ours']['success']}/{n} / {entry['ours']['iou']:.3f} "
                      f"| {entry['baseline']['success']}/{n} / {entry['baseline']['iou']:.3f} "
                      f"| {higher} / {len(ahead)} | "
                      + (", ".join(f"`{t}`" for t in ahead) or "none") + " |")
@@ -186,7 +207,7 @@ def build_task_table(rows: list[dict], tasks) -> tuple[dict, str]:
                 continue
             v = f"{r['iou']:.3f}"
             cells.append((f"**{v}**" if r["iou"] == best else v)
-                         + ("" if r["success"] else " (miss)"))
+                         + ("" if r["success"] else " (miss)") + (OLD_DRAW if old_draw(r) else ""))
         threshold = by_name[n].stages[0].threshold
         table[n] = {"threshold": threshold, **{m: {"iou": r["iou"], "success": r["success"]}
                                                 for m, r in got.items()}}
@@ -228,7 +249,8 @@ def build_multi_table(rows: list[dict], tasks) -> tuple[dict, str]:
         for m in present:
             r = got.get(m)
             cells.append("-" if r is None else
-                         (f"**{r['iou']:.3f}**" if r["iou"] == best else f"{r['iou']:.3f}"))
+                         (f"**{r['iou']:.3f}**" if r["iou"] == best else f"{r['iou']:.3f}")
+                         + (OLD_DRAW if old_draw(r) else ""))
         passed = []
         for m in passing:
             r = got.get(m)
@@ -261,7 +283,8 @@ def build_seed_table(rows: list[dict]) -> str:
         if len(by) < 2:
             continue
         ious = [by[k]["iou"] for k in seeds if k in by]
-        lines.append(f"| `{task}` | {method} | " + " | ".join(
+        mark = OLD_DRAW if any(old_draw(r) for r in by.values()) else ""
+        lines.append(f"| `{task}` | {method}{mark} | " + " | ".join(
             f"{by[k]['iou']:.3f}" if k in by else "-" for k in seeds)
             + f" | {np.mean(ious):.3f} | {sum(by[k]['success'] for k in by)}/{len(by)} |")
     return "\n".join(lines)
@@ -301,7 +324,10 @@ def collect(tasks, methods) -> list[dict]:
                      # the processor it was solved on (None: stored before it was recorded)
                      "cpu": s.get("machine", {}).get("cpu"),
                      # the code that solved it (None: stored before it was recorded)
-                     "commit": (s.get("code") or {}).get("commit")})
+                     "commit": (s.get("code") or {}).get("commit"),
+                     # "- Sample"'s random-pose version (1: stored before it was recorded)
+                     "draw": (int(s["config"]["solve"].get("sample_version", 1))
+                              if s["method"] == "no-sample" else None)})
     return rows
 
 
@@ -761,6 +787,8 @@ def main(argv=None) -> int:
                "\"-\" not run):\n\n" + tmd)
     if len(seeds) > 1:
         md += "\n\nEvery seed's final IoU:\n\n" + build_seed_table(rows)
+    if any(old_draw(r) for r in rows):
+        md += "\n\n" + OLD_DRAW_NOTE
     atomic.write_text(RESULTS / f"solve_table_{tag}.md", header + md + "\n")
     print(header + md)
     if any(r["stages"] > 1 for r in rows):
@@ -774,6 +802,8 @@ def main(argv=None) -> int:
                    + (f"seed {seeds[0]}; " if len(seeds) > 1 else "") +
                    "cells: final IoU against the last key frame "
                    "(best in bold); no action: the first key frame against the last\n\n")
+        if any(old_draw(r) for r in rows_multi if r["stages"] > 1):
+            mmd += "\n\n" + OLD_DRAW_NOTE
         atomic.write_text(RESULTS / f"solve_multi_{tag}.md", mheader + mmd + "\n")
         print("\n" + mheader + mmd)
     return 0

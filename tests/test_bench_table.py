@@ -455,3 +455,43 @@ def test_workers_share_a_gpu_s_memory_unless_the_user_chose(bench, monkeypatch):
     for var, value in bench.worker_env(2, {}).items():
         monkeypatch.setenv(var, value)
     assert xc.generate_pjrt_gpu_plugin_options()["memory_fraction"] == pytest.approx(0.45)
+
+
+def test_no_sample_results_of_an_old_draw_are_marked(bench, tmp_path, monkeypatch):
+    """A "- Sample" result whose summary lacks the random pose's version (drawn with one
+    key on every task) is read as version 1 and marked with a dagger wherever it shows,
+    with the note saying why; one of today's version, and other methods', are not."""
+    class T:
+        def __init__(self, name):
+            self.name, self.category = name, "cut"
+            self.stages = [type("S", (), {"threshold": 0.5})()]
+
+    for sub, method, solve in [("no-sample", "no-sample", {"iters": 60}),
+                               ("ours", "ours", {"iters": 60})]:
+        d = tmp_path / "solve" / "old" / sub
+        d.mkdir(parents=True)
+        (d / "summary.json").write_text(json.dumps({
+            "task": "old", "method": method, "config": {"solve": solve},
+            "final": {"success": True, "iou": 0.6, "seconds": 2.0}}))
+    d = tmp_path / "solve" / "new" / "no-sample"
+    d.mkdir(parents=True)
+    (d / "summary.json").write_text(json.dumps({
+        "task": "new", "method": "no-sample",
+        "config": {"solve": {"iters": 60, "sample_version": bench.RANDOM_POSE_VERSION}},
+        "final": {"success": False, "iou": 0.4, "seconds": 2.0}}))
+    monkeypatch.setattr(bench, "RESULTS", tmp_path)
+    tasks = [T("old"), T("new")]
+    rows = bench.collect(tasks, {"ours", "no-sample"})
+    marked = {(r["task"], r["method"]) for r in rows if bench.old_draw(r)}
+    assert marked == {("old", "no-sample")}
+    _, md = bench.build_task_table(rows, tasks)
+    assert "| `old` (0.50) | **0.600** | **0.600**\u2020 |" in md.splitlines()
+    assert "| `new` (0.50) | - | **0.400** (miss) |" in md.splitlines()
+    table, md = bench.build_table(rows)
+    assert table["no-sample"]["Cut"]["old_draw"] == 1 and "old_draw" not in table["ours"]["Cut"]
+    assert "| no-sample | 0.50 / 0.500 (2)\u2020 |" in md
+    paired, pmd = bench.build_paired_table(rows)
+    assert paired["no-sample"]["old_draw"] == 1 and "| no-sample\u2020 | 1 |" in pmd
+    # today's draw alone: no mark anywhere
+    new = [r for r in rows if r["task"] == "new"]
+    assert "\u2020" not in bench.build_table(new)[1] + bench.build_task_table(new, tasks)[1]

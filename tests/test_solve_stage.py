@@ -164,3 +164,48 @@ def test_a_sample_needs_candidates_and_enough_of_them_for_the_starts():
     with pytest.raises(ValueError, match=r"starts \(3\) cannot exceed n_samples \(2\)"):
         SolveConfig(n_samples=2, starts=3)
     assert SolveConfig(n_samples=3, starts=3).starts == 3
+
+
+def test_random_pose_draws_its_own_pose_per_stream():
+    # "- Sample" once drew from PRNGKey(seed) on every task, so every task began from the
+    # same rotation. Each stream (task and stage) now has its own draw; the same stream
+    # draws the same pose again, and every draw is collision-free with its clearance.
+    from jaxvl.solve.stage import random_pose, stream_key
+
+    spec = get_tool("knife")
+    draws = {s: random_pose(spec, X0, stream_key(0, s), n=256)
+             for s in ("cut_left/stage 0", "cut_half/stage 0", "cut_left/stage 1")}
+    rots = np.stack([q[3:6] for q, _ in draws.values()])  # a knife pose: x, y, z, 3 angles
+    assert len({tuple(r) for r in rots}) == 3  # three different rotations
+    again, _ = random_pose(spec, X0, stream_key(0, "cut_left/stage 0"), n=256)
+    np.testing.assert_array_equal(again, draws["cut_left/stage 0"][0])
+    other_seed, _ = random_pose(spec, X0, stream_key(1, "cut_left/stage 0"), n=256)
+    assert not np.array_equal(other_seed, again)
+    for q, info in draws.values():
+        assert info["n_feasible"] > 0 and info["min_sdf"] >= 0.005
+        assert float(jnp.min(tool_sdf(spec, jnp.asarray(q), jnp.asarray(X0)))) >= 0.005 - 1e-6
+
+
+def test_no_sample_records_its_draw_version():
+    # A result drawn with another version of "- Sample"'s draw must not be reused: the
+    # version goes into the stored (hashed) settings of "- Sample" runs, and only theirs.
+    from jaxvl.eval.run import solve_record
+    from jaxvl.solve.stage import RANDOM_POSE_VERSION
+
+    assert solve_record(SolveConfig(method="no-sample"))["sample_version"] == RANDOM_POSE_VERSION
+    for m in ("ours", "no-optimize", "cpdeform"):
+        assert "sample_version" not in solve_record(SolveConfig(method=m))
+
+
+@pytest.mark.slow
+def test_no_sample_stage_starts_from_its_streams_pose():
+    cfg = dataclasses.replace(CFG, gravity=(0.0, 0.0, 0.0))
+
+    def q0(stream):
+        return solve_stage(cfg, MAT, X0, stage_towards_goal(), GOAL, horizon=2, stream=stream,
+                           scfg=SolveConfig(method="no-sample", iters=1, n_samples=64,
+                                            progress=False)).tool_q0
+
+    a, b = q0("a/stage 0"), q0("b/stage 0")
+    assert not np.array_equal(a, b)
+    np.testing.assert_array_equal(q0("a/stage 0"), a)

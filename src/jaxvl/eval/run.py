@@ -49,7 +49,13 @@ from jaxvl.solve.io import (
     set_aside,
 )
 from jaxvl.solve.optimize import OptimConfig
-from jaxvl.solve.stage import METHODS, SolveConfig, emd_objective, solve_stage
+from jaxvl.solve.stage import (
+    METHODS,
+    RANDOM_POSE_VERSION,
+    SolveConfig,
+    emd_objective,
+    solve_stage,
+)
 from jaxvl.solve.warmstart import GRASP_VERSION
 
 TASK_METHODS = METHODS + ("single", "final-only")
@@ -156,6 +162,8 @@ def solve_record(scfg: SolveConfig) -> dict:
             d.pop(k)
     if d.get("init") == "grasp":  # a changed script must not reuse the old one's results
         d["init_version"] = GRASP_VERSION
+    if d["method"] == "no-sample":  # nor a changed draw (results of version 1 lack it)
+        d["sample_version"] = RANDOM_POSE_VERSION
     if "patience" in d:  # the restarts' fixed settings, so that a change to them is seen
         o = OptimConfig()
         d["plateau"] = {"decay": o.decay, "min_lr": o.min_lr}
@@ -436,6 +444,7 @@ def _run_stages(task, method: str, out: Path | None, scfg: SolveConfig, cfg: Sim
                 checkpoint_dir=sdir if j == 0 else (None if sdir is None else sdir / f"sub{j}"),
                 label=f"{task.name} stage {k}" + (f".{j}" if len(compiled) > 1 else ""),
                 reached=reached if j == len(compiled) - 1 else None,
+                stream=f"{task.name}/stage {k}" + (f".{j}" if len(compiled) > 1 else ""),
             )
             x_cur, prev_q = sol.x_final, sol.tool_q_final
             sols.append(sol)
@@ -543,7 +552,7 @@ def check_stored(task, results_dir: Path) -> str | None:
         if s["task"] != task.name:
             return f"it is a result of task {s['task']!r}, not {task.name!r}"
         rec = {k: v for k, v in s["config"]["solve"].items()
-               if k not in ("init_version", "method", "plateau")}
+               if k not in ("init_version", "sample_version", "method", "plateau")}
         again = run_task(task, s["method"], results_dir, SolveConfig(**rec),
                          stages=s["config"].get("stages"), reuse_only=True)
     except (StaleResultError, TypeError, ValueError, KeyError) as e:

@@ -12,16 +12,19 @@ from jaxvl.solve.sampling import (
 )
 from jaxvl.solve.stage import (
     METHODS,
+    RANDOM_POSE_VERSION,
     SolveConfig,
     StageSolution,
     cpdeform_pose,
     emd_objective,
     random_pose,
     solve_stage,
+    stream_key,
 )
 
 __all__ = [
     "METHODS",
+    "RANDOM_POSE_VERSION",
     "OptimConfig",
     "OptimResult",
     "PoseBox",
@@ -39,4 +42,5 @@ __all__ = [
     "random_pose",
     "sample_pose",
     "solve_stage",
+    "stream_key",
 ]

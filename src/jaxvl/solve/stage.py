@@ -25,6 +25,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import warnings
+import zlib
 from collections.abc import Callable
 from pathlib import Path
 
@@ -178,8 +179,26 @@ def emd_objective(goal_x: np.ndarray, blur: float = 0.01) -> Callable:
     return objective
 
 
+# What "- Sample" draws from. Version 1 drew from PRNGKey(seed) on every task and stage,
+# so with seed 0 every task began from the same random rotation (roll -0.098, pitch 0.22,
+# yaw -1.051) and the ablation tried one rotation on many scenes. Version 2 folds the
+# stage's stream (its task and stage) into the key. Each "- Sample" result records the
+# version it was drawn with, so a result of version 1 is found stale and solved again.
+RANDOM_POSE_VERSION = 2
+
+
+def stream_key(seed: int, stream: str) -> jax.Array:
+    """PRNGKey(seed) with `stream` (e.g. 'cut_left stage 0') folded in: an independent,
+    reproducible draw per stream (CRC-32 of its name, kept to 31 bits for fold_in)."""
+    return jax.random.fold_in(jax.random.PRNGKey(seed),
+                              zlib.crc32(stream.encode()) & 0x7FFFFFFF)
+
+
 def random_pose(spec: ToolSpec, x0: np.ndarray, key, n: int = 1000, clearance: float = 0.005):
-    """A uniformly random collision-free pose in the tool's default box (the '- Sample' ablation)."""
+    """A uniformly random collision-free pose in the tool's default box (the '- Sample'
+    ablation): the first of `n` uniform draws from `key` whose clearance from the objects
+    is at least `clearance` (the clearest one when none is). `solve_stage` passes a key of
+    the stage's own stream (`stream_key`), so different tasks draw different poses."""
     box = pose_box(spec, (), x0)
     lo, hi = jnp.asarray(box.lo, jnp.float32), jnp.asarray(box.hi, jnp.float32)
     # Rotation uniform too: the ablation removes the constraints, angles included.
@@ -328,12 +347,15 @@ def solve_stage(
     checkpoint_dir: Path | None = None,
     label: str = "stage",
     reached: Callable[[np.ndarray], bool] | None = None,
+    stream: str | None = None,
 ) -> StageSolution:
     """Solve one compiled stage from x_start towards goal_x (both (n, 3)).
 
     `reached` (final positions (n, 3) -> bool) is the stage's success test; with
     `scfg.max_iters` set, the optimisation ends as soon as the best actions pass it (at or
     after `scfg.iters` iterations) and goes on to `scfg.max_iters` while they do not.
+    `stream` (default: `label`) names the random stream "- Sample" draws its pose from
+    (`stream_key(scfg.seed, stream)`); `run_task` passes the task's name and the stage.
     """
     spec = get_tool(compiled_stage.tool)
     x_start = np.asarray(x_start, np.float32)
@@ -352,7 +374,9 @@ def solve_stage(
                 cfg, spec, mat, x_start, np.concatenate([res.q[None], res.others]), probe_obj,
                 horizon, scfg.probe_iters, scfg.lr)
     elif scfg.method == "no-sample":
-        q0, info = random_pose(spec, x_start, key, n=scfg.n_samples)
+        q0, info = random_pose(spec, x_start,
+                               stream_key(scfg.seed, label if stream is None else stream),
+                               n=scfg.n_samples)
     else:
         q0, info = cpdeform_pose(spec, x_start, goal_x)
     objective = compiled_stage.objective if scfg.method in ("ours", "no-sample") \
@@ -458,5 +482,5 @@ def solve_stage(
     )
 
 
-__all__ = ["METHODS", "SELECTS", "SolveConfig", "StageSolution", "cpdeform_pose", "emd_objective",
-           "random_pose", "solve_stage"]
+__all__ = ["METHODS", "RANDOM_POSE_VERSION", "SELECTS", "SolveConfig", "StageSolution",
+           "cpdeform_pose", "emd_objective", "random_pose", "solve_stage", "stream_key"]
