@@ -22,6 +22,7 @@ spread of each cell's mean IoU across seeds, and lists every seed's IoU per task
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import time
 from collections import defaultdict
@@ -34,11 +35,12 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "src"))
 
 from jaxvl import atomic
-from jaxvl.eval.run import machine_info, progress, run_task
+from jaxvl.eval.run import machine_info, progress, run_task, solve_record, task_solve_config
 from jaxvl.solve.io import (
     ResultsInUseError,
     UnreadableFileError,
     atomic_write_json,
+    held_by,
     read_json,
 )
 from jaxvl.solve.stage import RANDOM_POSE_VERSION, SolveConfig
@@ -478,10 +480,22 @@ def replay_summary(done: dict) -> str:
     return "\n".join(lines)
 
 
-def cell_progress(d: Path, n_stages: int, method: str, iters: int) -> dict:
+def record_changes(stored: dict, record: dict) -> list[str]:
+    """The solver settings a stored summary's `config.solve` has otherwise than `record`
+    (today's `solve_record` of the same cell), one "key: stored X, now Y" each."""
+    now = json.loads(json.dumps(record, default=str))  # as the summary stores it
+    return [f"{k}: stored {stored.get(k, 'none')}, now {now.get(k, 'none')}"
+            for k in sorted(set(stored) | set(now)) if stored.get(k) != now.get(k)]
+
+
+def cell_progress(d: Path, n_stages: int, method: str, iters: int,
+                  record: dict | None = None) -> dict:
     """How far the solve that writes results directory `d` has come, from its files alone.
 
     Returns {"state": ...}: "done" (with iou, success, seconds from its summary.json),
+    "outdated" (done, but stored with other solver settings than `record`, today's for
+    the cell, so the next run solves it again: `why` names them; e.g. a "- Sample" result
+    of an earlier random-pose version),
     "unreadable" (a summary.json that does not parse: `why`), "running" (a process holds
     the directory now: `holder`), "stopped" (stage results or checkpoints, and nobody at
     work on them: the next run resumes there) or "missing". The two unfinished states
@@ -492,9 +506,18 @@ def cell_progress(d: Path, n_stages: int, method: str, iters: int) -> dict:
     if (d / "summary.json").is_file():
         try:
             s = read_json(d / "summary.json")
-            return {"state": "done", "iou": float(s["final"]["iou"]),
-                    "success": bool(s["final"]["success"]),
-                    "seconds": float(s["final"]["seconds"])}
+            got = {"state": "done", "iou": float(s["final"]["iou"]),
+                   "success": bool(s["final"]["success"]),
+                   "seconds": float(s["final"]["seconds"])}
+            if record is not None:
+                why = record_changes(s["config"]["solve"], record)
+                if why:
+                    got.update(state="outdated", why="; ".join(why))
+                    holder = held_by(d)
+                    if holder:  # being solved again now; its old stage files still count
+                        return {"state": "running", "holder": holder, "again": got["why"],
+                                "stages_done": 0, "stage_frac": 0.0}
+            return got
         except UnreadableFileError as e:
             return {"state": "unreadable", "why": f"{e.path.name}: {e.reason}"}
         except (KeyError, TypeError, ValueError) as e:
@@ -512,17 +535,20 @@ def _duration(seconds: float) -> str:
 
 
 def status_report(cells: list[tuple[str, str, int, Path, int]], iters: int,
-                  max_iters: int | None = None) -> str:
-    """What `--status` prints: every (task, method, seed) of the selection as done, being
-    solved (and how far), stopped part-way, or not started, and an estimate of the solve
-    time left from the stored results' time per stage (the same method's median, else
-    every method's)."""
-    prog = [(t, m, k, d, n, cell_progress(d, n, m, iters)) for t, m, k, d, n in cells]
+                  max_iters: int | None = None, records: dict | None = None) -> str:
+    """What `--status` prints: every (task, method, seed) of the selection as done, done
+    with outdated settings (`records`: results dir -> today's solve record; the next run
+    solves those again), being solved (and how far), stopped part-way, or not started,
+    and an estimate of the solve time left from the stored results' time per stage (the
+    same method's median, else every method's; an outdated result's time counts too)."""
+    records = records or {}
+    prog = [(t, m, k, d, n, cell_progress(d, n, m, iters, records.get(d)))
+            for t, m, k, d, n in cells]
     by_state = defaultdict(list)
     for c in prog:
         by_state[c[5]["state"]].append(c)
     pace = defaultdict(list)  # method -> seconds per stage of its done cells
-    for t, m, k, d, n, p in by_state["done"]:
+    for t, m, k, d, n, p in by_state["done"] + by_state["outdated"]:
         pace[m].append(p["seconds"] / n)
     every = [s for v in pace.values() for s in v]
     left = 0.0
@@ -531,19 +557,25 @@ def status_report(cells: list[tuple[str, str, int, Path, int]], iters: int,
             share = (p.get("stages_done", 0) + p.get("stage_frac", 0.0)) / n
             left += float(np.median(pace.get(m) or every)) * n * (1.0 - share)
     counts = ", ".join(f"{len(by_state[s])} {s}" for s in
-                       ("done", "running", "stopped", "missing", "unreadable") if by_state[s])
+                       ("done", "outdated", "running", "stopped", "missing", "unreadable")
+                       if by_state[s])
     lines = [f"{len(prog)} solves ({budget_tag(iters, max_iters)} each): {counts}"]
 
     def where(state, t, m, k, p, n):
         seed = f" seed {k}" if k else ""
         at = (f"stage {p['stages_done'] + 1} of {n}, " if n > 1 else "") + \
             f"{100 * p['stage_frac']:.0f} % of its iterations"
+        if p.get("again"):
+            at = f"solved again with today's settings ({p['again']})"
         return f"  {state:8s} {t:24s} {m:12s}{seed} {at}"
 
     for t, m, k, d, n, p in by_state["running"]:
         lines.append(where("running", t, m, k, p, n) + f" (by {p['holder']})")
     for t, m, k, d, n, p in by_state["stopped"]:
         lines.append(where("stopped", t, m, k, p, n) + "; the next run resumes it")
+    for t, m, k, d, n, p in by_state["outdated"]:
+        lines.append(f"  outdated {t:24s} {m:12s}{f' seed {k}' if k else ''} stored with "
+                     f"other settings ({p['why']}); the next run solves it again")
     for t, m, k, d, n, p in by_state["unreadable"]:
         lines.append(f"  unreadable {t} {m}: {d}: {p['why']}")
     missing = defaultdict(list)
@@ -703,14 +735,19 @@ def main(argv=None) -> int:
                                        args.patience, args.starts, args.hinge_width),
               len(t.stages))
              for t, m in jobs for k in seeds]
+    # today's solver settings per cell, so a result stored with others shows as outdated
+    records = {d: solve_record(task_solve_config(m, SolveConfig(
+        iters=iters, progress=False, init=args.init, max_iters=args.max_iters, seed=k,
+        patience=args.patience, starts=args.starts, hinge_width=args.hinge_width)))
+        for _, m, k, d, _ in cells}
     if args.status:
-        print(status_report(cells, iters, args.max_iters))
+        print(status_report(cells, iters, args.max_iters, records))
         return 0
     t0 = time.perf_counter()
     if not args.table_only:
         work = [(str(TASKS / t.name), m, iters, args.init, args.max_iters, k, args.patience,
                  args.starts, args.hinge_width) for t, m in jobs for k in seeds]
-        report = status_report(cells, iters, args.max_iters).splitlines()
+        report = status_report(cells, iters, args.max_iters, records).splitlines()
         # what is stored is read back, not solved again; say so, and what is left
         print(f"{report[0]}; {args.jobs} process(es)"
               + (f"\n{report[-1]}" if report[-1].startswith(("about", "no stored")) else ""),

@@ -381,9 +381,10 @@ def test_every_task_row_shows_each_method_its_misses_and_its_best(bench):
 
 def test_status_says_what_is_done_running_stopped_and_left(bench, tmp_path, monkeypatch, capsys):
     """--status solves nothing and reads each selected solve's state from its files: a
-    summary (done), a held directory (running, how far its checkpoint is), checkpoints
-    nobody holds (stopped), a torn summary (unreadable), nothing (not started), and the
-    time left at the stored solves' pace per stage."""
+    summary (done), a summary stored with other solver settings than today's (outdated:
+    the next run solves it again), a held directory (running, how far its checkpoint is),
+    checkpoints nobody holds (stopped), a torn summary (unreadable), nothing (not
+    started), and the time left at the stored solves' pace per stage."""
     import numpy as np
 
     from jaxvl.solve.io import exclusive
@@ -395,9 +396,18 @@ def test_status_says_what_is_done_running_stopped_and_left(bench, tmp_path, monk
         d.mkdir(parents=True)
         (d / "summary.json").write_text(body)
 
+    def record(method):  # the solver settings a run of today's code stores
+        return json.loads(json.dumps(bench.solve_record(bench.task_solve_config(
+            method, bench.SolveConfig(iters=100, progress=False)))))
+
     summary("move_push", "ours", json.dumps({
-        "task": "move_push", "method": "ours", "config": {"solve": {"iters": 100}},
+        "task": "move_push", "method": "ours", "config": {"solve": record("ours")},
         "final": {"success": True, "iou": 0.9, "seconds": 100.0}}))
+    # drawn before "- Sample"'s random pose had a version (as the 56 stored in 2026)
+    old = {k: v for k, v in record("no-sample").items() if k != "sample_version"}
+    summary("wind_arc", "no-sample", json.dumps({
+        "task": "wind_arc", "method": "no-sample", "config": {"solve": old},
+        "final": {"success": False, "iou": 0.3, "seconds": 100.0}}))
     summary("move_push", "no-sample", '{"task": "move_push", "meth')
 
     def checkpoint(task, method, stage, r, it):
@@ -420,8 +430,11 @@ def test_status_says_what_is_done_running_stopped_and_left(bench, tmp_path, monk
         assert bench.main(argv) == 0
     out = capsys.readouterr().out
     lines = out.splitlines()
-    assert lines[0] == ("12 solves (100it each): 1 done, 1 running, 2 stopped, "
-                        "7 missing, 1 unreadable")
+    assert lines[0] == ("12 solves (100it each): 1 done, 1 outdated, 1 running, 2 stopped, "
+                        "6 missing, 1 unreadable")
+    assert any(ln.split()[:3] == ["outdated", "wind_arc", "no-sample"]
+               and "(sample_version: stored none, now 2)" in ln
+               and ln.endswith("the next run solves it again") for ln in lines)
     assert any(ln.split()[:4] == ["running", "move_push", "no-optimize", "25"]
                and f"by process {os.getpid()} on " in ln for ln in lines)
     assert any(ln.split()[:4] == ["stopped", "move_push", "cpdeform", "67"] for ln in lines)
@@ -430,11 +443,19 @@ def test_status_says_what_is_done_running_stopped_and_left(bench, tmp_path, monk
     assert "not started, ours (1): wind_arc" in out
     assert "not started, final-only (1): multi_rope_u" in out
     assert "unreadable move_push no-sample" in out and "not valid JSON" in out
-    # 100 s a stage (the one stored solve): wind_arc 4 x 100, move_push's cpdeform
-    # 100/3, no-optimize 75 and no-sample 100, multi_rope_u's ours 150 and its three
-    # other methods 300 each: 1658 s
+    # 100 s a stage (both stored solves, the outdated one too): wind_arc 4 x 100 (its
+    # outdated no-sample whole), move_push's cpdeform 100/3, no-optimize 75 and no-sample
+    # 100, multi_rope_u's ours 150 and its three other methods 300 each: 1658 s
     assert "about 28 min of solve time left" in out
-    assert not (res / "wind_arc").exists()  # nothing was solved or made
+    assert sorted(p.name for p in (res / "wind_arc").iterdir()) == ["no-sample_100it"]
+    # an outdated result being solved again shows as running, not as outdated
+    with exclusive(res / "wind_arc" / "no-sample_100it"):
+        assert bench.main(argv) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0] == ("12 solves (100it each): 1 done, 1 running, 3 stopped, 6 missing, "
+                        "1 unreadable")  # no-optimize is no longer held
+    assert any(ln.split()[:3] == ["running", "wind_arc", "no-sample"]
+               and "solved again with today's settings (sample_version" in ln for ln in lines)
 
 
 def test_workers_share_a_gpu_s_memory_unless_the_user_chose(bench, monkeypatch):

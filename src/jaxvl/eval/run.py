@@ -140,6 +140,18 @@ _RECORD_IF_SET = {"init": "zero", "max_iters": None, "check_every": 20, "patienc
                   "select": "feasible", "hinge_width": 0.0}
 
 
+def task_solve_config(method: str, scfg: SolveConfig | None = None,
+                      iters: int | None = None) -> SolveConfig:
+    """The settings each stage of `run_task(task, method, ..., scfg, iters=iters)` is solved
+    with: the multi-stage baselines "single" and "final-only" solve their stages as "ours"
+    (they differ in the stages and goals they are given), the others as themselves."""
+    if method not in TASK_METHODS:
+        raise ValueError(f"method {method!r} is unknown; expected one of {list(TASK_METHODS)}")
+    scfg = scfg or SolveConfig()
+    stage_method = {"single": "ours", "final-only": "ours"}.get(method, method)
+    return dataclasses.replace(scfg, method=stage_method, **({"iters": iters} if iters else {}))
+
+
 def solve_record(scfg: SolveConfig) -> dict:
     """The solver settings as stored in a result's config (and hashed into its key)."""
     d = dataclasses.asdict(scfg)
@@ -324,11 +336,7 @@ def run_task(task, method: str = "ours", out: Path | None = None, scfg: SolveCon
     renamed to `<name>.unreadable` with a warning, never deleted, and what it held is
     made again: its stage is solved (from the checkpoint when that holds the whole run).
     """
-    if method not in TASK_METHODS:
-        raise ValueError(f"method {method!r} is unknown; expected one of {list(TASK_METHODS)}")
-    scfg = scfg or SolveConfig()
-    stage_method = {"single": "ours", "final-only": "ours"}.get(method, method)
-    scfg = dataclasses.replace(scfg, method=stage_method, **({"iters": iters} if iters else {}))
+    scfg = task_solve_config(method, scfg, iters)
     cfg = sim_config_of(task, sim_override)
     n_stages = len(task.stages)
     todo = list(range(n_stages)) if stages is None else list(stages)
