@@ -10,10 +10,16 @@ between two HTML comments, invisible on a rendered page:
     <!-- readme_tables: full tasks -->       ... <!-- /readme_tables -->
     <!-- readme_tables: full paired -->      ... <!-- /readme_tables -->
     <!-- readme_tables: full paired-summary -->  ... <!-- /readme_tables -->
+    <!-- readme_tables: quick categories -->     ... <!-- /readme_tables -->
+    <!-- readme_tables: quick_seeds0-1-2 seeds -->  ... <!-- /readme_tables -->
 
 `tasks` is the per-task table (the last table of the .md), keeping the rows where at
 least one baseline has a result; `paired` is the ours-against-each-baseline table;
-`paired-summary` is the sentence that sums the paired rows up. The text between the
+`paired-summary` is the sentence that sums the paired rows up; `categories` is the
+table of success rate / mean IoU per category and method (the first of the .md);
+`seeds` is every seed's IoU per task and method. A block whose table marks a result
+(such as a "- Sample" result of an earlier random-pose draw, †) ends with the table's
+note on the mark. The text between the
 markers is replaced whole, so a figure typed there by hand does not survive; the prose
 around them is the writer's. `--check` is what the test suite runs: a result added
 without the README regenerated fails it.
@@ -39,6 +45,7 @@ README = ROOT / "README.md"
 BASELINE_NAMES = {"no-sample": '"- Sample"', "no-optimize": '"- Optimize"',
                   "cpdeform": "CPDeform"}
 WIDTH = 90  # the README's prose wraps here
+MARKS = "\u2020"  # bench_solve's cell marks (OLD_DRAW), each explained in a note of the .md
 NBSP = "\u00a0"  # keeps '"- Sample"' on one line while wrapping
 
 BLOCK = re.compile(r"(<!-- readme_tables: (?P<tag>\S+) (?P<kind>[\w-]+) -->\n)(?P<body>.*?)"
@@ -81,11 +88,33 @@ def tasks_block(md: str) -> str:
     rows = [r for r in t[2:]
             if any(c.strip() != "-" for i, c in enumerate(r.strip("|").split("|"))
                    if i not in (0, ours))]
-    return "\n".join(t[:2] + rows) + "\n"
+    return _with_notes(md, t[:2] + rows)
+
+
+def _with_notes(md: str, table: list[str]) -> str:
+    """A table's lines, then the .md's note on each mark the table uses (a paragraph of
+    the .md that starts with the mark)."""
+    notes = [p for p in md.split("\n\n") if p[:1] in MARKS and p[:1] in "\n".join(table)]
+    return "\n".join(table) + "\n" + "".join(f"\n{_wrap(n.strip())}\n" for n in notes)
+
+
+def _wrap(text: str) -> str:
+    """Prose wrapped at the README's width, '"- Sample"' kept whole (a line that began
+    with its '- ' would start a Markdown list)."""
+    text = text.replace('"- Sample"', f'"-{NBSP}Sample"')
+    return textwrap.fill(text, WIDTH, break_on_hyphens=False).replace(NBSP, " ")
 
 
 def paired_block(md: str) -> str:
-    return "\n".join(_table_with_header(md_tables(md), "ours against")) + "\n"
+    return _with_notes(md, _table_with_header(md_tables(md), "ours against"))
+
+
+def categories_block(md: str) -> str:
+    return _with_notes(md, _table_with_header(md_tables(md), "method"))
+
+
+def seeds_block(md: str) -> str:
+    return _with_notes(md, _table_with_header(md_tables(md), "task | method"))
 
 
 def summary_block(info: dict) -> str:
@@ -114,16 +143,18 @@ def summary_block(info: dict) -> str:
 
 def render(tag: str, kind: str, results: Path = RESULTS) -> str:
     md_path, js_path = results / f"solve_table_{tag}.md", results / f"solve_table_{tag}.json"
-    if kind in ("tasks", "paired"):
+    blocks = {"tasks": tasks_block, "paired": paired_block, "categories": categories_block,
+              "seeds": seeds_block}
+    if kind in blocks:
         if not md_path.exists():
             raise StaleError(f"{md_path} does not exist")
-        md = md_path.read_text()
-        return tasks_block(md) if kind == "tasks" else paired_block(md)
+        return blocks[kind](md_path.read_text())
     if kind == "paired-summary":
         if not js_path.exists():
             raise StaleError(f"{js_path} does not exist")
         return summary_block(json.loads(js_path.read_text()))
-    raise StaleError(f"unknown block kind {kind!r} (tasks, paired, paired-summary)")
+    raise StaleError(f"unknown block kind {kind!r} (tasks, paired, paired-summary, "
+                     f"categories, seeds)")
 
 
 def sync(text: str, results: Path = RESULTS) -> tuple[str, list[str]]:

@@ -111,3 +111,39 @@ def test_a_missing_table_or_unknown_block_says_where(rt, tmp_path):
     bad = "x\n<!-- readme_tables: t totals -->\n<!-- /readme_tables -->\n"
     with pytest.raises(rt.StaleError, match="line 2, block t totals: unknown block kind"):
         rt.sync(bad, tmp_path)
+
+
+def test_category_and_seed_blocks_carry_the_note_on_their_marks(rt, bench, tmp_path):
+    """`categories` and `seeds` copy the .md's first table and its seed table; a block
+    whose table marks a "- Sample" result of the old draw (†) ends with the .md's note,
+    wrapped at the README's width with '"- Sample"' never split; a block without a mark
+    gets no note."""
+    old = {**_row("a", "no-sample", False, 0.6), "draw": 1}
+    rows = [_row("a", "ours", True, 0.9), {**_row("a", "ours", True, 0.8), "seed": 1}, old,
+            {**old, "seed": 1, "iou": 0.5}]
+    _, md = bench.build_table(rows)
+    md = "header\n\n" + md + "\n\nEvery seed's final IoU:\n\n" + bench.build_seed_table(rows)
+    md += "\n\n" + bench.OLD_DRAW_NOTE + "\n"
+    (tmp_path / "solve_table_q.md").write_text(md)
+    readme = ("a\n<!-- readme_tables: q categories -->\n<!-- /readme_tables -->\n"
+              "b\n<!-- readme_tables: q seeds -->\n<!-- /readme_tables -->\n")
+    out, changed = rt.sync(readme, tmp_path)
+    assert changed == ["line 2: q categories", "line 5: q seeds"]
+    cats = out.split("q categories -->\n")[1].split("<!-- /readme_tables")[0]
+    # (two seeds per task: the cells give the spread of the mean across them)
+    assert cats.startswith("| method | Cut | overall |\n|---|---|---|\n"
+                           "| ours | 1.00 / 0.850 ±0.071 (2) |")
+    assert "| no-sample | 0.00 / 0.550 ±0.071 (2)\u2020 |" in cats
+    seeds = out.split("q seeds -->\n")[1].split("<!-- /readme_tables")[0]
+    assert "| `a` | no-sample\u2020 | 0.600 | 0.500 | 0.550 | 0/2 |" in seeds
+    for block in (cats, seeds):
+        note = block.split("\n\n")[1]
+        assert note.startswith("\u2020 a \"- Sample\" result drawn before version")
+        assert max(len(ln) for ln in note.splitlines()) <= rt.WIDTH
+        assert not any(ln.startswith(("- ", "Sample")) for ln in note.splitlines())
+        assert " ".join(note.split()) == " ".join(bench.OLD_DRAW_NOTE.split())
+    # today's draws only: the tables have no mark, and the blocks no note
+    (tmp_path / "solve_table_q.md").write_text(
+        "header\n\n" + bench.build_table(rows[:2])[1] + "\n\n" + bench.OLD_DRAW_NOTE + "\n")
+    cats = rt.render("q", "categories", tmp_path)
+    assert "\u2020" not in cats and cats.count("\n") == 3
