@@ -197,15 +197,16 @@ def test_no_sample_records_its_draw_version():
         assert "sample_version" not in solve_record(SolveConfig(method=m))
 
 
-@pytest.mark.slow
 def test_no_sample_stage_starts_from_its_streams_pose():
-    cfg = dataclasses.replace(CFG, gravity=(0.0, 0.0, 0.0))
+    # solve_stage's start (start_pose) draws "- Sample"'s pose from its stream's key, not
+    # from PRNGKey(seed) as version 1 did; nothing is compiled for it but the SDF.
+    from jaxvl.solve.stage import random_pose, start_pose, stream_key
 
-    def q0(stream):
-        return solve_stage(cfg, MAT, X0, stage_towards_goal(), GOAL, horizon=2, stream=stream,
-                           scfg=SolveConfig(method="no-sample", iters=1, n_samples=64,
-                                            progress=False)).tool_q0
-
-    a, b = q0("a/stage 0"), q0("b/stage 0")
-    assert not np.array_equal(a, b)
-    np.testing.assert_array_equal(q0("a/stage 0"), a)
+    scfg = SolveConfig(method="no-sample", n_samples=64, progress=False)
+    q0, info = start_pose(CFG, MAT, X0, stage_towards_goal(), GOAL, 2, scfg, "a/stage 0")
+    spec = get_tool("pusher")
+    want, _ = random_pose(spec, X0, stream_key(0, "a/stage 0"), n=64)
+    np.testing.assert_array_equal(q0, want)
+    assert info["min_sdf"] >= 0.005
+    v1, _ = random_pose(spec, X0, jax.random.PRNGKey(0), n=64)
+    assert not np.array_equal(q0, v1)

@@ -19,6 +19,7 @@ from jaxvl.solve.stage import (
     emd_objective,
     random_pose,
     solve_stage,
+    start_pose,
     stream_key,
 )
 
@@ -42,5 +43,6 @@ __all__ = [
     "random_pose",
     "sample_pose",
     "solve_stage",
+    "start_pose",
     "stream_key",
 ]

@@ -334,6 +334,34 @@ def _rollout_loss(cfg: SimConfig, spec: ToolSpec, mat: Materials, state0: SimSta
     return loss_fn
 
 
+def start_pose(cfg: SimConfig, mat: Materials, x_start: np.ndarray, compiled_stage,
+               goal_x: np.ndarray, horizon: int, scfg: SolveConfig,
+               stream: str = "stage") -> tuple[np.ndarray, dict]:
+    """The tool pose a stage's optimisation starts from, by `scfg.method`, and what
+    chose it: the program's sampler ("ours", "- Optimize"; with `scfg.starts` > 1 the
+    best of the probed starts), a random pose drawn from `stream`'s key ("- Sample"), or
+    CPDeform's contact point."""
+    spec = get_tool(compiled_stage.tool)
+    info: dict = {}
+    if scfg.method in ("ours", "no-optimize"):
+        res = sample_pose(spec, compiled_stage.sample, x_start, jax.random.PRNGKey(scfg.seed),
+                          n=scfg.n_samples, refine_steps=scfg.refine_steps,
+                          target_mask=getattr(compiled_stage, "touch_mask", None),
+                          n_starts=scfg.starts)
+        q0 = res.q
+        info = dataclasses.asdict(res)
+        if res.others is not None and len(res.others):
+            probe_obj = compiled_stage.objective if scfg.method == "ours" else emd_objective(goal_x)
+            q0, info["probe"] = probe_starts(
+                cfg, spec, mat, x_start, np.concatenate([res.q[None], res.others]), probe_obj,
+                horizon, scfg.probe_iters, scfg.lr)
+    elif scfg.method == "no-sample":
+        q0, info = random_pose(spec, x_start, stream_key(scfg.seed, stream), n=scfg.n_samples)
+    else:
+        q0, info = cpdeform_pose(spec, x_start, goal_x)
+    return q0, info
+
+
 def solve_stage(
     cfg: SimConfig,
     mat: Materials,
@@ -359,26 +387,8 @@ def solve_stage(
     """
     spec = get_tool(compiled_stage.tool)
     x_start = np.asarray(x_start, np.float32)
-    key = jax.random.PRNGKey(scfg.seed)
-    info: dict = {}
-    if scfg.method in ("ours", "no-optimize"):
-        res = sample_pose(spec, compiled_stage.sample, x_start, key, n=scfg.n_samples,
-                          refine_steps=scfg.refine_steps,
-                          target_mask=getattr(compiled_stage, "touch_mask", None),
-                          n_starts=scfg.starts)
-        q0 = res.q
-        info = dataclasses.asdict(res)
-        if res.others is not None and len(res.others):
-            probe_obj = compiled_stage.objective if scfg.method == "ours" else emd_objective(goal_x)
-            q0, info["probe"] = probe_starts(
-                cfg, spec, mat, x_start, np.concatenate([res.q[None], res.others]), probe_obj,
-                horizon, scfg.probe_iters, scfg.lr)
-    elif scfg.method == "no-sample":
-        q0, info = random_pose(spec, x_start,
-                               stream_key(scfg.seed, label if stream is None else stream),
-                               n=scfg.n_samples)
-    else:
-        q0, info = cpdeform_pose(spec, x_start, goal_x)
+    q0, info = start_pose(cfg, mat, x_start, compiled_stage, goal_x, horizon, scfg,
+                          label if stream is None else stream)
     objective = compiled_stage.objective if scfg.method in ("ours", "no-sample") \
         else emd_objective(goal_x)
     # the program's hard conditions go with its objective (the EMD-only one has none)
@@ -483,4 +493,5 @@ def solve_stage(
 
 
 __all__ = ["METHODS", "RANDOM_POSE_VERSION", "SELECTS", "SolveConfig", "StageSolution",
-           "cpdeform_pose", "emd_objective", "random_pose", "solve_stage", "stream_key"]
+           "cpdeform_pose", "emd_objective", "random_pose", "solve_stage", "start_pose",
+           "stream_key"]
