@@ -23,6 +23,15 @@ def _row(task, cat, method, success, iou, stages=1):
             "success": success, "iou": iou, "iters": 100, "seconds": 1.0}
 
 
+def _summary(root, task, sub, method, solve, success=True, iou=0.5, **extra):
+    """A results directory's summary.json as run_task writes it (the fields read here)."""
+    d = root / "solve" / task / sub
+    d.mkdir(parents=True, exist_ok=True)
+    (d / "summary.json").write_text(json.dumps({
+        "task": task, "method": method, "config": {"solve": solve}, **extra,
+        "final": {"success": success, "iou": iou, "seconds": 2.0}}))
+
+
 def test_cells_are_success_rate_and_mean_iou(bench):
     rows = [_row("a", "cut", "ours", True, 0.9), _row("b", "cut", "ours", False, 0.5),
             _row("c", "move", "ours", True, 0.8), _row("a", "cut", "ours+grasp", True, 0.7),
@@ -47,15 +56,9 @@ def test_collect_labels_warm_started_runs(bench, tmp_path, monkeypatch):
                                ("ours", "ours-grasp_100it", {"iters": 100, "init": "grasp",
                                                              "init_version": 2}),
                                ("cpdeform", "cpdeform_100it", {"iters": 100})]:
-        d = tmp_path / "solve" / "t1" / sub
-        d.mkdir(parents=True)
-        (d / "summary.json").write_text(json.dumps({
-            "task": "t1", "method": method, "config": {"solve": solve},
-            "final": {"success": True, "iou": 0.5, "seconds": 2.0}}))
-    (tmp_path / "solve" / "t1" / "ours_100it" / "summary.json").write_text(json.dumps({
-        "task": "t1", "method": "ours", "config": {"solve": {"iters": 100}},
-        "machine": {"cpu": "AMD EPYC (avx2)"}, "code": {"commit": "abc123", "dirty": False},
-        "final": {"success": True, "iou": 0.5, "seconds": 2.0}}))
+        _summary(tmp_path, "t1", sub, method, solve)
+    _summary(tmp_path, "t1", "ours_100it", "ours", {"iters": 100},
+             machine={"cpu": "AMD EPYC (avx2)"}, code={"commit": "abc123", "dirty": False})
     monkeypatch.setattr(bench, "RESULTS", tmp_path)
     rows = bench.collect([T("t1"), T("other")], {"ours"})
     assert sorted(r["method"] for r in rows) == ["ours", "ours+grasp"]  # cpdeform not asked
@@ -487,19 +490,10 @@ def test_no_sample_results_of_an_old_draw_are_marked(bench, tmp_path, monkeypatc
             self.name, self.category = name, "cut"
             self.stages = [type("S", (), {"threshold": 0.5})()]
 
-    for sub, method, solve in [("no-sample", "no-sample", {"iters": 60}),
-                               ("ours", "ours", {"iters": 60})]:
-        d = tmp_path / "solve" / "old" / sub
-        d.mkdir(parents=True)
-        (d / "summary.json").write_text(json.dumps({
-            "task": "old", "method": method, "config": {"solve": solve},
-            "final": {"success": True, "iou": 0.6, "seconds": 2.0}}))
-    d = tmp_path / "solve" / "new" / "no-sample"
-    d.mkdir(parents=True)
-    (d / "summary.json").write_text(json.dumps({
-        "task": "new", "method": "no-sample",
-        "config": {"solve": {"iters": 60, "sample_version": bench.RANDOM_POSE_VERSION}},
-        "final": {"success": False, "iou": 0.4, "seconds": 2.0}}))
+    for method in ("no-sample", "ours"):
+        _summary(tmp_path, "old", method, method, {"iters": 60}, iou=0.6)
+    _summary(tmp_path, "new", "no-sample", "no-sample",
+             {"iters": 60, "sample_version": bench.RANDOM_POSE_VERSION}, success=False, iou=0.4)
     monkeypatch.setattr(bench, "RESULTS", tmp_path)
     tasks = [T("old"), T("new")]
     rows = bench.collect(tasks, {"ours", "no-sample"})
