@@ -1,5 +1,7 @@
 """Multi-stage solving: stages chain through their final states; the 'single' baseline."""
 
+import shutil
+
 import numpy as np
 import pytest
 
@@ -24,8 +26,13 @@ def task():
     return Task("two", "multistage", frames, stages, {"n_grid": 16, "dt": 4e-4, "substeps": 4})
 
 
-@pytest.mark.slow
-def test_stages_chain_through_final_states(task, tmp_path, monkeypatch):
+SCFG = SolveConfig(iters=2, n_samples=32, progress=False)
+
+
+@pytest.fixture(scope="module")
+def solved(task, tmp_path_factory):
+    """The two-stage task solved once for the module: (results directory, summary, the
+    start state each stage's solve was given). Tests copy the directory before changing it."""
     from jaxvl.eval import run as run_mod
 
     starts = []
@@ -35,8 +42,20 @@ def test_stages_chain_through_final_states(task, tmp_path, monkeypatch):
         starts.append(np.array(x_start))
         return real(cfg, mat, x_start, *a, **k)
 
-    monkeypatch.setattr(run_mod, "solve_stage", spy)
-    s = run_task(task, "ours", tmp_path, SolveConfig(iters=2, n_samples=32, progress=False))
+    out = tmp_path_factory.mktemp("two") / "ours"
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(run_mod, "solve_stage", spy)
+        s = run_task(task, "ours", out, SCFG)
+    return out, s, starts
+
+
+@pytest.mark.slow
+def test_stages_chain_through_final_states(task, solved, tmp_path):
+    from jaxvl.eval.run import StaleResultError
+
+    solved_dir, s, starts = solved
+    shutil.copytree(solved_dir, tmp_path, dirs_exist_ok=True)
+    assert len(starts) == 2
     assert [st["tool"] for st in s["stages"]] == [["pusher"], ["board"]]
     np.testing.assert_array_equal(starts[0], task.keyframes[0].positions())
     final0 = np.load(tmp_path / "stage_00" / "solution.npz")["x_final"]
@@ -45,20 +64,15 @@ def test_stages_chain_through_final_states(task, tmp_path, monkeypatch):
 
     # Without stage 0's solution.npz, stage 1 has no start state: the stored result is
     # named, not read back; without only the last stage's, it is read back.
-    import shutil
-
-    from jaxvl.eval.run import StaleResultError
-
     no_first, no_last = tmp_path.parent / "no_first", tmp_path.parent / "no_last"
     shutil.copytree(tmp_path, no_first)
     shutil.copytree(tmp_path, no_last)
     (no_first / "stage_00" / "solution.npz").unlink()
     (no_last / "stage_01" / "solution.npz").unlink()
-    scfg = SolveConfig(iters=2, n_samples=32, progress=False)
     with pytest.raises(StaleResultError, match="stage 0 would be solved again: its result.json "
                                                "is there but not its solution.npz"):
-        run_task(task, "ours", no_first, scfg, reuse_only=True)
-    assert run_task(task, "ours", no_last, scfg, reuse_only=True)["final"] == s["final"]
+        run_task(task, "ours", no_first, SCFG, reuse_only=True)
+    assert run_task(task, "ours", no_last, SCFG, reuse_only=True)["final"] == s["final"]
 
 
 @pytest.mark.slow
@@ -71,7 +85,8 @@ def test_single_baseline_uses_only_the_final_goal(task, tmp_path):
 
 
 @pytest.mark.slow
-def test_an_edited_program_re_solves_its_stage_and_every_later_one(task, tmp_path, monkeypatch):
+def test_an_edited_program_re_solves_its_stage_and_every_later_one(task, solved, tmp_path,
+                                                                    monkeypatch):
     # A finished stage is reused only for the same config, program, start state and goal.
     # Editing stage 0's program must re-solve stage 0, and stage 1 too (its start state
     # is stage 0's new result); editing only stage 1 must re-solve only stage 1; an
@@ -80,8 +95,7 @@ def test_an_edited_program_re_solves_its_stage_and_every_later_one(task, tmp_pat
 
     from jaxvl.eval import run as run_mod
 
-    scfg = SolveConfig(iters=2, n_samples=32, progress=False)
-    run_task(task, "ours", tmp_path, scfg)
+    shutil.copytree(solved[0], tmp_path, dirs_exist_ok=True)
     solved = []
     real = run_mod.solve_stage
 
@@ -93,7 +107,7 @@ def test_an_edited_program_re_solves_its_stage_and_every_later_one(task, tmp_pat
         return sol
 
     monkeypatch.setattr(run_mod, "solve_stage", spy)
-    run_task(task, "ours", tmp_path, scfg)
+    run_task(task, "ours", tmp_path, SCFG)
     assert solved == []
 
     def edit(t, k, prog):
@@ -107,14 +121,14 @@ def test_an_edited_program_re_solves_its_stage_and_every_later_one(task, tmp_pat
              "require(similar('cube', goal('cube')))))")
     old_ck = tmp_path / "stage_00" / "checkpoint_0.npz"
     mtime = old_ck.stat().st_mtime_ns
-    s = run_task(edit(task, 0, push2), "ours", tmp_path, scfg)
+    s = run_task(edit(task, 0, push2), "ours", tmp_path, SCFG)
     assert solved == ["two stage 0", "two stage 1"]
     assert old_ck.stat().st_mtime_ns != mtime  # rewritten by the new solve, not resumed
     keys = [st["stage_key"] for st in s["stages"]]
 
     solved.clear()
     press2 = PRESS.replace("keep(touch('cube')), ", "")
-    s2 = run_task(edit(edit(task, 0, push2), 1, press2), "ours", tmp_path, scfg)
+    s2 = run_task(edit(edit(task, 0, push2), 1, press2), "ours", tmp_path, SCFG)
     assert solved == ["two stage 1"]
     assert s2["stages"][0]["stage_key"] == keys[0] and s2["stages"][1]["stage_key"] != keys[1]
 
