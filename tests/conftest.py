@@ -20,6 +20,36 @@ if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
     os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "0")
 
 import jax
+import pytest
 
 jax.config.update("jax_numpy_rank_promotion", "raise")
+
+
+# The small push task that several test files solve. They share one definition so that
+# their solves lower to the same programs, which the run's compile cache then serves to
+# whichever file solves it second (in either test process) instead of compiling it again.
+TINY_PROGRAM = """
+c = get('red cube')
+stage(sample('pusher', touch(c)),
+      optimize(keep(touch(c), end=0.5), require(similar(c, goal('red cube')))))
+"""
+
+
+@pytest.fixture(scope="session")
+def tiny_push(tmp_path_factory):
+    """A saved one-stage task, a 0.1 cube pushed 0.04 to the right in four env steps on a
+    16-cell grid. Its solves use SolveConfig(iters=3, n_samples=64), so they share programs."""
+    import numpy as np
+
+    from jaxvl.scene import Scene
+    from jaxvl.scene.builders import cube
+    from jaxvl.tasks import Stage, Task, save_task
+
+    obj = cube("block", (0.45, 0.25, 0.5), 0.1, color="red", density=4e4)
+    goal = Scene([obj.replace(x=obj.x + np.array([0.04, 0.0, 0.0], np.float32))])
+    task = Task(name="tiny_push", category="move", keyframes=[Scene([obj]), goal],
+                stages=[Stage("Push the red cube to the right with the pusher.", TINY_PROGRAM,
+                              "pusher", horizon=4, threshold=0.05)],
+                sim={"n_grid": 16, "dt": 4e-4, "substeps": 5})
+    return save_task(task, tmp_path_factory.mktemp("tiny") / "tiny_push")
 

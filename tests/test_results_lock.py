@@ -8,39 +8,20 @@ import subprocess
 import sys
 import time
 
-import numpy as np
 import pytest
 
 from jaxvl.cli.main import main as cli_main
 from jaxvl.eval.run import run_task
-from jaxvl.scene import Scene
-from jaxvl.scene.builders import cube
 from jaxvl.solve.io import LOCK_NAME, ResultsInUseError, exclusive, held_by
 from jaxvl.solve.stage import SolveConfig
-from jaxvl.tasks import Stage, Task, load_task, save_task
-
-PROGRAM = """
-c = get('red cube')
-stage(sample('pusher', touch(c)), optimize(require(similar(c, goal('red cube')))))
-"""
-
-
-@pytest.fixture(scope="module")
-def tiny_task(tmp_path_factory):
-    obj = cube("block", (0.45, 0.25, 0.5), 0.1, color="red", density=4e4)
-    goal = Scene([obj.replace(x=obj.x + np.array([0.04, 0.0, 0.0], np.float32))])
-    task = Task(name="tiny_push", category="move", keyframes=[Scene([obj]), goal],
-                stages=[Stage("Push the red cube right.", PROGRAM, "pusher", horizon=3,
-                              threshold=0.05)],
-                sim={"n_grid": 16, "dt": 4e-4, "substeps": 5})
-    return save_task(task, tmp_path_factory.mktemp("lock") / "tiny_push")
+from jaxvl.tasks import load_task
 
 
 @pytest.mark.slow
-def test_a_second_solve_of_a_held_directory_is_refused_at_once(tiny_task, tmp_path, capsys):
+def test_a_second_solve_of_a_held_directory_is_refused_at_once(tiny_push, tmp_path, capsys):
     out = tmp_path / "r"
-    task = load_task(tiny_task)
-    cfg = SolveConfig(iters=2, n_samples=16, progress=False)
+    task = load_task(tiny_push)
+    cfg = SolveConfig(iters=3, n_samples=64, progress=False)  # as the other tiny_push solves
     with exclusive(out):
         assert held_by(out).startswith(f"process {os.getpid()} on ")
         t0 = time.perf_counter()
@@ -50,7 +31,7 @@ def test_a_second_solve_of_a_held_directory_is_refused_at_once(tiny_task, tmp_pa
             run_task(task, "ours", out, cfg)
         assert time.perf_counter() - t0 < 5.0  # refused, not waited for
         assert sorted(p.name for p in out.iterdir()) == [LOCK_NAME]  # nothing written
-        assert cli_main(["solve", str(tiny_task), "--iters", "2", "--samples", "16",
+        assert cli_main(["solve", str(tiny_push), "--iters", "3", "--samples", "64",
                          "--quiet", "--no-picture", "--out", str(out)]) == 2
         assert "jaxvl solve: ResultsInUseError: " in capsys.readouterr().err
         # reading a result back (--verify) writes nothing and needs no lock

@@ -8,37 +8,15 @@ import pytest
 from jaxvl.cli.main import main as cli_main
 from jaxvl.eval import run as run_mod
 from jaxvl.eval.run import run_task
-from jaxvl.scene import Scene
-from jaxvl.scene.builders import cube
 from jaxvl.solve.io import read_npz
 from jaxvl.solve.stage import SolveConfig
-from jaxvl.tasks import Stage, Task, load_task, save_task
-
-PROGRAM = """
-c = get('red cube')
-stage(sample('pusher', touch(c)),
-      optimize(keep(touch(c), end=0.5), require(similar(c, goal('red cube')))))
-"""
+from jaxvl.tasks import Task, load_task, save_task
 
 
 @pytest.fixture(scope="module")
-def tiny_task(tmp_path_factory):
-    root = tmp_path_factory.mktemp("task")
-    obj = cube("block", (0.45, 0.25, 0.5), 0.1, color="red", density=4e4)
-    start = Scene([obj])
-    goal = Scene([obj.replace(x=obj.x + np.array([0.04, 0.0, 0.0], np.float32))])
-    task = Task(name="tiny_push", category="move", keyframes=[start, goal],
-                stages=[Stage("Push the red cube to the right with the pusher.", PROGRAM,
-                              "pusher", horizon=4, threshold=0.05)],
-                sim={"n_grid": 16, "dt": 4e-4, "substeps": 5})
-    save_task(task, root / "tiny_push")
-    return root / "tiny_push"
-
-
-@pytest.fixture(scope="module")
-def solved(tiny_task, tmp_path_factory):
+def solved(tiny_push, tmp_path_factory):
     out = tmp_path_factory.mktemp("out")
-    task = load_task(tiny_task)
+    task = load_task(tiny_push)
     summary = run_task(task, "ours", out, SolveConfig(iters=3, n_samples=64, progress=False))
     return out, summary
 
@@ -71,7 +49,7 @@ def test_summary_and_files(solved):
     np.testing.assert_allclose(traj["tool_q_0"][0], st["tool_q0"][0], atol=1e-6)
 
 
-def test_finished_stage_is_not_solved_again(solved, tiny_task, monkeypatch, capsys):
+def test_finished_stage_is_not_solved_again(solved, tiny_push, monkeypatch, capsys):
     """Whether the progress bar is shown changes nothing that is solved: a result solved
     quietly is read back by a run that shows it (`jaxvl solve` without --quiet), which
     says so."""
@@ -82,16 +60,16 @@ def test_finished_stage_is_not_solved_again(solved, tiny_task, monkeypatch, caps
 
     monkeypatch.setattr(run_mod, "solve_stage", boom)
     for progress in (False, True):
-        again = run_task(load_task(tiny_task), "ours", out,
+        again = run_task(load_task(tiny_push), "ours", out,
                          SolveConfig(iters=3, n_samples=64, progress=progress))
         assert again["stages"][0]["metrics"] == s["stages"][0]["metrics"]
     assert capsys.readouterr().err == f"tiny_push stage 0: solved before, read back from " \
                                       f"{out / 'stage_00'}\n"
 
 
-def test_cli_solve_prints_the_table(solved, tiny_task, capsys):
+def test_cli_solve_prints_the_table(solved, tiny_push, capsys):
     out, _ = solved  # same config: the CLI resumes from the finished results
-    rc = cli_main(["solve", str(tiny_task), "--iters", "3", "--samples", "64", "--out", str(out),
+    rc = cli_main(["solve", str(tiny_push), "--iters", "3", "--samples", "64", "--out", str(out),
                    "--quiet", "--no-picture"])
     assert rc == 0
     text = capsys.readouterr().out
@@ -99,12 +77,12 @@ def test_cli_solve_prints_the_table(solved, tiny_task, capsys):
 
 
 @pytest.mark.slow
-def test_cli_demo_solves_and_draws(tiny_task, tmp_path, capsys):
+def test_cli_demo_solves_and_draws(tiny_push, tmp_path, capsys):
     """`jaxvl demo` (the README's main job) end to end on a small task: it solves with the
     solve command's defaults, prints the table and writes results, the picture and the
     video of the trajectory."""
     out = tmp_path / "demo"
-    rc = cli_main(["demo", "--task", str(tiny_task), "--iters", "2", "--out", str(out)])
+    rc = cli_main(["demo", "--task", str(tiny_push), "--iters", "2", "--out", str(out)])
     assert rc == 0
     text = capsys.readouterr().out
     assert "IoU end" in text and "tiny_push" in text
@@ -114,8 +92,8 @@ def test_cli_demo_solves_and_draws(tiny_task, tmp_path, capsys):
     assert (out / "stage_00" / "trajectory.gif").stat().st_size > 0
 
 
-def test_bad_stage_and_method_are_clear_errors(tiny_task):
-    task = load_task(tiny_task)
+def test_bad_stage_and_method_are_clear_errors(tiny_push):
+    task = load_task(tiny_push)
     with pytest.raises(ValueError, match="stages 0..0"):
         run_task(task, "ours", None, stages=[3])
     with pytest.raises(ValueError, match="method 'magic' is unknown"):
@@ -124,7 +102,7 @@ def test_bad_stage_and_method_are_clear_errors(tiny_task):
         cli_main(["solve", "no/such/task"])
 
 
-def test_corrupt_task_file_is_a_message_not_a_traceback(tiny_task, tmp_path, capsys,
+def test_corrupt_task_file_is_a_message_not_a_traceback(tiny_push, tmp_path, capsys,
                                                         monkeypatch):
     """The command line prints what is wrong and where (exit 2); the error is still
     raised whole for JAXVL_TRACEBACK=1, and from the Python API."""
@@ -132,7 +110,7 @@ def test_corrupt_task_file_is_a_message_not_a_traceback(tiny_task, tmp_path, cap
 
     from jaxvl.tasks.format import TaskFormatError
 
-    bad = shutil.copytree(tiny_task, tmp_path / "bad")
+    bad = shutil.copytree(tiny_push, tmp_path / "bad")
     text = (bad / "task.json").read_text()
     (bad / "task.json").write_text(text[: len(text) // 2])
     assert cli_main(["solve", str(bad), "--iters", "1"]) == 2
@@ -145,14 +123,14 @@ def test_corrupt_task_file_is_a_message_not_a_traceback(tiny_task, tmp_path, cap
 
 
 @pytest.mark.parametrize("threshold, iters_run, stopped", [(0.05, 3, True), (1.01, 9, False)])
-def test_max_iters_goes_on_until_the_key_frame_is_reached(tiny_task, tmp_path, threshold,
+def test_max_iters_goes_on_until_the_key_frame_is_reached(tiny_push, tmp_path, threshold,
                                                           iters_run, stopped):
     """With max_iters the stage's own success test decides: a stage whose threshold its
     first `iters` already meet stops there; one that cannot be met (IoU > 1) runs all of
     max_iters. The config records the budget, so a plain run's results are not reused."""
     import dataclasses
 
-    task = load_task(tiny_task)
+    task = load_task(tiny_push)
     task = dataclasses.replace(task, stages=[dataclasses.replace(task.stages[0],
                                                                  threshold=threshold)])
     scfg = SolveConfig(iters=3, n_samples=64, progress=False, max_iters=9, check_every=3)
@@ -186,10 +164,10 @@ def test_settings_that_change_nothing_solved_do_not_change_the_key():
         SolveConfig(iters=5, max_iters=9))
 
 
-def test_patience_restarts_are_recorded_and_keyed(tiny_task, tmp_path, capsys):
+def test_patience_restarts_are_recorded_and_keyed(tiny_push, tmp_path, capsys):
     """A run with plateau restarts records them and its settings; the constant step's
     record has neither, so results stored before restarts existed keep their keys."""
-    rc = cli_main(["solve", str(tiny_task), "--iters", "8", "--samples", "64", "--patience",
+    rc = cli_main(["solve", str(tiny_push), "--iters", "8", "--samples", "64", "--patience",
                    "2", "--out", str(tmp_path / "o"), "--quiet", "--no-picture"])
     assert rc == 0
     s = json.loads((tmp_path / "o" / "summary.json").read_text())
@@ -213,10 +191,10 @@ def test_patience_restarts_are_recorded_and_keyed(tiny_task, tmp_path, capsys):
     plain = run_mod.solve_record(SolveConfig(iters=8))
     assert "patience" not in plain and "plateau" not in plain
     with pytest.raises(SystemExit, match="patience must be >= 1"):
-        cli_main(["solve", str(tiny_task), "--patience", "0"])
+        cli_main(["solve", str(tiny_push), "--patience", "0"])
 
 
-def test_hinge_width_reaches_the_compiled_program_and_keys_only_where_set(tiny_task):
+def test_hinge_width_reaches_the_compiled_program_and_keys_only_where_set(tiny_push):
     """SolveConfig.hinge_width is what the runner compiles the stage's program with, and
     only a width other than 0 is recorded (so the stored results keep their keys)."""
     import dataclasses
@@ -225,7 +203,7 @@ def test_hinge_width_reaches_the_compiled_program_and_keys_only_where_set(tiny_t
 
     from jaxvl.sim import Trajectory
 
-    task = load_task(tiny_task)
+    task = load_task(tiny_push)
     # x(com(c)) is about 0.45 (the cube's sampled particles), over 0.4 by z ~ 0.05: relu z,
     # Huber at width 0.5 z^2 / 1, each times the temporal weight 20.
     st = dataclasses.replace(task.stages[0], program=(
@@ -244,17 +222,17 @@ def test_hinge_width_reaches_the_compiled_program_and_keys_only_where_set(tiny_t
     with pytest.raises(ValueError, match="hinge_width"):
         SolveConfig(hinge_width=-1.0)
     with pytest.raises(SystemExit, match="hinge_width"):
-        cli_main(["solve", str(tiny_task), "--hinge-width", "-0.1"])
+        cli_main(["solve", str(tiny_push), "--hinge-width", "-0.1"])
 
 
-def test_max_iters_below_iters_is_a_clear_error(tiny_task):
+def test_max_iters_below_iters_is_a_clear_error(tiny_push):
     with pytest.raises(ValueError, match="max_iters"):
         SolveConfig(iters=10, max_iters=5)
     with pytest.raises(SystemExit, match="max_iters .5. must be >= iters .10."):
-        cli_main(["solve", str(tiny_task), "--iters", "10", "--max-iters", "5"])
+        cli_main(["solve", str(tiny_push), "--iters", "10", "--max-iters", "5"])
 
 
-def test_reuse_only_names_a_stage_its_edited_program_would_solve_again(solved, tiny_task):
+def test_reuse_only_names_a_stage_its_edited_program_would_solve_again(solved, tiny_push):
     """reuse_only solves nothing: a stored result of the same task and config is read back
     whole; after an edit of the program the stage is named, and nothing is written."""
     import dataclasses
@@ -263,9 +241,9 @@ def test_reuse_only_names_a_stage_its_edited_program_would_solve_again(solved, t
 
     out, s = solved
     scfg = SolveConfig(iters=3, n_samples=64, progress=False)
-    again = run_task(load_task(tiny_task), "ours", out, scfg, reuse_only=True)
+    again = run_task(load_task(tiny_push), "ours", out, scfg, reuse_only=True)
     assert again["final"]["iou"] == s["final"]["iou"]
-    task = load_task(tiny_task)
+    task = load_task(tiny_push)
     edited = dataclasses.replace(task, stages=[dataclasses.replace(
         task.stages[0], program=task.stages[0].program.replace("end=0.5", "end=0.6"))])
     before = {p: p.stat().st_mtime_ns for p in out.rglob("*") if p.is_file()}
@@ -277,7 +255,7 @@ def test_reuse_only_names_a_stage_its_edited_program_would_solve_again(solved, t
     assert {p: p.stat().st_mtime_ns for p in out.rglob("*") if p.is_file()} == before
 
 
-def test_a_last_stage_without_its_solution_file_is_still_reused(solved, tiny_task, tmp_path,
+def test_a_last_stage_without_its_solution_file_is_still_reused(solved, tiny_push, tmp_path,
                                                                 monkeypatch):
     """The last stage's final state has no later stage to start: a result stored without
     solution.npz (as before 2026-12-17) is read back from result.json, by --verify and by a
@@ -289,18 +267,18 @@ def test_a_last_stage_without_its_solution_file_is_still_reused(solved, tiny_tas
     (out / "stage_00" / "solution.npz").unlink()
     (out / "final_state.npz").unlink()
     scfg = SolveConfig(iters=3, n_samples=64, progress=False)
-    again = run_task(load_task(tiny_task), "ours", out, scfg, reuse_only=True)
+    again = run_task(load_task(tiny_push), "ours", out, scfg, reuse_only=True)
     assert again["final"]["iou"] == solved[1]["final"]["iou"]
 
     def boom(*a, **k):
         raise AssertionError("a stored last stage was solved again")
 
     monkeypatch.setattr(run_mod, "solve_stage", boom)
-    run_task(load_task(tiny_task), "ours", out, scfg)
+    run_task(load_task(tiny_push), "ours", out, scfg)
     assert not (out / "final_state.npz").exists()
 
 
-def test_reading_a_result_back_keeps_its_machine_and_time(solved, tiny_task, tmp_path):
+def test_reading_a_result_back_keeps_its_machine_and_time(solved, tiny_push, tmp_path):
     """A call that solves nothing reports the stored machine and time and leaves
     summary.json as it is (it once wrote its own machine and its own 0 s over them, and
     later the stages' summed time and a "code": null over an older result's record);
@@ -318,13 +296,13 @@ def test_reading_a_result_back_keeps_its_machine_and_time(solved, tiny_task, tmp
     text = json.dumps(s)
     (out / "summary.json").write_text(text)
     scfg = SolveConfig(iters=3, n_samples=64, progress=False)
-    again = run_task(load_task(tiny_task), "ours", out, scfg)
+    again = run_task(load_task(tiny_push), "ours", out, scfg)
     assert (out / "summary.json").read_text() == text
     assert again["machine"]["cpu"] == "the processor that solved it"
     assert again["code"]["commit"] == "the commit that solved it"
     assert again["final"]["seconds"] == 1234.5
     (out / "summary.json").unlink()
-    again = run_task(load_task(tiny_task), "ours", out, scfg)
+    again = run_task(load_task(tiny_push), "ours", out, scfg)
     on_disk = json.loads((out / "summary.json").read_text())
     assert on_disk["final"]["seconds"] == again["final"]["seconds"] == pytest.approx(st["wall_s"])
     assert on_disk["final"]["iou"] == s["final"]["iou"]
@@ -359,7 +337,7 @@ def test_code_info_names_this_checkout_and_its_edits(tmp_path, monkeypatch):
 
 
 @pytest.mark.slow
-def test_no_break_results_record_their_ranking_and_loss_ranked_ones_are_named(tiny_task,
+def test_no_break_results_record_their_ranking_and_loss_ranked_ones_are_named(tiny_push,
                                                                               tmp_path):
     """A program with a no_break is solved with the feasible-first ranking, and its result
     says so; a stored result ranked by loss alone (no "select") whose object broke is one
@@ -368,10 +346,10 @@ def test_no_break_results_record_their_ranking_and_loss_ranked_ones_are_named(ti
 
     from jaxvl.eval.run import StaleResultError, stale_selection
 
-    task = load_task(tiny_task)
+    task = load_task(tiny_push)
     whole = dataclasses.replace(task, stages=[dataclasses.replace(
-        task.stages[0], program=PROGRAM.replace("keep(touch(c), end=0.5),",
-                                                "keep(touch(c), end=0.5), keep(no_break(c)),"))])
+        task.stages[0], program=task.stages[0].program.replace(
+            "keep(touch(c), end=0.5),", "keep(touch(c), end=0.5), keep(no_break(c)),"))])
     scfg = SolveConfig(iters=3, n_samples=64, progress=False)
     st = run_task(whole, "ours", tmp_path, scfg)["stages"][0]
     assert st["select"] == "feasible" and st["feasible"] == [True]  # a pushed cube stays whole
@@ -407,14 +385,14 @@ OWN_PROGRAM = ("c = get('red cube')\n"
 
 
 @pytest.mark.slow
-def test_cli_solve_with_a_program_of_ones_own(tiny_task, tmp_path, monkeypatch, capsys):
+def test_cli_solve_with_a_program_of_ones_own(tiny_push, tmp_path, monkeypatch, capsys):
     """`jaxvl solve TASK --program TEXT` solves the stage with that program, not the
     reference: the result records the program it was solved with, in its own directory
     (named by the program's hash), so the reference solve's results are left alone."""
     import hashlib
 
     monkeypatch.chdir(tmp_path)
-    rc = cli_main(["solve", str(tiny_task), "--program", OWN_PROGRAM, "--iters", "2",
+    rc = cli_main(["solve", str(tiny_push), "--program", OWN_PROGRAM, "--iters", "2",
                    "--samples", "64", "--quiet", "--no-picture"])
     assert rc == 0
     digest = hashlib.sha256(OWN_PROGRAM.encode()).hexdigest()[:8]
@@ -430,11 +408,11 @@ def test_cli_solve_with_a_program_of_ones_own(tiny_task, tmp_path, monkeypatch, 
     # from a file, the same program: the same directory, resumed (nothing solved again)
     (tmp_path / "p.dsl").write_text(OWN_PROGRAM)
     monkeypatch.setattr(run_mod, "solve_stage", lambda *a, **k: 1 / 0)
-    assert cli_main(["solve", str(tiny_task), "--program", "p.dsl", "--iters", "2",
+    assert cli_main(["solve", str(tiny_push), "--program", "p.dsl", "--iters", "2",
                      "--samples", "64", "--quiet", "--no-picture"]) == 0
 
 
-def test_cli_solve_refuses_a_program_that_does_not_check(tiny_task, tmp_path, monkeypatch):
+def test_cli_solve_refuses_a_program_that_does_not_check(tiny_push, tmp_path, monkeypatch):
     """A program with an unknown object is refused before anything is solved or written,
     with the checker's position; a multi-stage task needs --stage with --program."""
     from jaxvl.cli.solve import with_program
@@ -442,13 +420,13 @@ def test_cli_solve_refuses_a_program_that_does_not_check(tiny_task, tmp_path, mo
     monkeypatch.chdir(tmp_path)
     bad = OWN_PROGRAM.replace("goal('red cube')", "goal('teapot')")
     with pytest.raises(SystemExit) as e:
-        cli_main(["solve", str(tiny_task), "--program", bad, "--quiet"])
+        cli_main(["solve", str(tiny_push), "--program", bad, "--quiet"])
     msg = str(e.value)
     assert "does not check" in msg and "<argument>:2:" in msg and "teapot" in msg
     assert not (tmp_path / "runs").exists()
     with pytest.raises(SystemExit, match="cannot read missing.dsl"):
-        cli_main(["solve", str(tiny_task), "--program", "missing.dsl"])
-    t = load_task(tiny_task)
+        cli_main(["solve", str(tiny_push), "--program", "missing.dsl"])
+    t = load_task(tiny_push)
     two = Task(name="two", category="move", keyframes=t.keyframes + [t.keyframes[-1]],
                stages=t.stages * 2, sim=t.sim)
     with pytest.raises(SystemExit, match="has 2 stages: say which with --stage K"):
@@ -457,7 +435,7 @@ def test_cli_solve_refuses_a_program_that_does_not_check(tiny_task, tmp_path, mo
         with_program(two, OWN_PROGRAM, 2)
     # without --program too, a stage out of range ends before anything is solved or written
     with pytest.raises(SystemExit, match="--stage 1: task 'tiny_push' has one stage, 0"):
-        cli_main(["solve", str(tiny_task), "--stage", "1", "--quiet",
+        cli_main(["solve", str(tiny_push), "--stage", "1", "--quiet",
                   "--out", str(tmp_path / "r")])
     assert not (tmp_path / "r").exists()
     task, k, _ = with_program(two, OWN_PROGRAM, 1)
@@ -465,12 +443,12 @@ def test_cli_solve_refuses_a_program_that_does_not_check(tiny_task, tmp_path, mo
     assert task.stages[0].program == t.stages[0].program
 
 
-def test_cli_says_which_path_it_cannot_use(tiny_task, tmp_path, capsys, monkeypatch):
+def test_cli_says_which_path_it_cannot_use(tiny_push, tmp_path, capsys, monkeypatch):
     """An output folder that cannot be made (here: under a file) ends with the path and the
     system's reason, exit 2; JAXVL_TRACEBACK=1 keeps the whole error."""
     blocker = tmp_path / "a_file"
     blocker.write_text("")
-    args = ["solve", str(tiny_task), "--iters", "1", "--samples", "8", "--quiet",
+    args = ["solve", str(tiny_push), "--iters", "1", "--samples", "8", "--quiet",
             "--out", str(blocker / "results")]
     assert cli_main(args) == 2
     err = capsys.readouterr().err
@@ -480,14 +458,14 @@ def test_cli_says_which_path_it_cannot_use(tiny_task, tmp_path, capsys, monkeypa
         cli_main(args)
 
 
-def test_cli_checks_every_program_before_it_solves_anything(tiny_task, tmp_path):
+def test_cli_checks_every_program_before_it_solves_anything(tiny_push, tmp_path):
     """A program that does not check against its key frames ends `jaxvl solve` at once,
     naming the stage and the task file, with nothing written: on a multi-stage task a bad
     late program would otherwise surface only after the earlier stages were solved."""
     import dataclasses
 
-    t = load_task(tiny_task)
-    bad = PROGRAM.replace("get('red cube')", "get('green cube')")
+    t = load_task(tiny_push)
+    bad = t.stages[0].program.replace("get('red cube')", "get('green cube')")
     two = Task(name="two", category="move", keyframes=t.keyframes + [t.keyframes[-1]],
                stages=[t.stages[0], dataclasses.replace(t.stages[0], program=bad)], sim=t.sim)
     path = save_task(two, tmp_path / "two")
@@ -501,7 +479,7 @@ def test_cli_checks_every_program_before_it_solves_anything(tiny_task, tmp_path)
     assert not out.exists()
 
 
-def test_cli_video_draws_each_stage_with_its_tool(solved, tmp_path, tiny_task, capsys):
+def test_cli_video_draws_each_stage_with_its_tool(solved, tmp_path, tiny_push, capsys):
     """`--video` writes every stage's trajectory.gif, one frame per simulated step, with the
     tool in it (read back from the stored trajectory here: the stage is not solved again)."""
     import shutil
@@ -509,7 +487,7 @@ def test_cli_video_draws_each_stage_with_its_tool(solved, tmp_path, tiny_task, c
     import imageio.v3 as iio
 
     out = shutil.copytree(solved[0], tmp_path / "r")
-    assert cli_main(["solve", str(tiny_task), "--iters", "3", "--samples", "64", "--quiet",
+    assert cli_main(["solve", str(tiny_push), "--iters", "3", "--samples", "64", "--quiet",
                      "--no-picture", "--video", "--out", str(out)]) == 0
     gif = out / "stage_00" / "trajectory.gif"
     assert f"video: {gif}" in capsys.readouterr().out

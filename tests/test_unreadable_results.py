@@ -16,18 +16,11 @@ import pytest
 
 from jaxvl.cli.main import main as cli_main
 from jaxvl.eval.run import StaleResultError, run_task
-from jaxvl.scene import Scene
-from jaxvl.scene.builders import cube
 from jaxvl.solve.io import UnreadableFileError, atomic_write_npz, read_json, read_npz, set_aside
 from jaxvl.solve.optimize import OptimConfig, optimize_actions
 from jaxvl.solve.stage import SolveConfig
-from jaxvl.tasks import Stage, Task, load_task, save_task
+from jaxvl.tasks import Task, load_task
 
-PROGRAM = """
-c = get('red cube')
-stage(sample('pusher', touch(c)),
-      optimize(keep(touch(c), end=0.5), require(similar(c, goal('red cube')))))
-"""
 SCFG = SolveConfig(iters=3, n_samples=64, progress=False)
 
 
@@ -109,19 +102,10 @@ def dataclasses_replace(cfg, **kw):
 
 
 @pytest.fixture(scope="module")
-def tiny(tmp_path_factory):
-    root = tmp_path_factory.mktemp("unreadable")
-    obj = cube("block", (0.45, 0.25, 0.5), 0.1, color="red", density=4e4)
-    start = Scene([obj])
-    goal = Scene([obj.replace(x=obj.x + np.array([0.04, 0.0, 0.0], np.float32))])
-    task = Task(name="tiny_push", category="move", keyframes=[start, goal],
-                stages=[Stage("Push the red cube to the right with the pusher.", PROGRAM,
-                              "pusher", horizon=4, threshold=0.05)],
-                sim={"n_grid": 16, "dt": 4e-4, "substeps": 5})
-    save_task(task, root / "tiny_push")
-    out = root / "solved"
-    summary = run_task(load_task(root / "tiny_push"), "ours", out, SCFG)
-    return root / "tiny_push", out, summary
+def tiny(tiny_push, tmp_path_factory):
+    out = tmp_path_factory.mktemp("unreadable") / "solved"
+    summary = run_task(load_task(tiny_push), "ours", out, SCFG)
+    return tiny_push, out, summary
 
 
 @pytest.mark.parametrize("name", ["result.json", "solution.npz"])
