@@ -26,11 +26,12 @@ SCFG = {"iters": 2, "n_samples": 64, "progress": False}
 
 @pytest.fixture(scope="module")
 def two_stage(tmp_path_factory):
-    """Two pushes to the right: the second stage starts where the first one ended."""
+    """Two pushes to the right: the second stage starts where the first one ended. The first
+    is conftest's tiny_push, so the compile cache serves its programs to either solve."""
     root = tmp_path_factory.mktemp("task")
     obj = cube("block", (0.45, 0.25, 0.5), 0.1, color="red", density=4e4)
     frames = [Scene([obj.replace(x=obj.x + np.array([d, 0.0, 0.0], np.float32))])
-              for d in (0.0, 0.03, 0.06)]
+              for d in (0.0, 0.04, 0.08)]
     stage = Stage("Push the red cube to the right with the pusher.", PROGRAM, "pusher",
                   horizon=4, threshold=0.05)
     task = Task(name="tiny_two_pushes", category="multistage", keyframes=frames,
@@ -93,7 +94,7 @@ def test_changed_actions_are_caught_and_the_cli_exits_1(two_stage, solved, tmp_p
     rep = replay_result(two_stage, bad)
     # the pusher at full speed for all four steps moves the cube ~0.01 further (0.0095 on
     # the EPYC that wrote this), and a cube 0.1 wide on a 16^3 grid gains or loses voxels
-    # by it: its IoU moved by 0.079 there; 1e-3 is a tenth of that move
+    # by it: its IoU moved by 0.074 there; 1e-3 is a tenth of that move
     assert rep.stages[0].max_dx > 1e-3 and rep.stages[0].d_iou != 0.0
     task_dir = tmp_path / "task"
     save_task(two_stage, task_dir)
