@@ -6,27 +6,26 @@ import numpy as np
 import pytest
 
 from jaxvl.eval.run import run_task
-from jaxvl.scene import Scene
-from jaxvl.scene.builders import cube
 from jaxvl.solve.stage import SolveConfig
-from jaxvl.tasks import Stage, Task
+from jaxvl.tasks import Stage, Task, load_task
 
-PUSH = ("stage(sample('pusher', touch('cube')), optimize(keep(touch('cube')), "
-        "require(similar('cube', goal('cube')))))")
-PRESS = ("stage(sample('board', above('cube')), optimize(keep(touch('cube')), "
-         "require(similar('cube', goal('cube')))))")
+PRESS = ("c = get('red cube')\n"
+         "stage(sample('board', above(c)), optimize(keep(touch(c)), "
+         "require(similar(c, goal('red cube')))))")
 
 
 @pytest.fixture(scope="module")
-def task():
-    c = cube("cube", (0.45, 0.25, 0.5), 0.1, color="green", density=2e4)
-    frames = [Scene([c]), Scene([c.replace(x=c.x + np.float32([0.03, 0, 0]))]),
-              Scene([c.replace(x=c.x + np.float32([0.03, -0.01, 0]))])]
-    stages = [Stage("push right", PUSH, "pusher", 2, 0.1), Stage("press", PRESS, "board", 2, 0.1)]
-    return Task("two", "multistage", frames, stages, {"n_grid": 16, "dt": 4e-4, "substeps": 4})
+def task(tiny_push):
+    """conftest's tiny_push and then a board pressing the pushed cube 0.01 down. The first
+    stage is the one other files solve too, so the compile cache serves its programs."""
+    t = load_task(tiny_push)
+    pushed = t.keyframes[-1]
+    pressed = pushed.with_positions(pushed.positions() + np.float32([0.0, -0.01, 0.0]))
+    stages = [t.stages[0], Stage("press", PRESS, "board", 2, 0.1)]
+    return Task("two", "multistage", [*t.keyframes, pressed], stages, t.sim)
 
 
-SCFG = SolveConfig(iters=2, n_samples=32, progress=False)
+SCFG = SolveConfig(iters=2, n_samples=64, progress=False)  # tiny_push's samples
 
 
 @pytest.fixture(scope="module")
@@ -117,8 +116,8 @@ def test_an_edited_program_re_solves_its_stage_and_every_later_one(task, solved,
 
     # the push without its touch term (a bit-identical final state of stage 0 would rightly
     # leave stage 1's key as it was, so the spy shifts it: stage 1 must see the change)
-    push2 = ("stage(sample('pusher', touch('cube')), optimize("
-             "require(similar('cube', goal('cube')))))")
+    push2 = task.stages[0].program.replace("keep(touch(c), end=0.5), ", "")
+    assert push2 != task.stages[0].program
     old_ck = tmp_path / "stage_00" / "checkpoint_0.npz"
     mtime = old_ck.stat().st_mtime_ns
     s = run_task(edit(task, 0, push2), "ours", tmp_path, SCFG)
@@ -127,7 +126,8 @@ def test_an_edited_program_re_solves_its_stage_and_every_later_one(task, solved,
     keys = [st["stage_key"] for st in s["stages"]]
 
     solved.clear()
-    press2 = PRESS.replace("keep(touch('cube')), ", "")
+    press2 = PRESS.replace("keep(touch(c)), ", "")
+    assert press2 != PRESS
     s2 = run_task(edit(edit(task, 0, push2), 1, press2), "ours", tmp_path, SCFG)
     assert solved == ["two stage 1"]
     assert s2["stages"][0]["stage_key"] == keys[0] and s2["stages"][1]["stage_key"] != keys[1]
