@@ -59,10 +59,10 @@ def main(argv=None) -> int:
     a0 = jnp.zeros((horizon, spec.action_dim), jnp.float32)
     variants = {}
     for name, feas in (("feasible", cs.feasible), ("loss", None)):
-        _, update = make_update_fn(_rollout_loss(cfg, spec, mat, state0, cs.objective, feas), 0.02)
+        _, update = make_update_fn(_rollout_loss(cfg, spec, mat, cs.objective, feas), 0.02)
         s0 = optax.adam(0.02).init(a0)
         t0 = time.perf_counter()
-        out = jax.block_until_ready(update(a0, s0))
+        out = jax.block_until_ready(update(a0, s0, 1.0, state0))
         variants[name] = {"update": update, "state": (out[0], out[1]),
                           "compile_s": time.perf_counter() - t0, "times": [],
                           "reports": FEASIBLE_KEY in out[3]}
@@ -70,7 +70,7 @@ def main(argv=None) -> int:
         for v in variants.values():
             a, s = v["state"]
             t0 = time.perf_counter()
-            out = jax.block_until_ready(v["update"](a, s))
+            out = jax.block_until_ready(v["update"](a, s, 1.0, state0))
             v["times"].append(time.perf_counter() - t0)
             v["state"] = (out[0], out[1])
     rows = {k: {"compile_s": round(v["compile_s"], 2),

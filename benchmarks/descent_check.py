@@ -46,8 +46,8 @@ def stage_loss(result_dir: Path):
     spec = get_tool(cs.tool)
     state0 = init_state(jnp.asarray(f0.positions()), spec,
                         jnp.asarray(res["tool_q0"][0], jnp.float32))
-    loss_fn = _rollout_loss(sim_config_of(task), spec, f0.materials(), state0, cs.objective)
-    return (lambda a: loss_fn(a)[0]), sol["actions_0"], float(res["best_loss"][0])
+    loss_fn = _rollout_loss(sim_config_of(task), spec, f0.materials(), cs.objective)
+    return (lambda a: loss_fn(a, state0)[0]), sol["actions_0"], float(res["best_loss"][0])
 
 
 def main(argv=None) -> int:

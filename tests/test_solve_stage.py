@@ -152,6 +152,33 @@ def test_a_probe_that_keeps_the_sampler_best_is_the_single_start_solve():
     assert probe["chosen"] == int(np.argmin(probe["probe_best_loss"]))
 
 
+@pytest.mark.slow
+def test_a_stage_solved_from_another_start_loads_its_update_from_the_cache(caplog):
+    # The start state (particles and tool pose) is an argument of the compiled update, not
+    # a constant in it, so a stage solved again from another start (a later stage after an
+    # edit, CPDeform's next round) lowers to the same program: the run's persistent cache
+    # (conftest) serves it. With the start baked in, the second solve missed and compiled.
+    import logging
+
+    import jax._src.compiler as compiler
+
+    if not jax.config.jax_compilation_cache_dir:
+        pytest.skip("no persistent compile cache in this run")
+    cfg = dataclasses.replace(CFG, gravity=(0.0, 0.0, 0.0))
+    st = stage_towards_goal()
+    st = Stage(st.tool, Sample("pusher", st.sample.constraints[:2]), st.objective)
+    scfg = SolveConfig(iters=3, lr=0.3, n_samples=64, progress=False, seed=1)
+    first = solve_stage(cfg, MAT, X0, st, GOAL, horizon=6, scfg=scfg)  # the probe test's
+    shifted = X0 + np.float32([0.02, 0.0, 0.0])
+    with caplog.at_level(logging.DEBUG, logger=compiler.logger.name):
+        second = solve_stage(cfg, MAT, shifted, st, GOAL, horizon=6, scfg=scfg)
+    update = [r.getMessage() for r in caplog.records if "'jit_update'" in r.getMessage()]
+    assert update and all(m.startswith("Persistent compilation cache hit") for m in update)
+    # ... and it is another solve: another start pose, other actions
+    assert not np.array_equal(first.tool_q0, second.tool_q0)
+    assert not np.array_equal(first.actions, second.actions)
+
+
 def test_starts_must_be_positive():
     with pytest.raises(ValueError, match="starts and probe_iters must be >= 1"):
         SolveConfig(starts=0)

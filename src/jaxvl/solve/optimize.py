@@ -155,17 +155,20 @@ def _tree_where(pred, new, old):
 
 
 def make_update_fn(loss_fn: LossFn, lr: float):
-    """A jit-compiled (actions, opt_state[, scale]) -> (actions', opt_state', loss, terms, ok).
+    """A jit-compiled (actions, opt_state[, scale[, data]]) -> (actions', opt_state', loss,
+    terms, ok).
 
     `scale` (a traced scalar, default 1) multiplies Adam's step, so the step size can change
-    during a run without a recompile: the step is lr * scale.
+    during a run without a recompile: the step is lr * scale. `data` (a pytree, default
+    None) is passed on as loss_fn's second argument when it is not None; it is traced, so
+    problems that differ only in it lower to the same program.
     """
     opt = optax.adam(lr)
     grad_fn = jax.value_and_grad(loss_fn, has_aux=True)
 
     @jax.jit
-    def update(actions, opt_state, scale=1.0):
-        (loss, terms), g = grad_fn(actions)
+    def update(actions, opt_state, scale=1.0, data=None):
+        (loss, terms), g = grad_fn(actions) if data is None else grad_fn(actions, data)
         ok = jnp.isfinite(loss) & jnp.all(jnp.isfinite(g))
         g = jnp.where(ok, g, 0.0)
         updates, new_state = opt.update(g, opt_state, actions)
@@ -269,11 +272,14 @@ def optimize_actions(
     stop: Callable[[np.ndarray], bool] | None = None,
     min_iters: int | None = None,
     check_every: int = 20,
+    data=None,
+    update_fn: tuple | None = None,
 ) -> OptimResult:
     """Minimise loss_fn over a (horizon, action_dim) action sequence in [-1, 1].
 
     Args:
-        loss_fn: actions -> (loss, terms); pure and differentiable (a rollout + objective).
+        loss_fn: actions -> (loss, terms), or (actions, data) -> (loss, terms) with `data`;
+            pure and differentiable (a rollout + objective).
         horizon, action_dim: shape of the actions.
         cfg: optimiser settings.
         init: initial actions (default zeros, as the original).
@@ -285,6 +291,13 @@ def optimize_actions(
             None runs all cfg.iters iterations.
         min_iters: iterations always run (default cfg.iters, i.e. `stop` is never asked).
         check_every: iterations between two asks of `stop`.
+        data: a pytree of arrays given to loss_fn as its second argument (None: loss_fn
+            takes the actions alone). It is an argument of the compiled update, not a
+            constant in it, so solves that differ only in `data` (a stage solved again from
+            another start state, CPDeform's rounds) lower to the same program, and the
+            persistent compile cache (`jaxvl.compile_cache`) serves the second one.
+        update_fn: the (optimiser, update) pair of `make_update_fn(loss_fn, cfg.lr)`, to
+            reuse its compiled update across calls in one process (None: a new pair).
     """
     if check_every < 1:
         raise ValueError(f"check_every must be >= 1, got {check_every}")
@@ -293,11 +306,12 @@ def optimize_actions(
     actions = jnp.zeros(shape, jnp.float32) if init is None else jnp.asarray(init, jnp.float32)
     if actions.shape != shape:
         raise ValueError(f"initial actions have shape {actions.shape}, expected {shape}")
-    opt, update = make_update_fn(loss_fn, cfg.lr)
+    opt, update = make_update_fn(loss_fn, cfg.lr) if update_fn is None else update_fn
     opt_state = opt.init(actions)
     # Whether the loss reports feasibility (an abstract trace, nothing runs): a checkpoint
     # ranked the other way has another best and is not resumed.
-    ranked = FEASIBLE_KEY in jax.eval_shape(loss_fn, actions)[1]
+    ranked = FEASIBLE_KEY in (jax.eval_shape(loss_fn, actions) if data is None
+                              else jax.eval_shape(loss_fn, actions, data))[1]
     leaves, treedef = jax.tree.flatten(opt_state)
 
     losses = np.full(cfg.iters, np.nan, np.float64)
@@ -393,7 +407,7 @@ def optimize_actions(
                 break
             evaluated = np.asarray(actions)
             lrs[it] = cfg.lr * scale
-            actions, opt_state, loss, tvals, ok = update(actions, opt_state, np.float32(scale))
+            actions, opt_state, loss, tvals, ok = update(actions, opt_state, np.float32(scale), data)
             loss = float(loss)
             tvals = {k: float(v) for k, v in tvals.items()}
             feas = tvals.pop(FEASIBLE_KEY, None)
@@ -439,7 +453,7 @@ def optimize_actions(
     # The last update's actions were never evaluated; evaluate them once.
     if start < cfg.iters and not stopped:
         # Reuse the compiled update (its loss is evaluated at its input); discard the step.
-        _, _, final_loss, final_terms, final_ok = update(actions, opt_state, np.float32(scale))
+        _, _, final_loss, final_terms, final_ok = update(actions, opt_state, np.float32(scale), data)
         final_loss = float(final_loss) if bool(final_ok) else np.inf
         final_feas = final_terms.get(FEASIBLE_KEY)
         final_feas = None if final_feas is None else bool(final_feas)

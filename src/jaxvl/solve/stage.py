@@ -50,7 +50,7 @@ from jaxvl.sim import (
     rollout,
     tool_sdf,
 )
-from jaxvl.solve.optimize import FEASIBLE_KEY, OptimConfig, optimize_actions
+from jaxvl.solve.optimize import FEASIBLE_KEY, OptimConfig, make_update_fn, optimize_actions
 from jaxvl.solve.sampling import (
     approach_path,
     default_params,
@@ -320,11 +320,15 @@ def _check_final(state: SimState, label: str) -> None:
         warnings.warn(f"{label}: {'; '.join(describe_error(flags))}")
 
 
-def _rollout_loss(cfg: SimConfig, spec: ToolSpec, mat: Materials, state0: SimState, objective,
+def _rollout_loss(cfg: SimConfig, spec: ToolSpec, mat: Materials, objective,
                   feasible: Callable | None = None):
-    """actions -> (loss, terms) through the rollout; with `feasible` ((traj) -> bool), the
-    terms also carry the iterate's feasibility under `FEASIBLE_KEY`."""
-    def loss_fn(actions):
+    """(actions, start state) -> (loss, terms) through the rollout; with `feasible`
+    ((traj) -> bool), the terms also carry the iterate's feasibility under `FEASIBLE_KEY`.
+
+    The start state is an argument, not a constant of the compiled update, so a stage
+    solved again from another start (a later stage after an edit, CPDeform's next round)
+    lowers to the same program and loads it from the compile cache."""
+    def loss_fn(actions, state0):
         _, traj = rollout(cfg, spec, mat, state0, actions)
         loss, terms = objective(traj)
         if feasible is not None:
@@ -424,9 +428,11 @@ def solve_stage(
     max_round = max(per_round, scfg.max_iters // rounds) if adaptive else per_round
     iters_run, stopped, restarts = 0, False, []
     prev_emd = np.inf
+    # One loss and one compiled update for every round: only the start state changes.
+    loss_fn = _rollout_loss(cfg, spec, mat, objective, feasible)
+    update_fn = make_update_fn(loss_fn, scfg.lr)
     for r in range(rounds):
         state0 = init_state(jnp.asarray(x_cur), spec, jnp.asarray(q_cur))
-        loss_fn = _rollout_loss(cfg, spec, mat, state0, objective, feasible)
         ck = None if checkpoint_dir is None else Path(checkpoint_dir) / f"checkpoint_{r}.npz"
         stop = None
         if adaptive:
@@ -441,7 +447,7 @@ def solve_stage(
             init=init if r == 0 else None, checkpoint=ck,
             label=f"{label}" + (f" round {r}" if rounds > 1 else ""),
             stop=stop, min_iters=per_round if rounds > 1 else scfg.iters,
-            check_every=scfg.check_every,
+            check_every=scfg.check_every, data=state0, update_fn=update_fn,
         )
         restarts += [iters_run + i for i in o.restarts]  # as indices into the joined curve
         iters_run += o.iters_run
