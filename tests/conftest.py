@@ -53,3 +53,28 @@ def tiny_push(tmp_path_factory):
                 sim={"n_grid": 16, "dt": 4e-4, "substeps": 5})
     return save_task(task, tmp_path_factory.mktemp("tiny") / "tiny_push")
 
+
+
+# The board press that follows tiny_push in the two-stage task (below).
+PRESS_PROGRAM = ("c = get('red cube')\n"
+                 "stage(sample('board', above(c)), optimize(keep(touch(c)), "
+                 "require(similar(c, goal('red cube')))))")
+
+
+@pytest.fixture(scope="session")
+def push_press(tiny_push, tmp_path_factory):
+    """A saved two-stage task: tiny_push, then a board pressing the pushed cube 0.01 down in
+    two env steps. The multi-stage and the replay tests solve it with the same settings
+    (SolveConfig(iters=2, n_samples=64)), so whichever file solves it second loads both
+    stages' programs from the compile cache; the tool changes between its stages."""
+    import numpy as np
+
+    from jaxvl.tasks import Stage, Task, load_task, save_task
+
+    t = load_task(tiny_push)
+    pushed = t.keyframes[-1]
+    pressed = pushed.with_positions(pushed.positions() + np.float32([0.0, -0.01, 0.0]))
+    stages = [t.stages[0], Stage("Press the cube down with the board.", PRESS_PROGRAM,
+                                 "board", horizon=2, threshold=0.1)]
+    task = Task("push_press", "multistage", [*t.keyframes, pressed], stages, t.sim)
+    return save_task(task, tmp_path_factory.mktemp("push_press") / "push_press")

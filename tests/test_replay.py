@@ -9,35 +9,20 @@ import pytest
 from jaxvl.cli.main import main as cli_main
 from jaxvl.eval.replay import ReplayError, replay_result
 from jaxvl.eval.run import run_task
-from jaxvl.scene import Scene
-from jaxvl.scene.builders import cube
 from jaxvl.solve.io import atomic_write_npz, read_npz
 from jaxvl.solve.stage import SolveConfig
-from jaxvl.tasks import Stage, Task, load_task, save_task
+from jaxvl.tasks import load_task, save_task
 
-PROGRAM = """
-c = get('red cube')
-stage(sample('pusher', touch(c)),
-      optimize(keep(touch(c), end=0.5), require(similar(c, goal('red cube')))))
-"""
 REPO = Path(__file__).resolve().parents[1]
-SCFG = {"iters": 2, "n_samples": 64, "progress": False}
+SCFG = {"iters": 2, "n_samples": 64, "progress": False}  # test_solve_multistage's settings
 
 
 @pytest.fixture(scope="module")
-def two_stage(tmp_path_factory):
-    """Two pushes to the right: the second stage starts where the first one ended. The first
-    is conftest's tiny_push, so the compile cache serves its programs to either solve."""
-    root = tmp_path_factory.mktemp("task")
-    obj = cube("block", (0.45, 0.25, 0.5), 0.1, color="red", density=4e4)
-    frames = [Scene([obj.replace(x=obj.x + np.array([d, 0.0, 0.0], np.float32))])
-              for d in (0.0, 0.04, 0.08)]
-    stage = Stage("Push the red cube to the right with the pusher.", PROGRAM, "pusher",
-                  horizon=4, threshold=0.05)
-    task = Task(name="tiny_two_pushes", category="multistage", keyframes=frames,
-                stages=[stage, stage], sim={"n_grid": 16, "dt": 4e-4, "substeps": 5})
-    save_task(task, root / "tiny_two_pushes")
-    return load_task(root / "tiny_two_pushes")
+def two_stage(push_press):
+    """conftest's two-stage task: a push, then a board press from where the push ended. The
+    multi-stage tests solve it with the same settings, so the compile cache serves its
+    programs to whichever file solves it second."""
+    return load_task(push_press)
 
 
 @pytest.fixture(scope="module")
@@ -55,10 +40,11 @@ def test_a_replay_on_the_solving_processor_is_the_solve_bit_for_bit(two_stage, s
     assert [s.stage for s in rep.stages] == [0, 1]
     for s, st in zip(rep.stages, summary["stages"]):
         assert s.iou == st["metrics"]["iou"] and s.success == st["metrics"]["success"]
-        assert s.max_dx == 0.0 and s.rollouts == 1 and s.tools == ["pusher"]
+        assert s.max_dx == 0.0 and s.rollouts == 1
+    assert [s.tools for s in rep.stages] == [["pusher"], ["board"]]
     assert rep.reproduces(iou_tol=0.0)
     # one rollout per stage, each with its start frame, the tool's pose in every frame
-    assert [len(x) for _, x, _ in rep.rollouts] == [5, 5]
+    assert [len(x) for _, x, _ in rep.rollouts] == [5, 3]
     assert all(len(q) == len(x) for _, x, q in rep.rollouts)
     np.testing.assert_array_equal(rep.rollouts[1][1][0], rep.rollouts[0][1][-1])
 
@@ -100,7 +86,7 @@ def test_changed_actions_are_caught_and_the_cli_exits_1(two_stage, solved, tmp_p
     save_task(two_stage, task_dir)
     assert cli_main(["replay", str(bad), "--task", str(task_dir), "--tol", "0"]) == 1
     text = capsys.readouterr().out
-    assert "| 0 | pusher |" in text and "| 1 | pusher |" in text
+    assert "| 0 | pusher |" in text and "| 1 | board |" in text
     assert "does not reproduce the stored result" in text
 
 
@@ -114,8 +100,9 @@ def test_cli_replays_writes_the_frames_and_animates_them(two_stage, solved, tmp_
     text = capsys.readouterr().out
     assert "reproduces the stored result" in text and gif.stat().st_size > 0
     arr = read_npz(npz)
-    assert arr["x"].shape == (10, two_stage.keyframes[0].n, 3)
-    assert str(arr["tool_0"]) == "pusher" and arr["tool_q_1"].shape[0] == 5
+    assert arr["x"].shape == (8, two_stage.keyframes[0].n, 3)  # 4 + 1 and 2 + 1 frames
+    assert str(arr["tool_0"]) == "pusher" and str(arr["tool_1"]) == "board"
+    assert arr["tool_q_0"].shape == (5, 6) and arr["tool_q_1"].shape[0] == 3
 
 
 def test_what_cannot_be_replayed_says_which_file(two_stage, solved, tmp_path, capsys):

@@ -4,25 +4,19 @@ import shutil
 
 import numpy as np
 import pytest
+from conftest import PRESS_PROGRAM as PRESS
 
 from jaxvl.eval.run import run_task
 from jaxvl.solve.stage import SolveConfig
-from jaxvl.tasks import Stage, Task, load_task
-
-PRESS = ("c = get('red cube')\n"
-         "stage(sample('board', above(c)), optimize(keep(touch(c)), "
-         "require(similar(c, goal('red cube')))))")
+from jaxvl.tasks import load_task
 
 
 @pytest.fixture(scope="module")
-def task(tiny_push):
-    """conftest's tiny_push and then a board pressing the pushed cube 0.01 down. The first
-    stage is the one other files solve too, so the compile cache serves its programs."""
-    t = load_task(tiny_push)
-    pushed = t.keyframes[-1]
-    pressed = pushed.with_positions(pushed.positions() + np.float32([0.0, -0.01, 0.0]))
-    stages = [t.stages[0], Stage("press", PRESS, "board", 2, 0.1)]
-    return Task("two", "multistage", [*t.keyframes, pressed], stages, t.sim)
+def task(push_press):
+    """conftest's two-stage task: tiny_push, then a board press. Its first stage is the one
+    other files solve too, and the replay tests solve the whole task with these settings,
+    so the compile cache serves its programs to whichever solves it second."""
+    return load_task(push_press)
 
 
 SCFG = SolveConfig(iters=2, n_samples=64, progress=False)  # tiny_push's samples
@@ -121,7 +115,7 @@ def test_an_edited_program_re_solves_its_stage_and_every_later_one(task, solved,
     old_ck = tmp_path / "stage_00" / "checkpoint_0.npz"
     mtime = old_ck.stat().st_mtime_ns
     s = run_task(edit(task, 0, push2), "ours", tmp_path, SCFG)
-    assert solved == ["two stage 0", "two stage 1"]
+    assert solved == ["push_press stage 0", "push_press stage 1"]
     assert old_ck.stat().st_mtime_ns != mtime  # rewritten by the new solve, not resumed
     keys = [st["stage_key"] for st in s["stages"]]
 
@@ -129,7 +123,7 @@ def test_an_edited_program_re_solves_its_stage_and_every_later_one(task, solved,
     press2 = PRESS.replace("keep(touch(c)), ", "")
     assert press2 != PRESS
     s2 = run_task(edit(edit(task, 0, push2), 1, press2), "ours", tmp_path, SCFG)
-    assert solved == ["two stage 1"]
+    assert solved == ["push_press stage 1"]
     assert s2["stages"][0]["stage_key"] == keys[0] and s2["stages"][1]["stage_key"] != keys[1]
 
 

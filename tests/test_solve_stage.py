@@ -160,8 +160,6 @@ def test_a_stage_solved_from_another_start_loads_its_update_from_the_cache(caplo
     # (conftest) serves it. With the start baked in, the second solve missed and compiled.
     import logging
 
-    import jax._src.compiler as compiler
-
     if not jax.config.jax_compilation_cache_dir:
         pytest.skip("no persistent compile cache in this run")
     cfg = dataclasses.replace(CFG, gravity=(0.0, 0.0, 0.0))
@@ -170,7 +168,7 @@ def test_a_stage_solved_from_another_start_loads_its_update_from_the_cache(caplo
     scfg = SolveConfig(iters=3, lr=0.3, n_samples=64, progress=False, seed=1)
     first = solve_stage(cfg, MAT, X0, st, GOAL, horizon=6, scfg=scfg)  # the probe test's
     shifted = X0 + np.float32([0.02, 0.0, 0.0])
-    with caplog.at_level(logging.DEBUG, logger=compiler.logger.name):
+    with caplog.at_level(logging.DEBUG, logger="jax._src.compiler"):  # JAX's cache log
         second = solve_stage(cfg, MAT, shifted, st, GOAL, horizon=6, scfg=scfg)
     update = [r.getMessage() for r in caplog.records if "'jit_update'" in r.getMessage()]
     assert update and all(m.startswith("Persistent compilation cache hit") for m in update)
