@@ -9,7 +9,13 @@ import pytest
 
 from jaxvl.eval.metrics import scene_iou
 from jaxvl.sim import SimConfig, get_tool, materials_from_names, tool_sdf
-from jaxvl.solve.stage import SolveConfig, cpdeform_pose, emd_objective, solve_stage
+from jaxvl.solve.stage import (
+    SolveConfig,
+    cpdeform_pose,
+    emd_objective,
+    probe_starts,
+    solve_stage,
+)
 
 CFG = SimConfig(n_grid=16, dt=4e-4, substeps=5)
 
@@ -104,8 +110,6 @@ def test_cpdeform_contact_point_is_where_material_must_move():
 def test_probe_picks_the_start_that_can_reach_the_goal():
     # Two starts at the block's height: left of it (a push to the right reaches the goal)
     # and right of it (it would have to go around). Ten probe iterations tell them apart.
-    from jaxvl.solve.stage import probe_starts
-
     cfg = dataclasses.replace(CFG, gravity=(0.0, 0.0, 0.0))
     spec = get_tool("pusher")
     left = np.float32([0.33, 0.26, 0.5, 0.0, 0.0, 0.0])
@@ -154,8 +158,8 @@ def test_a_probe_that_keeps_the_sampler_best_is_the_single_start_solve():
 
 @pytest.mark.slow
 def test_a_stage_solved_from_another_start_loads_its_update_from_the_cache(caplog):
-    # The start state (particles and tool pose) is an argument of the compiled update, not
-    # a constant in it, so a stage solved again from another start (a later stage after an
+    # The start state (particles and tool pose) is an argument of the compiled update (and
+    # of the probe's), not a constant in it, so a stage solved again from another start (a later stage after an
     # edit, CPDeform's next round) lowers to the same program: the run's persistent cache
     # (conftest) serves it. With the start baked in, the second solve missed and compiled.
     import logging
@@ -167,11 +171,17 @@ def test_a_stage_solved_from_another_start_loads_its_update_from_the_cache(caplo
     st = Stage(st.tool, Sample("pusher", st.sample.constraints[:2]), st.objective)
     scfg = SolveConfig(iters=3, lr=0.3, n_samples=64, progress=False, seed=1)
     first = solve_stage(cfg, MAT, X0, st, GOAL, horizon=6, scfg=scfg)  # the probe test's
+    # the multi-start probe's update too (the probe test's starts, from either state)
+    starts = np.float32([[0.57, 0.26, 0.5, 0, 0, 0], [0.33, 0.26, 0.5, 0, 0, 0]])
+    probe = {"horizon": 6, "iters": 1, "lr": 0.3}
+    probe_starts(cfg, get_tool("pusher"), MAT, X0, starts, st.objective, **probe)
     shifted = X0 + np.float32([0.02, 0.0, 0.0])
     with caplog.at_level(logging.DEBUG, logger="jax._src.compiler"):  # JAX's cache log
         second = solve_stage(cfg, MAT, shifted, st, GOAL, horizon=6, scfg=scfg)
+        probe_starts(cfg, get_tool("pusher"), MAT, shifted, starts, st.objective, **probe)
     update = [r.getMessage() for r in caplog.records if "'jit_update'" in r.getMessage()]
-    assert update and all(m.startswith("Persistent compilation cache hit") for m in update)
+    assert len(update) >= 2  # the solve's and the probe's
+    assert all(m.startswith("Persistent compilation cache hit") for m in update), update
     # ... and it is another solve: another start pose, other actions
     assert not np.array_equal(first.tool_q0, second.tool_q0)
     assert not np.array_equal(first.actions, second.actions)

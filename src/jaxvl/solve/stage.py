@@ -277,19 +277,21 @@ def probe_starts(cfg: SimConfig, spec: ToolSpec, mat: Materials, x_start: np.nda
     """
     x = jnp.asarray(x_start, jnp.float32)
 
-    def loss_one(a, q):
+    def loss_one(a, q, x):
         _, traj = rollout(cfg, spec, mat, init_state(x, spec, q), a)
         return objective(traj)[0]
 
-    def total(A, Q):
-        ls = jax.vmap(loss_one)(A, Q)
+    def total(A, Q, x):
+        ls = jax.vmap(loss_one, in_axes=(0, 0, None))(A, Q, x)
         return jnp.sum(jnp.where(jnp.isfinite(ls), ls, 0.0)), ls
 
     opt = optax.adam(lr)
 
+    # The start positions are an argument, as in solve_stage's update: a probe from another
+    # start state lowers to the same program.
     @jax.jit
-    def update(A, s, Q):
-        (_, ls), g = jax.value_and_grad(total, has_aux=True)(A, Q)
+    def update(A, s, Q, x):
+        (_, ls), g = jax.value_and_grad(total, has_aux=True)(A, Q, x)
         g = jnp.where(jnp.isfinite(g), g, 0.0)
         u, s = opt.update(g, s, A)
         return jnp.clip(optax.apply_updates(A, u), -1.0, 1.0), s, ls
@@ -299,7 +301,7 @@ def probe_starts(cfg: SimConfig, spec: ToolSpec, mat: Materials, x_start: np.nda
     s = opt.init(A)
     best = np.full(len(poses), np.inf)
     for _ in range(iters):
-        A, s, ls = update(A, s, Q)
+        A, s, ls = update(A, s, Q, x)
         ls = np.asarray(ls, np.float64)
         best = np.where(np.isfinite(ls), np.minimum(best, ls), best)
     k = int(np.argmin(best))
