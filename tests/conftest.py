@@ -34,6 +34,13 @@ stage(sample('pusher', touch(c)),
       optimize(keep(touch(c), end=0.5), require(similar(c, goal('red cube')))))
 """
 
+# tiny_push's program with a no_break kept: the program of one's own that the CLI test
+# solves, the no-break ranking test's and the edited stage 0 of the multi-stage tests, so
+# the three share one compiled update.
+NO_BREAK_PROGRAM = TINY_PROGRAM.replace("keep(touch(c), end=0.5),",
+                                        "keep(touch(c), end=0.5), keep(no_break(c)),")
+assert NO_BREAK_PROGRAM != TINY_PROGRAM
+
 
 @pytest.fixture(scope="session")
 def tiny_push(tmp_path_factory):

@@ -4,6 +4,7 @@ import shutil
 
 import numpy as np
 import pytest
+from conftest import NO_BREAK_PROGRAM
 from conftest import PRESS_PROGRAM as PRESS
 
 from jaxvl.eval.run import run_task
@@ -108,9 +109,10 @@ def test_an_edited_program_re_solves_its_stage_and_every_later_one(task, solved,
         stages[k] = dataclasses.replace(stages[k], program=prog)
         return dataclasses.replace(t, stages=stages)
 
-    # the push without its touch term (a bit-identical final state of stage 0 would rightly
-    # leave stage 1's key as it was, so the spy shifts it: stage 1 must see the change)
-    push2 = task.stages[0].program.replace("keep(touch(c), end=0.5), ", "")
+    # the push with a no_break kept (conftest's program of it, which test_solve_task solves
+    # too; a bit-identical final state of stage 0 would rightly leave stage 1's key as it
+    # was, so the spy shifts it: stage 1 must see the change)
+    push2 = NO_BREAK_PROGRAM
     assert push2 != task.stages[0].program
     old_ck = tmp_path / "stage_00" / "checkpoint_0.npz"
     mtime = old_ck.stat().st_mtime_ns

@@ -4,6 +4,7 @@ import json
 
 import numpy as np
 import pytest
+from conftest import NO_BREAK_PROGRAM
 
 from jaxvl.cli.main import main as cli_main
 from jaxvl.eval import run as run_mod
@@ -348,8 +349,7 @@ def test_no_break_results_record_their_ranking_and_loss_ranked_ones_are_named(ti
 
     task = load_task(tiny_push)
     whole = dataclasses.replace(task, stages=[dataclasses.replace(
-        task.stages[0], program=task.stages[0].program.replace(
-            "keep(touch(c), end=0.5),", "keep(touch(c), end=0.5), keep(no_break(c)),"))])
+        task.stages[0], program=NO_BREAK_PROGRAM)])
     scfg = SolveConfig(iters=3, n_samples=64, progress=False)
     st = run_task(whole, "ours", tmp_path, scfg)["stages"][0]
     assert st["select"] == "feasible" and st["feasible"] == [True]  # a pushed cube stays whole
@@ -380,8 +380,7 @@ def test_no_break_results_record_their_ranking_and_loss_ranked_ones_are_named(ti
         SolveConfig(select="best")
 
 
-OWN_PROGRAM = ("c = get('red cube')\n"
-               "stage(sample('pusher', touch(c)), optimize(require(similar(c, goal('red cube')))))")
+OWN_PROGRAM = NO_BREAK_PROGRAM  # the no-break test's: one compiled update for both
 
 
 @pytest.mark.slow
@@ -400,10 +399,10 @@ def test_cli_solve_with_a_program_of_ones_own(tiny_push, tmp_path, monkeypatch, 
     assert f"results in {out.relative_to(tmp_path)}" in capsys.readouterr().out
     result = json.loads((out / "stage_00" / "result.json").read_text())
     assert result["program"] == OWN_PROGRAM
-    # it was solved with that program: its loss has one term, where the reference's
-    # keep(touch(c), end=0.5) makes a second
+    # it was solved with that program: its loss has a no_break term, which the reference's
+    # two terms (touch, similar) lack
     terms = [k for k in read_npz(out / "stage_00" / "solution.npz") if k.startswith("term_0_")]
-    assert len(terms) == 1 and "similar" in terms[0], terms
+    assert len(terms) == 3 and any("no_break" in t for t in terms), terms
     assert sorted(p.name for p in (tmp_path / "runs" / "tiny_push").iterdir()) == [out.name]
     # from a file, the same program: the same directory, resumed (nothing solved again)
     (tmp_path / "p.dsl").write_text(OWN_PROGRAM)
@@ -422,7 +421,7 @@ def test_cli_solve_refuses_a_program_that_does_not_check(tiny_push, tmp_path, mo
     with pytest.raises(SystemExit) as e:
         cli_main(["solve", str(tiny_push), "--program", bad, "--quiet"])
     msg = str(e.value)
-    assert "does not check" in msg and "<argument>:2:" in msg and "teapot" in msg
+    assert "does not check" in msg and "<argument>:4:" in msg and "teapot" in msg  # its line
     assert not (tmp_path / "runs").exists()
     with pytest.raises(SystemExit, match="cannot read missing.dsl"):
         cli_main(["solve", str(tiny_push), "--program", "missing.dsl"])
