@@ -57,3 +57,31 @@ def test_program_text_as_the_argument(task_dir, capsys):
     assert main(["check", "c = ", "--task", str(task_dir), "--quiet"]) == 1
     err = capsys.readouterr().err.strip()
     assert err.startswith("<argument>:1:") and "syntax error" in err
+
+
+def test_an_error_is_said_once_with_its_source_line(task_dir, capsys):
+    """Without --quiet the message comes once, then the line it points into and a caret
+    under the spot; a blank argument is an empty program, not the current directory."""
+    bad = GOOD.replace("'cube', goal", "'cub', goal")
+    assert main(["check", bad, "--task", str(task_dir)]) == 1
+    lines = capsys.readouterr().err.rstrip("\n").split("\n")
+    assert len(lines) == 3 and lines[0].startswith("<argument>:1:") and "'cub'" in lines[0]
+    col = int(lines[0].split(":")[2])
+    assert lines[1].strip() == bad.split("\n")[0].strip()
+    assert lines[2] == " " * (4 + col - 1) + "^"
+    for blank in ("", "  "):
+        assert main(["check", blank, "--task", str(task_dir), "--quiet"]) == 1
+        assert "<argument>:1:1: structure error: found no stage" in capsys.readouterr().err
+
+
+def test_conditions_inside_sample_are_listed(task_dir, capsys):
+    """A comparison written inside sample(...) scores the drawn poses (it is no box
+    constraint): the summary names it, so "pose constraints: none" does not read as if
+    the sample had nothing on it."""
+    prog = GOOD.replace("sample('knife'", "sample('knife', lt(y('knife'), 0.3)")
+    assert prog != GOOD
+    assert main(["check", prog, "--task", str(task_dir)]) == 0
+    out = capsys.readouterr().out
+    assert "pose conditions (scored): lt;" in out
+    assert main(["check", GOOD, "--task", str(task_dir)]) == 0
+    assert "pose conditions" not in capsys.readouterr().out

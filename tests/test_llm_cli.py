@@ -105,6 +105,13 @@ def test_compile_prints_program_from_cache_without_key(tasks, tmp_path, capsys):
     assert code == 0
     assert out.strip() == extract_program(answer_text("good_rope"))
     assert "2 attempt(s), 2 from the cache" in err
+    # -o writes the checked program (atomically); stdout stays empty
+    dest = tmp_path / "p.dsl"
+    code = jaxvl_main(["compile", ROPE_INSTRUCTION, "--task", str(tasks / "rope_task"),
+                       "--cache-dir", str(cache), "--max-attempts", "2", "-o", str(dest)])
+    out, err = capsys.readouterr()
+    assert code == 0 and out == "" and f"# wrote {dest}" in err
+    assert dest.read_text() == extract_program(answer_text("good_rope")) + "\n"
 
 
 def test_compile_uses_the_stage_instruction_when_none_given(tasks, tmp_path, capsys):
@@ -137,6 +144,11 @@ def test_compile_failure_prints_attempts_and_errors(tasks, tmp_path, capsys):
     out, err = capsys.readouterr()
     assert code == 1 and out == ""
     assert "no valid program after 2 attempt(s)" in err
+    # with -o, a failed translation writes nothing (where `> p.dsl` leaves an empty file)
+    dest = tmp_path / "p.dsl"
+    assert jaxvl_main(["compile", ROPE_INSTRUCTION, "--task", str(tasks / "rope_task"),
+                       "--cache-dir", str(cache), "--max-attempts", "2", "-o", str(dest)]) == 1
+    assert not dest.exists()
     assert "--- attempt 1 (cache" in err and "--- attempt 2 (cache" in err
     assert "syntax error" in err and "blue rope" in err
 

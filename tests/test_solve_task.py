@@ -14,6 +14,16 @@ from jaxvl.solve.stage import SolveConfig
 from jaxvl.tasks import Task, load_task, save_task
 
 
+def cli_refuses(capsys, argv: list[str]) -> str:
+    """The command line's answer to bad input: exit status 2 and its message on stderr
+    (the message, not a traceback)."""
+    capsys.readouterr()
+    assert cli_main(argv) == 2
+    err = capsys.readouterr().err
+    assert "Traceback" not in err
+    return err
+
+
 @pytest.fixture(scope="module")
 def solved(tiny_push, tmp_path_factory):
     out = tmp_path_factory.mktemp("out")
@@ -93,14 +103,13 @@ def test_cli_demo_solves_and_draws(tiny_push, tmp_path, capsys):
     assert (out / "stage_00" / "trajectory.gif").stat().st_size > 0
 
 
-def test_bad_stage_and_method_are_clear_errors(tiny_push):
+def test_bad_stage_and_method_are_clear_errors(tiny_push, capsys):
     task = load_task(tiny_push)
     with pytest.raises(ValueError, match="stages 0..0"):
         run_task(task, "ours", None, stages=[3])
     with pytest.raises(ValueError, match="method 'magic' is unknown"):
         run_task(task, "magic", None)
-    with pytest.raises(SystemExit, match="no task at"):
-        cli_main(["solve", "no/such/task"])
+    assert "no task at" in cli_refuses(capsys, ["solve", "no/such/task"])
 
 
 def test_corrupt_task_file_is_a_message_not_a_traceback(tiny_push, tmp_path, capsys,
@@ -191,11 +200,11 @@ def test_patience_restarts_are_recorded_and_keyed(tiny_push, tmp_path, capsys):
         assert losses[i] == pytest.approx(np.nanmin(losses[:i]), rel=1e-5)
     plain = run_mod.solve_record(SolveConfig(iters=8))
     assert "patience" not in plain and "plateau" not in plain
-    with pytest.raises(SystemExit, match="patience must be >= 1"):
-        cli_main(["solve", str(tiny_push), "--patience", "0"])
+    assert "patience must be >= 1" in cli_refuses(capsys, ["solve", str(tiny_push),
+                                                         "--patience", "0"])
 
 
-def test_hinge_width_reaches_the_compiled_program_and_keys_only_where_set(tiny_push):
+def test_hinge_width_reaches_the_compiled_program_and_keys_only_where_set(tiny_push, capsys):
     """SolveConfig.hinge_width is what the runner compiles the stage's program with, and
     only a width other than 0 is recorded (so the stored results keep their keys)."""
     import dataclasses
@@ -222,15 +231,15 @@ def test_hinge_width_reaches_the_compiled_program_and_keys_only_where_set(tiny_p
     assert run_mod.solve_record(SolveConfig(hinge_width=0.02))["hinge_width"] == 0.02
     with pytest.raises(ValueError, match="hinge_width"):
         SolveConfig(hinge_width=-1.0)
-    with pytest.raises(SystemExit, match="hinge_width"):
-        cli_main(["solve", str(tiny_push), "--hinge-width", "-0.1"])
+    assert "hinge_width" in cli_refuses(capsys, ["solve", str(tiny_push), "--hinge-width",
+                                                 "-0.1"])
 
 
-def test_max_iters_below_iters_is_a_clear_error(tiny_push):
+def test_max_iters_below_iters_is_a_clear_error(tiny_push, capsys):
     with pytest.raises(ValueError, match="max_iters"):
         SolveConfig(iters=10, max_iters=5)
-    with pytest.raises(SystemExit, match="max_iters .5. must be >= iters .10."):
-        cli_main(["solve", str(tiny_push), "--iters", "10", "--max-iters", "5"])
+    assert "max_iters (5) must be >= iters (10)" in cli_refuses(
+        capsys, ["solve", str(tiny_push), "--iters", "10", "--max-iters", "5"])
 
 
 def test_reuse_only_names_a_stage_its_edited_program_would_solve_again(solved, tiny_push):
@@ -411,20 +420,19 @@ def test_cli_solve_with_a_program_of_ones_own(tiny_push, tmp_path, monkeypatch, 
                      "--samples", "64", "--quiet", "--no-picture"]) == 0
 
 
-def test_cli_solve_refuses_a_program_that_does_not_check(tiny_push, tmp_path, monkeypatch):
+def test_cli_solve_refuses_a_program_that_does_not_check(tiny_push, tmp_path, monkeypatch,
+                                                          capsys):
     """A program with an unknown object is refused before anything is solved or written,
     with the checker's position; a multi-stage task needs --stage with --program."""
     from jaxvl.cli.solve import with_program
 
     monkeypatch.chdir(tmp_path)
     bad = OWN_PROGRAM.replace("goal('red cube')", "goal('teapot')")
-    with pytest.raises(SystemExit) as e:
-        cli_main(["solve", str(tiny_push), "--program", bad, "--quiet"])
-    msg = str(e.value)
+    msg = cli_refuses(capsys, ["solve", str(tiny_push), "--program", bad, "--quiet"])
     assert "does not check" in msg and "<argument>:4:" in msg and "teapot" in msg  # its line
     assert not (tmp_path / "runs").exists()
-    with pytest.raises(SystemExit, match="cannot read missing.dsl"):
-        cli_main(["solve", str(tiny_push), "--program", "missing.dsl"])
+    assert "cannot read missing.dsl" in cli_refuses(
+        capsys, ["solve", str(tiny_push), "--program", "missing.dsl"])
     t = load_task(tiny_push)
     two = Task(name="two", category="move", keyframes=t.keyframes + [t.keyframes[-1]],
                stages=t.stages * 2, sim=t.sim)
@@ -433,9 +441,8 @@ def test_cli_solve_refuses_a_program_that_does_not_check(tiny_push, tmp_path, mo
     with pytest.raises(SystemExit, match="--stage 2: task 'two' has stages 0..1"):
         with_program(two, OWN_PROGRAM, 2)
     # without --program too, a stage out of range ends before anything is solved or written
-    with pytest.raises(SystemExit, match="--stage 1: task 'tiny_push' has one stage, 0"):
-        cli_main(["solve", str(tiny_push), "--stage", "1", "--quiet",
-                  "--out", str(tmp_path / "r")])
+    assert "--stage 1: task 'tiny_push' has one stage, 0" in cli_refuses(
+        capsys, ["solve", str(tiny_push), "--stage", "1", "--quiet", "--out", str(tmp_path / "r")])
     assert not (tmp_path / "r").exists()
     task, k, _ = with_program(two, OWN_PROGRAM, 1)
     assert k == 1 and task.stages[1].program == OWN_PROGRAM
@@ -457,7 +464,7 @@ def test_cli_says_which_path_it_cannot_use(tiny_push, tmp_path, capsys, monkeypa
         cli_main(args)
 
 
-def test_cli_checks_every_program_before_it_solves_anything(tiny_push, tmp_path):
+def test_cli_checks_every_program_before_it_solves_anything(tiny_push, tmp_path, capsys):
     """A program that does not check against its key frames ends `jaxvl solve` at once,
     naming the stage and the task file, with nothing written: on a multi-stage task a bad
     late program would otherwise surface only after the earlier stages were solved."""
@@ -469,9 +476,7 @@ def test_cli_checks_every_program_before_it_solves_anything(tiny_push, tmp_path)
                stages=[t.stages[0], dataclasses.replace(t.stages[0], program=bad)], sim=t.sim)
     path = save_task(two, tmp_path / "two")
     out = tmp_path / "r"
-    with pytest.raises(SystemExit) as e:
-        cli_main(["solve", str(path), "--iters", "1", "--quiet", "--out", str(out)])
-    msg = str(e.value)
+    msg = cli_refuses(capsys, ["solve", str(path), "--iters", "1", "--quiet", "--out", str(out)])
     assert msg.startswith("jaxvl solve: the program of stage 1 does not check:\nline 2:9: "
                           "unknown_object")
     assert "green cube" in msg and str(path / "task.json") in msg

@@ -66,6 +66,18 @@ def test_validate_ok_and_failures(root, tmp_path, capsys):
     assert main(["tasks", "validate", str(prog)]) == 1
     assert "teapot" in capsys.readouterr().out
     assert main(["tasks", "validate", "--no-programs", str(prog)]) == 0
+    capsys.readouterr()
+    # the stage says one tool and its program samples another: which one is the task's?
+    tool = tmp_path / "tool"
+    shutil.copytree(root / "toy", tool)
+    text = (tool / "task.json").read_text().replace('sample(\\"knife', 'sample(\\"rolling pin')
+    (tool / "task.json").write_text(text)
+    assert main(["tasks", "validate", str(tool)]) == 1
+    out = capsys.readouterr().out
+    assert "stage 1: the stage's tool is 'knife' but its program samples 'rolling_pin'" in out
+    # a dataset task's name, as `jaxvl solve` takes it
+    assert main(["tasks", "validate", "--no-programs", "move_push"]) == 0
+    assert "move_push (move, 1 stage, " in capsys.readouterr().out
 
 
 def test_validate_rest_fails_a_goal_in_mid_air(tmp_path, capsys):
@@ -88,6 +100,26 @@ def test_validate_rest_fails_a_goal_in_mid_air(tmp_path, capsys):
     assert main(["tasks", "validate", "--rest", str(tmp_path / "floating")]) == 1
     out = capsys.readouterr().out
     assert "FAIL" in out and "key frame 1" in out and "not at rest" in out and "'cube'" in out
+    # A goal that records no tool pose (the format allows it) is simulated with the tool
+    # parked clear of the scene: the resting goal still passes, the floating one fails.
+    import jax.numpy as jnp
+
+    from jaxvl.sim import get_tool
+    from jaxvl.sim.tools import tool_sdf
+    from jaxvl.tasks.rest import PAD_CLEARANCE, parked_pose
+
+    spec = get_tool(t.stages[0].tool)
+    q = parked_pose(spec, goal.positions(), t.sim_config())
+    gap = np.asarray(tool_sdf(spec, jnp.asarray(q), jnp.asarray(goal.positions()))).min()
+    assert gap > PAD_CLEARANCE / t.sim_config().n_grid
+    capsys.readouterr()
+    for name, frame, code in (("resting", goal, 0), ("floating2", t.keyframes[1], 1)):
+        t.keyframes[1] = frame.replace(tool_q=None)
+        save_task(t, tmp_path / name)
+        assert main(["tasks", "validate", "--rest", str(tmp_path / name)]) == code, name
+    out = capsys.readouterr().out
+    assert "Traceback" not in out and f"ok   {tmp_path / 'resting'}" in out
+    assert f"FAIL {tmp_path / 'floating2'}" in out and "'cube'" in out
 
 
 def test_validate_warns_where_a_program_contradicts_its_goal(tmp_path, capsys):
@@ -176,3 +208,28 @@ def test_show_multistage_reports_each_stage_and_the_whole(capsys):
         assert f"stage {k}: {tool}," in out
     assert "and no break" in out
     assert "doing nothing, against the last key frame: 0.000" in out
+
+
+def test_validate_warns_where_a_stage_succeeds_doing_nothing(root, tmp_path, capsys):
+    """A threshold at or below the start's own IoU with the goal makes the stage's success
+    meaningless: validate warns (naming the stage and both numbers) and still passes; a
+    threshold above it gets no warning. Stage 1 splits: doing nothing does not split."""
+    from jaxvl.cli.tasks import check_idle_success
+    from jaxvl.eval.metrics import scene_iou
+    from jaxvl.tasks import load_task
+
+    t = load_task(root / "toy")
+    iou0 = scene_iou(t.keyframes[0].positions(), t.keyframes[1].positions(),
+                     t.sim_config().n_grid)
+    assert 0.05 < iou0 < 0.95
+    t.stages[1].threshold = 0.0
+    t.stages[0].threshold = round(iou0 + 0.01, 2)
+    assert check_idle_success(t) == []
+    t.stages[0].threshold = round(iou0 - 0.01, 2)
+    save_task(t, tmp_path / "idle")
+    capsys.readouterr()
+    assert main(["tasks", "validate", str(tmp_path / "idle")]) == 0
+    out = capsys.readouterr().out
+    assert (f"warn {tmp_path / 'idle'}: stage 0 succeeds without doing anything: its start "
+            f"has IoU {iou0:.3f} with its goal, threshold {t.stages[0].threshold}") in out
+    assert "stage 1" not in out

@@ -79,8 +79,15 @@ def test_save_is_atomic_and_validates(tmp_path):
     before = {p.name: p.read_bytes() for p in path.iterdir()}
     bad = _task()
     bad.stages[0].horizon = 0
-    with pytest.raises(TaskFormatError, match="horizon"):
+    with pytest.raises(TaskFormatError, match="horizon") as e:
         save_task(bad, path)
+    # the error names the task file it was to be, not the scratch copy it was checked in
+    assert e.value.file == str(path / "task.json") and ".tmp-" not in str(e.value)
+    short = _task()
+    short.keyframes = short.keyframes[:1]
+    with pytest.raises(TaskFormatError, match="1 key frame for 2 stages") as e:
+        save_task(short, tmp_path / "short")
+    assert e.value.file == str(tmp_path / "short" / "task.json") and ".tmp-" not in str(e.value)
     assert {p.name: p.read_bytes() for p in path.iterdir()} == before  # untouched
     assert sorted(p.name for p in tmp_path.iterdir()) == ["toy"]  # no temp dirs left
     # replacing an existing task works

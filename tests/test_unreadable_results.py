@@ -46,6 +46,17 @@ def test_reading_names_the_file_and_the_fault(tmp_path):
     _cut(z)
     with pytest.raises(UnreadableFileError, match=r"a.npz: not a readable .npz archive"):
         read_npz(z)
+    # np.load takes whatever is not a zip for a pickle ("contains pickled (object) data"):
+    # a JSON file or an .npy named as an .npz is said to be what it is.
+    (tmp_path / "j.npz").write_text('{"iou": 0.5}')
+    with pytest.raises(UnreadableFileError, match=r"j.npz: .*starts with b'\{.iou.'"):
+        read_npz(tmp_path / "j.npz")
+    np.save(tmp_path / "a.npy", np.arange(3))
+    with pytest.raises(UnreadableFileError, match="an .npy array, not an .npz archive"):
+        read_npz(tmp_path / "a.npy")
+    (tmp_path / "empty.npz").write_bytes(b"")
+    with pytest.raises(UnreadableFileError, match="an empty file"):
+        read_npz(tmp_path / "empty.npz")
     # A missing file is not "unreadable": callers tell "never written" from "damaged".
     with pytest.raises(FileNotFoundError):
         read_json(tmp_path / "none.json")
@@ -178,6 +189,10 @@ def test_the_command_line_says_warning_and_error_in_its_own_words(tiny, tmp_path
     assert cli_main(["render", str(out)]) == 2
     err = capsys.readouterr().err
     assert "jaxvl render: " in err and "final_state.npz: not a readable .npz archive" in err
+    assert cli_main(["render", str(out / "summary.json")]) == 2  # a JSON file is no .npz
+    err = capsys.readouterr().err
+    assert "summary.json: not a readable .npz archive (it starts with b'{" in err
+    assert "pickle" not in err
 
 
 def test_check_stored_says_whether_a_result_is_current_and_why_not(tiny, tmp_path):

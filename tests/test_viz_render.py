@@ -297,6 +297,10 @@ def test_render_cli_takes_a_task_name_as_solve_does(tmp_path, capsys):
     assert main(["render", "cut_half", "--out", str(out), "--frame", "0"]) == 0
     assert iio.imread(out).ndim == 3
     assert str(out) in capsys.readouterr().out
+    # PNG bytes are never written under another image's name
+    assert main(["render", "cut_half", "--out", str(tmp_path / "strip.jpg"), "--frame", "0"]) == 2
+    assert "strip.jpg must end in .png" in capsys.readouterr().err
+    assert not (tmp_path / "strip.jpg").exists()
     assert (REPO_DATASET / "cut_half" / "task.json").is_file()
 
 

@@ -14,14 +14,14 @@ from pathlib import Path
 
 def read_program_arg(arg: str) -> tuple[str, str]:
     """A program from a command-line argument: (text, name for errors). `-` reads standard
-    input; an argument that is not a file and has a parenthesis, an `=` or a line break in
-    it is the program's text (so a broken program gets the checker's message, not "no such
+    input; an argument that is not a file and is blank or has a parenthesis, an `=` or a
+    line break in it is the program's text (so a broken program gets the checker's message, not "no such
     file"); anything else is a file. Raises OSError (with `strerror`) for an unreadable file."""
     path = Path(arg)
     if arg == "-":
         return sys.stdin.read(), "<stdin>"
-    if any(c in arg for c in "(=\n") and not path.exists():
-        return arg, "<argument>"
+    if not arg.strip() or (any(c in arg for c in "(=\n") and not path.exists()):
+        return arg, "<argument>"  # "" is a program with nothing in it, not the folder "."
     return path.read_text(), str(path)
 
 
@@ -45,13 +45,16 @@ def run(args) -> int:
         prog = compile_program(text, task.keyframes[k], task.keyframes[k + 1])
     except DSLError as e:
         print(e.format(name), file=sys.stderr)
-        if not args.quiet:
-            print(str(e), file=sys.stderr)
+        if not args.quiet and e.source_line:  # the line itself, a caret under the spot
+            print(str(e).split("\n", 1)[1], file=sys.stderr)
         return 1
     for st in prog.stages:
+        # constraints narrow the box the poses are drawn from; conditions score the draws
         cons = ", ".join(c.kind for c in st.sample.constraints) or "none"
+        conds = ", ".join(st.sample.score_terms)
         print(f"stage {st.index} (line {st.line}): tool {st.tool}; pose constraints: {cons}; "
-              f"terms: {', '.join(st.term_names)}")
+              + (f"pose conditions (scored): {conds}; " if conds else "")
+              + f"terms: {', '.join(st.term_names)}")
     print(f"{name}: ok ({len(prog.stages)} stage(s))")
     return 0
 
@@ -61,5 +64,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("program", help="program file, '-' for standard input, or the program's text")
     p.add_argument("--task", required=True, help="task directory or dataset task name")
     p.add_argument("--stage", type=int, default=0, help="stage whose key frames to use")
-    p.add_argument("--quiet", action="store_true", help="only the file:line:col line")
+    p.add_argument("--quiet", action="store_true",
+                   help="on an error, only its file:line:col line (no source line under it)")
     p.set_defaults(func=run)

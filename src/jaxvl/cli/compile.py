@@ -3,7 +3,8 @@
 With `--task`, the program is checked against key frame K of the task (its goals against
 key frame K+1), and the scene's description goes into the prompt; the instruction may
 then be left out to translate the stage's own instruction. Without a task the program is
-only parsed. The program goes to stdout; the attempts and their errors to stderr.
+only parsed. The program goes to stdout (or to `-o FILE`, written only once it checks);
+the attempts and their errors to stderr.
 
 Exit codes: 0 a valid program, 1 no valid program after the attempts, 2 no API key or no
 SDK (nothing could be asked), 3 the API kept failing, 4 bad arguments.
@@ -97,10 +98,14 @@ def run(args: argparse.Namespace) -> int:
         print(f"jaxvl compile: {e}", file=sys.stderr)
         _print_attempts(e.attempts, sys.stderr)
         return 3
-    if args.json:
-        print(json.dumps(result.to_json(), indent=2))
+    text = (json.dumps(result.to_json(), indent=2) if args.json else result.program) + "\n"
+    if args.out:
+        from jaxvl import atomic
+
+        atomic.write_text(Path(args.out), text)  # only a checked program, never half a file
+        print(f"# wrote {args.out}", file=sys.stderr)
     else:
-        print(result.program)
+        print(text, end="")
     n_cached = sum(a.cached for a in result.attempts)
     print(
         f"# {result.n_attempts} attempt(s), {n_cached} from the cache; model {result.model}, "
@@ -136,4 +141,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--json", action="store_true", help="print the translation with attempts as JSON"
     )
     p.add_argument("-v", "--verbose", action="store_true", help="also print every attempt")
+    p.add_argument("-o", "--out", default=None, metavar="FILE",
+                   help="write the program (with --json, the translation) to FILE, once it "
+                   "checks; on a failure nothing is written (`> FILE` would leave it empty)")
     p.set_defaults(func=run)

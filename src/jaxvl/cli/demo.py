@@ -34,7 +34,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("demo", help="solve a small sample task on the CPU (the main job)")
     p.add_argument("--task", default=DEMO_TASK, help=f"task to solve (default {DEMO_TASK})")
     p.add_argument("--iters", type=int, default=80, help="Adam iterations (default 80)")
-    p.add_argument("--out", default="runs/demo")
+    p.add_argument("--out", default="runs/demo", help="results directory (default runs/demo)")
     p.add_argument("--no-video", action="store_true",
                    help="skip the video of the solved trajectory (OUT/stage_00/trajectory.gif)")
     p.set_defaults(func=run)

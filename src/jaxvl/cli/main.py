@@ -110,6 +110,13 @@ def main(argv: list[str] | None = None) -> int:
         return 130
     except BrokenPipeError:
         return stdout_closed()
+    except SystemExit as e:
+        # A command's `raise SystemExit("jaxvl solve: ...")`: bad arguments or input, said
+        # in words. Python would print the words and exit 1; bad input exits 2 everywhere.
+        if not isinstance(e.code, str):
+            raise
+        print(e.code, file=sys.stderr)
+        return 2
     except OSError as e:
         # A path the command cannot make, read or write (a folder that is not there, no
         # permission, a full disk): the path and the system's reason, not a traceback.

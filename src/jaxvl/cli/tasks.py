@@ -37,7 +37,11 @@ def _default_root() -> Path:
 
 def _task_dirs(paths: list[str]) -> list[Path]:
     out = []
+    from jaxvl.cli.solve import REPO_DATASET
+
     for p in map(Path, paths):
+        if not p.exists() and (REPO_DATASET / p / "task.json").is_file():
+            p = REPO_DATASET / p  # a task name, as `jaxvl solve` takes it
         if (p / "task.json").is_file() or not p.is_dir():
             out.append(p)
         else:
@@ -49,13 +53,23 @@ def _task_dirs(paths: list[str]) -> list[Path]:
 def check_programs(task) -> list[str]:
     """DSL problems of a task's reference programs (empty when all parse and check)."""
     from jaxvl import dsl
+    from jaxvl.sim import get_tool
 
     problems = []
     for k, stage in enumerate(task.stages):
         try:
-            dsl.check(dsl.parse(stage.program), task.keyframes[k], task.keyframes[k + 1])
+            checked = dsl.check(dsl.parse(stage.program), task.keyframes[k],
+                                task.keyframes[k + 1])
         except dsl.DSLError as e:
             problems.append(f"stage {k}: {e}")
+            continue
+        # The solver samples the program's tool; the stage's `tool` is what the task says
+        # (its table, `tasks show`, the rest check): the two must be one tool.
+        said = get_tool(stage.tool).name
+        for st in checked.stages:
+            if get_tool(st.tool).name != said:
+                problems.append(f"stage {k}: the stage's tool is {said!r} but its program "
+                                f"samples {get_tool(st.tool).name!r} (line {st.line})")
     return problems
 
 
@@ -79,6 +93,26 @@ def _calls(node):
         yield from _calls(node.right)
     elif isinstance(node, N.Neg):
         yield from _calls(node.operand)
+
+
+def check_idle_success(task) -> list[str]:
+    """Stages that succeed with the tool never moving: key frame k already has an IoU with
+    key frame k + 1 at or above the stage's threshold (on the solver's metric grid), so the
+    stage's success says nothing. One line per such stage. Split and no-break checks are
+    left out of it: a scene that does nothing does not split."""
+    from jaxvl.eval.metrics import scene_iou
+
+    n_grid = task.sim_config().n_grid
+    out = []
+    for k, stage in enumerate(task.stages):
+        if stage.check_split:
+            continue  # doing nothing leaves the pieces as they were; the count decides
+        iou0 = scene_iou(task.keyframes[k].positions(), task.keyframes[k + 1].positions(),
+                         n_grid)
+        if iou0 >= stage.threshold:
+            out.append(f"stage {k} succeeds without doing anything: its start has IoU "
+                       f"{iou0:.3f} with its goal, threshold {stage.threshold}")
+    return out
 
 
 def check_fixed_objects(task, tol: float = FIXED_TOL) -> list[str]:
@@ -178,8 +212,10 @@ def _cmd_validate(args) -> int:
             print(f"FAIL {p}: " + "; ".join(problems))
             failed += 1
         else:
-            print(f"ok   {p} ({t.category}, {len(t.stages)} stages, {t.n_particles} particles)")
-        for w in check_fixed_objects(t):
+            n = len(t.stages)
+            print(f"ok   {p} ({t.category}, {n} stage{'' if n == 1 else 's'}, "
+                  f"{t.n_particles} particles)")
+        for w in check_fixed_objects(t) + check_idle_success(t):
             print(f"warn {p}: {w}")
     return 1 if failed else 0
 
@@ -319,13 +355,14 @@ def _cmd_show(args) -> int:
 
 def register(subparsers) -> None:
     """Add the `tasks` subcommand (with `list` and `validate`) to the jaxvl parser."""
-    p = subparsers.add_parser("tasks", help="list or validate task files")
+    p = subparsers.add_parser("tasks", help="list, validate or show task files")
     sub = p.add_subparsers(dest="tasks_command", metavar="ACTION")
     pl = sub.add_parser("list", help="list the tasks of a task directory")
     pl.add_argument("--root", default=None, help="directory of tasks (default dataset/tasks)")
     pl.set_defaults(func=_cmd_list)
     pv = sub.add_parser("validate", help="load and check task directories")
-    pv.add_argument("paths", nargs="+", help="task directories, or directories of tasks")
+    pv.add_argument("paths", nargs="+",
+                    help="task directories, directories of tasks, or dataset task names")
     pv.add_argument(
         "--no-programs", action="store_true", help="skip checking the reference programs"
     )

@@ -17,7 +17,8 @@ if TYPE_CHECKING:
 MISSING_KEY_HELP = (
     "no Anthropic API key found: set the ANTHROPIC_API_KEY environment variable "
     "(export ANTHROPIC_API_KEY=sk-ant-...; keys are made at https://console.anthropic.com), "
-    "or pass a configured anthropic.Anthropic client. Translation is only needed for new "
+    "or, from Python, pass a configured anthropic.Anthropic client (translate(..., "
+    "client=...)). Translation is only needed for new "
     "instructions: the dataset's tasks carry reference programs (stages[].program in "
     "task.json) that solve without any key, and answers already in the response cache "
     "replay offline."

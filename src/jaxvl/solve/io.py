@@ -96,9 +96,18 @@ def read_npz(path: Path) -> dict[str, np.ndarray]:
     """All arrays of the .npz `path`; `UnreadableFileError` when it is not a readable .npz
     (cut short, not a zip, a damaged member, or an array that needs pickle)."""
     try:
+        with open(path, "rb") as f:
+            head = f.read(6)
+        # An .npz is a zip archive. np.load reads anything else as a pickle and would say
+        # "contains pickled (object) data" of a JSON file or of garbage.
+        if not head.startswith(b"PK"):
+            what = ("an empty file" if not head else
+                    "an .npy array, not an .npz archive" if head.startswith(b"\x93NUMPY") else
+                    f"it starts with {head!r}, where a zip archive starts with b'PK'")
+            raise UnreadableFileError(path, f"not a readable .npz archive ({what})")
         with np.load(path, allow_pickle=False) as z:
             return {k: z[k] for k in z.files}
-    except FileNotFoundError:
+    except (FileNotFoundError, UnreadableFileError):
         raise
     except (zipfile.BadZipFile, zlib.error, EOFError, ValueError, OSError, KeyError) as e:
         raise UnreadableFileError(path, f"not a readable .npz archive "

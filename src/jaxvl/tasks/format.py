@@ -66,6 +66,11 @@ _OPTIONAL_ARRAYS = ("tool", "tool_q")
 _DOMAIN_TOL = 1e-6  # the simulator clamps in float32; allow float rounding of the bounds
 
 
+def _n(k: int, noun: str) -> str:
+    """'1 stage', '2 stages'."""
+    return f"{k} {noun}" + ("" if k == 1 else "s")
+
+
 class TaskFormatError(ValueError):
     """A task file is invalid. Attributes: file, field, message."""
 
@@ -258,7 +263,12 @@ def save_task(task: Task, path) -> Path:
         for fname, arrays in zip(meta["keyframes"], frames):
             _write_file(tmp / fname, _npz_bytes(arrays))
         atomic.fsync_dir(tmp)
-        load_task(tmp)  # refuse to publish a task that does not load
+        try:
+            load_task(tmp)  # refuse to publish a task that does not load
+        except TaskFormatError as e:  # named by where it was to go, not by the scratch copy
+            file = e.file.replace(str(tmp), str(path), 1)
+            raise TaskFormatError(file, e.field, e.message.replace(str(tmp), str(path))) \
+                from None
         old = None
         if path.exists():
             old = Path(tempfile.mkdtemp(prefix=f".{path.name}.old-", dir=path.parent))
@@ -636,7 +646,8 @@ def load_task(path) -> Task:
         raise TaskFormatError(
             jfile,
             "keyframes",
-            f"{len(frames)} key frames for {len(stages)} stages; need {len(stages) + 1}",
+            f"{_n(len(frames), 'key frame')} for {_n(len(stages), 'stage')}; need "
+            f"{len(stages) + 1}",
         )
     for k, f in enumerate(frames):
         if not isinstance(f, str) or f != Path(f).name or not f.endswith(".npz"):

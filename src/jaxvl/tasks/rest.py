@@ -8,7 +8,8 @@ frames come from demonstrations and from the annotator alike (a speed test alone
 the top of a bounce, where the speed is zero).
 
 The test: load key frame K (K >= 1) as the solver does, with the tool that made it held
-still at the pose the frame records, run `steps` env steps and measure how far each
+still at the pose the frame records (parked above the scene where the frame records
+none: the format lets a goal frame leave its tool pose out), run `steps` env steps and measure how far each
 object's centre moves. An unsupported object falls 0.5 g t^2 = 0.054 in 30 env steps at
 the task set's settings (g = 30, 2 ms per env step); a soft object resting as it should
 still sags ~0.01 when reloaded with F = I. The default tolerance, 0.02, sits between.
@@ -54,13 +55,33 @@ def pad_spot(x, spec, tool_q, cfg) -> np.ndarray | None:
     return corners[int(np.argmax(free))] if free.any() else None
 
 
+def parked_pose(spec, x, cfg) -> np.ndarray:
+    """The tool's default pose raised until every body is PAD_CLEARANCE cells clear of
+    every particle of x: where a goal frame that records no tool pose holds the tool.
+
+    Raises ValueError when no height up to 2 (twice the domain) clears the scene."""
+    from jaxvl.sim.tools import tool_sdf
+
+    q0 = np.asarray(spec.default_pose, np.float32)
+    ys = [1, 7] if spec.layout == "pair" else [1]  # a pair's two pushers' heights
+    pts = jnp.asarray(np.asarray(x, np.float32))
+    for y in np.arange(0.0, 2.0, 0.02, dtype=np.float32):
+        q = q0.copy()
+        q[ys] = y
+        if float(jnp.min(tool_sdf(spec, jnp.asarray(q), pts))) > PAD_CLEARANCE / cfg.n_grid:
+            return q
+    raise ValueError(f"no height clears the {spec.name} of the frame's particles")
+
+
 def rest_motion(frame, tool: str, cfg, steps: int = REST_STEPS,
                 pad: bool = True) -> dict[str, float]:
     """How far each object's centre moves in `steps` env steps from `frame` at rest.
 
     Args:
-        frame: a `jaxvl.scene.Scene` with a tool pose (`frame.tool_q`).
-        tool: the tool's name; it is held still at `frame.tool_q`.
+        frame: a `jaxvl.scene.Scene`.
+        tool: the tool's name; it is held still at `frame.tool_q`, or, where the frame
+            records no tool pose (the format allows that), parked clear of the scene
+            (`parked_pose`).
         cfg: the `jaxvl.sim.SimConfig` to simulate with (the task's).
         steps: env steps to run.
         pad: pad to the next power of two with inert particles (see the module's
@@ -71,20 +92,19 @@ def rest_motion(frame, tool: str, cfg, steps: int = REST_STEPS,
     from jaxvl.sim import get_tool, init_state
     from jaxvl.solve.stage import _rollout_jit
 
-    if frame.tool_q is None:
-        raise ValueError("the frame has no tool pose; a goal key frame records one")
     spec = get_tool(tool)
     cfg = cfg.replace(checkpoint=False, checkpoint_substeps=False)  # forward only
     x0, oid = frame.positions(), frame.object_ids()
+    tool_q = frame.tool_q if frame.tool_q is not None else parked_pose(spec, x0, cfg)
     mat = frame.materials()
     x = x0
-    spot = pad_spot(x0, spec, frame.tool_q, cfg) if pad else None
+    spot = pad_spot(x0, spec, tool_q, cfg) if pad else None
     if spot is not None and _pad_size(len(x0)) > len(x0):
         extra = _pad_size(len(x0)) - len(x0)
         x = np.concatenate([x0, np.broadcast_to(spot, (extra, 3))]).astype(np.float32)
         mat = jax.tree.map(lambda a: jnp.concatenate([a, jnp.broadcast_to(a[:1], (extra,))]),
                            mat)
-    state = init_state(jnp.asarray(x), spec, jnp.asarray(frame.tool_q))
+    state = init_state(jnp.asarray(x), spec, jnp.asarray(tool_q, jnp.float32))
     still = jnp.zeros((int(steps), spec.action_dim), jnp.float32)
     end, _ = _rollout_jit(cfg, spec, mat, state, still)
     x1 = np.asarray(end.x)[: len(x0)]

@@ -218,13 +218,16 @@ def _box_around(points: np.ndarray, pad: float = 0.06, min_size: float = 0.35):
 
 
 def save_png(img: np.ndarray, path) -> Path:
-    """Write an (H, W, 3) uint8 image as PNG (parent folders are created)."""
+    """Write an (H, W, 3) uint8 image as PNG to `path`, a name ending in .png (parent
+    folders are created)."""
     import imageio.v3 as iio
 
     img = np.asarray(img)
     if img.ndim != 3 or img.shape[2] not in (3, 4) or img.dtype != np.uint8:
         raise ValueError(f"expected an (H, W, 3) uint8 image, got {img.shape} {img.dtype}")
     path = Path(path)
+    if path.suffix.lower() != ".png":  # PNG bytes under another name mislead every viewer
+        raise ValueError(f"image file {path} must end in .png")
     path.parent.mkdir(parents=True, exist_ok=True)
     iio.imwrite(path, img, extension=".png")
     return path
