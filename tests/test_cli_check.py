@@ -38,6 +38,11 @@ def test_bad_program_points_at_the_error(task_dir, tmp_path, capsys):
 
 def test_missing_file_and_bad_stage(task_dir, tmp_path, capsys):
     assert main(["check", str(tmp_path / "none.dsl"), "--task", str(task_dir)]) == 2
+    latin1 = tmp_path / "latin1.dsl"  # an editor's Latin-1 save: a message, not a traceback
+    latin1.write_bytes(GOOD.replace("'cube', goal", "'cub\xe9', goal").encode("latin-1"))
+    assert main(["check", str(latin1), "--task", str(task_dir)]) == 2
+    err = capsys.readouterr().err
+    assert f"cannot read {latin1}: not UTF-8 text (byte " in err and "xe9" in err
     f = tmp_path / "p.dsl"
     f.write_text(GOOD)
     assert main(["check", str(f), "--task", str(task_dir), "--stage", "4"]) == 2

@@ -392,3 +392,15 @@ def test_error_formats_for_the_command_line_and_pickles():
     back = pickle.loads(pickle.dumps(err))
     assert (back.kind, back.line, back.column, str(back)) == (err.kind, err.line, err.column,
                                                                str(err))
+
+
+def test_check_names_an_argument_of_the_wrong_kind():
+    """Python callers get a TypeError that names the argument, not an AttributeError from
+    deep inside the checker."""
+    prog = parse("stage(sample('pusher'), optimize(keep(touch('cube'))))")
+    with pytest.raises(TypeError, match="check expects scene to be a jaxvl.scene.Scene .the "
+                                        "key frame the stage starts from.; found NoneType"):
+        check(prog, None)
+    with pytest.raises(TypeError, match="expects goal_scene .* or None; found ndarray"):
+        check(prog, SCENE, np.zeros((3, 3)))
+    assert check(prog, SCENE, None).stages[0].tool == "pusher"

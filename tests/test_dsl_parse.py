@@ -152,3 +152,21 @@ def test_no_exec_or_eval_in_the_package():
         for i, line in enumerate(path.read_text().splitlines(), 1):
             code = line.split("#", 1)[0]
             assert not calls.search(code), f"{path.name}:{i}: {line.strip()}"
+
+
+def test_too_deep_a_program_is_a_syntax_error_and_assignments_are_the_way_out():
+    """Past MAX_DEPTH the parser refuses (before any recursive walk could hit Python's
+    recursion limit): calls nested too deep, and a sum of more terms than that (its
+    tree is one level per term). The same terms split over assignments parse."""
+    from jaxvl.dsl.parser import MAX_DEPTH
+
+    term = "l2(com(get('a')), com(goal('a')))"
+    wrap = "stage(sample('pusher'), optimize(require({})))"
+    n = MAX_DEPTH + 20
+    for body in (" + ".join([term] * n), "min(" * n + term + ")" * n):
+        with pytest.raises(DSLError, match=rf"nested more than {MAX_DEPTH} levels deep") as e:
+            parse(wrap.format(body))
+        assert e.value.kind == "syntax" and "assignments" in e.value.message
+    half = " + ".join([term] * (n // 2))
+    prog = parse(f"p = {half}\nq = {half}\n" + wrap.format("p + q"))
+    assert len(prog.statements) == 3

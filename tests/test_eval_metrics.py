@@ -27,6 +27,20 @@ def test_padded_iou_is_the_plain_iou(n, m):
         assert M.scene_iou(x, x, 32) == 1.0
 
 
+def test_iou_refuses_positions_it_cannot_measure():
+    """A NaN splats to no node, so the IoU of a diverged state would read as a plain 0;
+    a wrong shape would fail inside a reshape. Both are named instead."""
+    rng = np.random.default_rng(0)
+    x = _blob(rng, 50, (0.5, 0.3, 0.5))
+    bad = x.copy()
+    bad[3, 1] = np.nan
+    with pytest.raises(ValueError, match="x holds 1 NaN or inf values"):
+        M.scene_iou(bad, x, 32)
+    with pytest.raises(ValueError, match=r"x_goal must be \(n, 3\) positions, got shape "
+                                         r"\(50, 2\)"):
+        M.scene_iou(x, x[:, :2], 32)
+
+
 def test_one_compile_per_padded_size():
     rng = np.random.default_rng(0)
     M._iou_jit.clear_cache()

@@ -14,6 +14,7 @@ import os
 import re
 import subprocess
 import sys
+import warnings
 from pathlib import Path
 
 import anthropic
@@ -544,7 +545,13 @@ def test_cache_files_are_whole_and_corruption_is_a_miss(tmp_path):
     assert cache.get(key) == {"text": "x"}
     assert [p.name for p in path.parent.iterdir()] == [f"{key}.json"]  # no temporary left
     path.write_text("{not json")
-    assert cache.get(key) is None
+    with pytest.warns(UserWarning, match=r"cannot be read \(JSONDecodeError.*set aside as "
+                                         rf"{key}.json.unreadable, asking again"):
+        assert cache.get(key) is None
+    assert (path.parent / f"{key}.json.unreadable").read_text() == "{not json"  # kept
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert cache.get(key) is None  # set aside: now a plain miss, with no warning
     # A well-formed file holding something that is not a reply is a miss for translate too.
     api = FakeAPI("good_rope")
     translate("deform the rope", None, client=api.client(), cache_dir=tmp_path)

@@ -123,6 +123,8 @@ def test_builder_errors():
         S.sphere("s", (0.5, 0.5, 0.5), 0.1, material="jelly", density=LOW)
     with pytest.raises(SceneError, match="points or center"):
         S.rope("r", density=LOW)
+    with pytest.raises(SceneError, match="rope 'r': length must be > 0, got -0.4"):
+        S.rope("r", center=(0.5, 0.2, 0.5), length=-0.4, density=LOW)
     with pytest.raises(SceneError, match="radius"):
         S.sphere("s", (0.5, 0.5, 0.5), -0.1, density=LOW)
 

@@ -78,6 +78,35 @@ def test_finished_stage_is_not_solved_again(solved, tiny_push, monkeypatch, caps
                                       f"{out / 'stage_00'}\n"
 
 
+def test_another_tasks_or_methods_results_are_never_solved_over(solved, tiny_push, tmp_path,
+                                                                 monkeypatch, capsys):
+    """A results directory names its task and method (summary.json); a solve of another
+    task or with another method into it is refused before anything is read or written,
+    from Python and from the command line (exit 2), and every file stays as it was."""
+    import dataclasses
+
+    from jaxvl.eval.run import OtherResultsError
+
+    out, _ = solved
+    before = {p: p.read_bytes() for p in sorted(out.rglob("*")) if p.is_file()}
+
+    def boom(*a, **k):
+        raise AssertionError("solved into another task's results")
+
+    monkeypatch.setattr(run_mod, "solve_stage", boom)
+    other = dataclasses.replace(load_task(tiny_push), name="other_push")
+    with pytest.raises(OtherResultsError, match="holds the results of task 'tiny_push' solved "
+                                                "with 'ours'"):
+        run_task(other, "ours", out, SolveConfig(iters=3, n_samples=64, progress=False))
+    with pytest.raises(OtherResultsError, match="solving 'tiny_push' with 'no-optimize'"):
+        run_task(load_task(tiny_push), "no-optimize", out, SolveConfig(iters=3, n_samples=64))
+    save_task(other, tmp_path / "other_push")
+    msg = cli_refuses(capsys, ["solve", str(tmp_path / "other_push"), "--out", str(out),
+                               "--quiet"])
+    assert f"OtherResultsError: {out} holds the results of task 'tiny_push'" in msg
+    assert {p: p.read_bytes() for p in sorted(out.rglob("*")) if p.is_file()} == before
+
+
 def test_cli_solve_prints_the_table(solved, tiny_push, capsys):
     out, _ = solved  # same config: the CLI resumes from the finished results
     rc = cli_main(["solve", str(tiny_push), "--iters", "3", "--samples", "64", "--out", str(out),
@@ -200,8 +229,8 @@ def test_patience_restarts_are_recorded_and_keyed(tiny_push, tmp_path, capsys):
         assert losses[i] == pytest.approx(np.nanmin(losses[:i]), rel=1e-5)
     plain = run_mod.solve_record(SolveConfig(iters=8))
     assert "patience" not in plain and "plateau" not in plain
-    assert "patience must be >= 1" in cli_refuses(capsys, ["solve", str(tiny_push),
-                                                         "--patience", "0"])
+    assert "--patience must be >= 1" in cli_refuses(capsys, ["solve", str(tiny_push),
+                                                           "--patience", "0"])
 
 
 def test_hinge_width_reaches_the_compiled_program_and_keys_only_where_set(tiny_push, capsys):
@@ -231,14 +260,14 @@ def test_hinge_width_reaches_the_compiled_program_and_keys_only_where_set(tiny_p
     assert run_mod.solve_record(SolveConfig(hinge_width=0.02))["hinge_width"] == 0.02
     with pytest.raises(ValueError, match="hinge_width"):
         SolveConfig(hinge_width=-1.0)
-    assert "hinge_width" in cli_refuses(capsys, ["solve", str(tiny_push), "--hinge-width",
-                                                 "-0.1"])
+    assert "--hinge-width must be a length >= 0" in cli_refuses(  # the option, not the field
+        capsys, ["solve", str(tiny_push), "--hinge-width", "-0.1"])
 
 
 def test_max_iters_below_iters_is_a_clear_error(tiny_push, capsys):
     with pytest.raises(ValueError, match="max_iters"):
         SolveConfig(iters=10, max_iters=5)
-    assert "max_iters (5) must be >= iters (10)" in cli_refuses(
+    assert "--max-iters (5) must be >= --iters (10)" in cli_refuses(
         capsys, ["solve", str(tiny_push), "--iters", "10", "--max-iters", "5"])
 
 

@@ -104,12 +104,13 @@ def test_validate_rest_fails_a_goal_in_mid_air(tmp_path, capsys):
     # parked clear of the scene: the resting goal still passes, the floating one fails.
     import jax.numpy as jnp
 
+    from jaxvl.scene.validate import parked_tool_pose
     from jaxvl.sim import get_tool
     from jaxvl.sim.tools import tool_sdf
-    from jaxvl.tasks.rest import PAD_CLEARANCE, parked_pose
+    from jaxvl.tasks.rest import PAD_CLEARANCE
 
     spec = get_tool(t.stages[0].tool)
-    q = parked_pose(spec, goal.positions(), t.sim_config())
+    q = parked_tool_pose(spec, goal.positions(), t.sim_config())
     gap = np.asarray(tool_sdf(spec, jnp.asarray(q), jnp.asarray(goal.positions()))).min()
     assert gap > PAD_CLEARANCE / t.sim_config().n_grid
     capsys.readouterr()

@@ -2,6 +2,7 @@
 
 import json
 import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -83,6 +84,22 @@ def test_save_is_atomic_and_validates(tmp_path):
         save_task(bad, path)
     # the error names the task file it was to be, not the scratch copy it was checked in
     assert e.value.file == str(path / "task.json") and ".tmp-" not in str(e.value)
+    # sizes that are typos fail here, before a solve would try to allocate them
+    for field, value, want in (("horizon", 10**30, "horizon: must be in 1..10000"),
+                               ("n_grid", 100_000, "n_grid=100000 is over 512"),
+                               ("substeps", 10**20, "substeps must be in 1..10000")):
+        huge = _task()
+        if field == "horizon":
+            huge.stages[0].horizon = value
+        else:
+            huge.sim = {**huge.sim, field: value}
+        with pytest.raises((TaskFormatError, ValueError), match=want):
+            save_task(huge, tmp_path / "huge")
+        assert not (tmp_path / "huge").exists()
+    if Path("/proc/self").is_dir():  # a folder nobody can make files in, even root
+        with pytest.raises(OSError) as e:
+            save_task(_task(), "/proc/jaxvl-task")
+        assert e.value.filename == "/proc/jaxvl-task"  # not its scratch copy's random name
     short = _task()
     short.keyframes = short.keyframes[:1]
     with pytest.raises(TaskFormatError, match="1 key frame for 2 stages") as e:
@@ -286,6 +303,22 @@ def test_corruption_raises_task_format_error(case, saved, tmp_path):
     assert err.file.endswith(file), (case, str(err))
     assert err.field == field, (case, str(err))
     assert file in str(err) and field in str(err)
+
+
+def test_a_damaged_frame_is_said_to_be_what_it_is(saved, tmp_path):
+    """Garbage in a key frame is called corrupt, not "pickled data" to be loaded unsafely
+    (np.load's words for anything that is not a zip); a folder in a file's place is not
+    "missing"."""
+    path = tmp_path / "toy"
+    shutil.copytree(saved, path)
+    (path / F2).write_bytes(b"\x89garbage" * 50)
+    with pytest.raises(TaskFormatError, match=r"corrupt npz: it starts with b'.{4}garba', where") as e:
+        load_task(path)
+    assert "pickle" not in str(e.value)
+    (path / F2).unlink()
+    (path / F2).mkdir()
+    with pytest.raises(TaskFormatError, match="key frame file is not a file"):
+        load_task(path)
 
 
 def test_intact_copy_loads(saved, tmp_path):

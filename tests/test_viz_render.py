@@ -297,9 +297,21 @@ def test_render_cli_takes_a_task_name_as_solve_does(tmp_path, capsys):
     assert main(["render", "cut_half", "--out", str(out), "--frame", "0"]) == 0
     assert iio.imread(out).ndim == 3
     assert str(out) in capsys.readouterr().out
+    # a trajectory with a NaN in it (a diverged rollout) is named, not drawn
+    x = np.random.default_rng(0).random((3, 10, 3))
+    x[1, 2, 0] = np.nan
+    np.savez(tmp_path / "nan.npz", x=x)
+    assert main(["render", str(tmp_path / "nan.npz"), "--out", str(tmp_path / "n.gif")]) == 2
+    assert ("nan.npz: positions 'x' hold NaN or inf (1 of 90 values, the first at frame 1, "
+            "particle 2)") in capsys.readouterr().err
+    assert not (tmp_path / "n.gif").exists()
     # PNG bytes are never written under another image's name
     assert main(["render", "cut_half", "--out", str(tmp_path / "strip.jpg"), "--frame", "0"]) == 2
     assert "strip.jpg must end in .png" in capsys.readouterr().err
+    (tmp_path / "a_file").write_text("")  # a folder that cannot be made: the path, in words
+    assert main(["render", "cut_half", "--out", str(tmp_path / "a_file" / "x.png")]) == 2
+    err = capsys.readouterr().err
+    assert f"jaxvl render: cannot use '{tmp_path / 'a_file'}" in err and "Errno" not in err
     assert not (tmp_path / "strip.jpg").exists()
     assert (REPO_DATASET / "cut_half" / "task.json").is_file()
 

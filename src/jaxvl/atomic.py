@@ -92,3 +92,31 @@ def make_dir(prefix: str, parent: Path) -> Path:
     d = Path(tempfile.mkdtemp(prefix=prefix, dir=parent))
     os.chmod(d, plain_mode(directory=True))
     return d
+
+
+def set_aside(path: Path) -> Path:
+    """Rename `path` to `<name>.unreadable` (or `.unreadable-2`, `-3`, ... when taken), so
+    that nothing is lost when a file that cannot be read is replaced. Returns the new path."""
+    path = Path(path)
+    dest = path.with_name(path.name + ".unreadable")
+    k = 2
+    while dest.exists():
+        dest = path.with_name(f"{path.name}.unreadable-{k}")
+        k += 1
+    os.replace(path, dest)
+    return dest
+
+
+def not_a_zip(path: Path) -> str | None:
+    """Why the file at `path` cannot be an .npz (a zip archive), from its first bytes, or
+    None when it starts as one. np.load reads anything else as a pickle and would say it
+    "contains pickled (object) data" of a JSON file or of plain garbage."""
+    with open(path, "rb") as f:
+        head = f.read(6)
+    if head.startswith(b"PK"):
+        return None
+    if not head:
+        return "an empty file"
+    if head.startswith(b"\x93NUMPY"):
+        return "an .npy array, not an .npz archive"
+    return f"it starts with {head!r}, where a zip archive starts with b'PK'"

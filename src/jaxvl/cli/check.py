@@ -22,7 +22,14 @@ def read_program_arg(arg: str) -> tuple[str, str]:
         return sys.stdin.read(), "<stdin>"
     if not arg.strip() or (any(c in arg for c in "(=\n") and not path.exists()):
         return arg, "<argument>"  # "" is a program with nothing in it, not the folder "."
-    return path.read_text(), str(path)
+    data = path.read_bytes()
+    try:
+        return data.decode("utf-8"), str(path)
+    except UnicodeDecodeError as e:  # an OSError, as callers report unreadable files
+        import errno
+
+        raise OSError(errno.EILSEQ, f"not UTF-8 text (byte {e.start}: "
+                      f"{data[e.start:e.start + 1]!r})", str(path)) from None
 
 
 def run(args) -> int:

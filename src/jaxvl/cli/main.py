@@ -55,6 +55,7 @@ _USER_ERRORS = [
     ("jaxvl.llm.normalize", "NormalizeError"),
     ("jaxvl.sim.state", "SimulationError"),
     ("jaxvl.eval.run", "StaleResultError"),
+    ("jaxvl.eval.run", "OtherResultsError"),
     ("jaxvl.eval.replay", "ReplayError"),
     ("jaxvl.solve.io", "UnreadableFileError"),
     ("jaxvl.solve.io", "ResultsInUseError"),

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import sys
 from pathlib import Path
 
@@ -26,7 +27,14 @@ def _run(args) -> int:
                 print("jaxvl render: --frame applies to task directories only", file=sys.stderr)
                 return 2
             out = render_result(path, args.out, view=args.view)
-    except (TaskFormatError, FileNotFoundError, ValueError) as e:
+    except OSError as e:
+        if e.filename is None:  # our own "does not exist" / "no .npz in it", a whole sentence
+            print(f"jaxvl render: {e}", file=sys.stderr)
+        else:  # the system's: a folder that cannot be made, no permission, a full disk
+            print(f"jaxvl render: cannot use {os.fsdecode(e.filename)!r}: {e.strerror or e}",
+                  file=sys.stderr)
+        return 2
+    except (TaskFormatError, ValueError) as e:
         print(f"jaxvl render: {e}", file=sys.stderr)
         return 2
     print(f"wrote {out}")

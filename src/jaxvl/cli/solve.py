@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import re
 import sys
 from pathlib import Path
 
@@ -86,6 +87,14 @@ def with_program(task, arg: str, stage: int | None):
     return dataclasses.replace(task, stages=stages), stage, digest
 
 
+# SolveConfig field -> the option that sets it (longest first, so max_iters is not iters)
+_FLAGS = {"max_iters": "--max-iters", "probe_iters": "--probe-iters",
+          "check_every": "--check-every", "hinge_width": "--hinge-width",
+          "n_samples": "--samples", "patience": "--patience", "starts": "--starts",
+          "iters": "--iters"}
+_FLAG_RE = re.compile(r"(?<![\w-])(" + "|".join(_FLAGS) + r")\b")
+
+
 def run(args) -> int:
     from jaxvl.eval.run import run_task
     from jaxvl.solve.stage import SolveConfig
@@ -119,8 +128,9 @@ def run(args) -> int:
                            max_iters=args.max_iters, check_every=args.check_every,
                            patience=args.patience, select=args.select,
                            hinge_width=args.hinge_width)
-    except ValueError as e:
-        raise SystemExit(f"jaxvl solve: {e}") from None
+    except ValueError as e:  # SolveConfig's field names, said as this command's options
+        raise SystemExit(f"jaxvl solve: {_FLAG_RE.sub(lambda m: _FLAGS[m[0]], str(e))}") \
+            from None
     stages = None if args.stage is None else [args.stage]
     summary = run_task(task, args.method, out, scfg, stages=stages)
     print(format_summary(summary))

@@ -677,6 +677,11 @@ def check(program: nodes.Program, scene: Scene, goal_scene: Scene | None = None
     if not isinstance(program, nodes.Program):
         raise TypeError(f"check expects a Program from jaxvl.dsl.parse; found "
                         f"{type(program).__name__}")
+    for name, value, optional in (("scene", scene, False), ("goal_scene", goal_scene, True)):
+        if not isinstance(value, Scene) and not (optional and value is None):
+            raise TypeError(f"check expects {name} to be a jaxvl.scene.Scene (the key frame "
+                            f"the stage {'starts from' if name == 'scene' else 'ends at'})"
+                            f"{' or None' if optional else ''}; found {type(value).__name__}")
     try:
         return _Checker(program, scene, goal_scene).run()
     except DSLError as err:

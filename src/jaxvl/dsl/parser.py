@@ -258,8 +258,9 @@ def _check_depth(tree: lark.Tree, text: str) -> None:
         if depth > MAX_DEPTH:
             line, column = _pos(node.meta) if isinstance(node, lark.Tree) else _pos(node)
             raise DSLError("syntax", f"found an expression nested more than {MAX_DEPTH} levels "
-                           "deep; expected a flatter program (use assignments)", line, column,
-                           text)
+                           f"deep (a sum or product of more than {MAX_DEPTH} terms is that "
+                           "deep too); expected a flatter program (name parts with "
+                           "assignments, e.g. a = x + y, then a + z)", line, column, text)
         if isinstance(node, lark.Tree):
             stack.extend((child, depth + 1) for child in node.children if child is not None)
 

@@ -66,6 +66,13 @@ def scene_iou(x: np.ndarray, x_goal: np.ndarray, n_grid: int = 64) -> float:
 
     Exactly `geom.iou` with unit weights: zero-weight padding adds no mass to any node
     and is left out of the unit mass (tested against the unpadded call)."""
+    for name, a in (("x", x), ("x_goal", x_goal)):
+        a = np.asarray(a)
+        if a.ndim != 2 or a.shape[1] != 3:
+            raise ValueError(f"scene_iou: {name} must be (n, 3) positions, got shape {a.shape}")
+        if not np.isfinite(a).all():  # a NaN splats nowhere: the IoU would read as a figure
+            raise ValueError(f"scene_iou: {name} holds {int((~np.isfinite(a)).sum())} NaN or "
+                             "inf values")
     xa, wa = _padded(x)
     xb, wb = _padded(x_goal)
     return float(_iou_jit(xa, wa, xb, wb, n_grid=int(n_grid)))

@@ -308,6 +308,28 @@ class StaleResultError(RuntimeError):
     """A stored result that today's task, code and settings would solve again."""
 
 
+class OtherResultsError(RuntimeError):
+    """The results directory holds another task's or another method's results."""
+
+
+def _check_owner(out: Path, task_name: str, method: str) -> None:
+    """Refuse a results directory whose summary.json names another task or method: the
+    solve would replace those results stage by stage. An unreadable summary is left to the
+    run (it sets the file aside); a directory without one is taken as this solve's."""
+    try:
+        stored = read_json(out / "summary.json")
+    except (FileNotFoundError, UnreadableFileError):
+        return
+    if not isinstance(stored, dict):
+        return
+    theirs = (stored.get("task"), stored.get("method"))
+    if theirs != (task_name, method):
+        raise OtherResultsError(
+            f"{out} holds the results of task {theirs[0]!r} solved with {theirs[1]!r} "
+            f"(its summary.json); solving {task_name!r} with {method!r} there would replace "
+            "them: give another results directory, or remove that one first")
+
+
 def run_task(task, method: str = "ours", out: Path | None = None, scfg: SolveConfig | None = None,
              stages: list[int] | None = None, sim_override: dict | None = None,
              iters: int | None = None, reuse_only: bool = False) -> dict:
@@ -344,6 +366,8 @@ def run_task(task, method: str = "ours", out: Path | None = None, scfg: SolveCon
         if not 0 <= k < n_stages:
             raise ValueError(f"task {task.name!r} has stages 0..{n_stages - 1}; asked for {k}")
     out = None if out is None else Path(out)
+    if out is not None:
+        _check_owner(out, task.name, method)
     if out is None or reuse_only:  # reuse_only writes nothing, so it needs no lock
         return _run_stages(task, method, out, scfg, cfg, todo, reuse_only)
     # One solve at a time per results directory: a second one (another terminal, a bench

@@ -18,6 +18,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -53,18 +54,36 @@ class ResponseCache:
     def get(self, key: str) -> dict[str, Any] | None:
         """The stored response for `key`, or None when absent or unreadable.
 
-        A corrupt or unreadable file (possible only if written by something else) counts
-        as a miss, so the request is made again and the file replaced.
+        A corrupt file (cut short, edited, written by something else) counts as a miss, so
+        the request is made again; it is first renamed to `<key>.json.unreadable` with a
+        warning that names it, so nothing is lost and a run that then needs the API (and
+        has no key) says why the cached answer was not used.
         """
         path = self.path(key)
         try:
             record = json.loads(path.read_text(encoding="utf-8"))
-        except (OSError, json.JSONDecodeError, UnicodeDecodeError):
+        except (FileNotFoundError, NotADirectoryError):  # absent (or no cache folder at all)
+            return None
+        except (OSError, json.JSONDecodeError, UnicodeDecodeError) as e:
+            self._unreadable(path, f"{type(e).__name__}: {e}")
             return None
         if not isinstance(record, dict) or record.get("format") != CACHE_FORMAT:
+            self._unreadable(path, f"not a cache record of format {CACHE_FORMAT}")
             return None
         response = record.get("response")
         return response if isinstance(response, dict) else None
+
+    @staticmethod
+    def _unreadable(path: Path, why: str) -> None:
+        """Set a cache file that cannot be read aside, with a warning that says so."""
+        try:
+            moved = atomic.set_aside(path)
+        except OSError as e:  # a read-only cache: the warning still says what is wrong
+            warnings.warn(f"LLM cache entry {path} cannot be read ({why}); asking again "
+                          f"(it could not be set aside: {e.strerror})", stacklevel=3)
+            return
+        warnings.warn(f"LLM cache entry {path} cannot be read ({why}); set aside as "
+                      f"{moved.name}, asking again", stacklevel=3)
 
     def put(self, key: str, key_data: dict[str, Any], response: dict[str, Any]) -> Path:
         """Store `response` for `key` atomically; returns the file written."""

@@ -198,6 +198,8 @@ def rope(
             raise SceneError(f"rope {name!r}: give either points or center and length")
         c = np.asarray(center, np.float64).reshape(3)
         direction = axis_matrix(axis)[:, 1]
+        if not float(length) > 0:  # a negative one would silently give a rope of |length|
+            raise SceneError(f"rope {name!r}: length must be > 0, got {length}")
         half = float(length) / 2.0
         points = np.stack([c - half * direction, c + half * direction])
     elif center is not None or length is not None:

@@ -18,6 +18,11 @@ from __future__ import annotations
 
 from flax import struct
 
+# Sanity bounds, so that a typo in a task file is an error and not an allocation that
+# never ends: the paper's grid is 64 and its substeps 20 (ANCHORS.md).
+MAX_GRID = 512
+MAX_SUBSTEPS = 10_000
+
 
 @struct.dataclass
 class SimConfig:
@@ -55,10 +60,14 @@ class SimConfig:
     def __post_init__(self):
         if self.n_grid < 2 * self.bound + 4:
             raise ValueError(f"SimConfig.n_grid={self.n_grid} is too small for bound={self.bound}")
+        if self.n_grid > MAX_GRID:  # before anything allocates n_grid^3 nodes
+            raise ValueError(f"SimConfig.n_grid={self.n_grid} is over {MAX_GRID} (a {MAX_GRID}^3 "
+                             f"grid is {MAX_GRID ** 3 / 1e6:.0f} M nodes, per substep)")
         if not self.dt > 0:
             raise ValueError(f"SimConfig.dt must be > 0, got {self.dt}")
-        if self.substeps < 1:
-            raise ValueError(f"SimConfig.substeps must be >= 1, got {self.substeps}")
+        if not 1 <= self.substeps <= MAX_SUBSTEPS:
+            raise ValueError(f"SimConfig.substeps must be in 1..{MAX_SUBSTEPS}, got "
+                             f"{self.substeps}")
         if len(self.gravity) != 3:
             raise ValueError(f"SimConfig.gravity must have 3 components, got {self.gravity}")
         if self.dtype not in ("float32", "float64"):

@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 
 from jaxvl import atomic
+from jaxvl.atomic import set_aside  # noqa: F401 - part of this module's interface
 
 
 def _atomic_bytes(path: Path, data: bytes) -> None:
@@ -96,14 +97,8 @@ def read_npz(path: Path) -> dict[str, np.ndarray]:
     """All arrays of the .npz `path`; `UnreadableFileError` when it is not a readable .npz
     (cut short, not a zip, a damaged member, or an array that needs pickle)."""
     try:
-        with open(path, "rb") as f:
-            head = f.read(6)
-        # An .npz is a zip archive. np.load reads anything else as a pickle and would say
-        # "contains pickled (object) data" of a JSON file or of garbage.
-        if not head.startswith(b"PK"):
-            what = ("an empty file" if not head else
-                    "an .npy array, not an .npz archive" if head.startswith(b"\x93NUMPY") else
-                    f"it starts with {head!r}, where a zip archive starts with b'PK'")
+        what = atomic.not_a_zip(path)
+        if what is not None:
             raise UnreadableFileError(path, f"not a readable .npz archive ({what})")
         with np.load(path, allow_pickle=False) as z:
             return {k: z[k] for k in z.files}
@@ -114,17 +109,6 @@ def read_npz(path: Path) -> dict[str, np.ndarray]:
                                         f"({type(e).__name__}: {e})") from None
 
 
-def set_aside(path: Path) -> Path:
-    """Rename `path` to `<name>.unreadable` (or `.unreadable-2`, `-3`, ... when taken), so
-    that nothing is lost when a file that cannot be read is replaced. Returns the new path."""
-    path = Path(path)
-    dest = path.with_name(path.name + ".unreadable")
-    k = 2
-    while dest.exists():
-        dest = path.with_name(f"{path.name}.unreadable-{k}")
-        k += 1
-    os.replace(path, dest)
-    return dest
 
 
 LOCK_NAME = ".jaxvl.lock"

@@ -71,6 +71,11 @@ def _n(k: int, noun: str) -> str:
     return f"{k} {noun}" + ("" if k == 1 else "s")
 
 
+# The most env steps a stage may have: the original's horizons are 20-80 (ANCHORS.md), the
+# task set's at most 140; a larger number is a typo, not a task.
+MAX_HORIZON = 10_000
+
+
 class TaskFormatError(ValueError):
     """A task file is invalid. Attributes: file, field, message."""
 
@@ -254,7 +259,10 @@ def save_task(task: Task, path) -> Path:
     frames = [_frame_arrays(kf, task.keyframes[0].objects) for kf in task.keyframes]
     path.parent.mkdir(parents=True, exist_ok=True)
     # The mode os.mkdir would give, or that of the directory it replaces.
-    tmp = atomic.make_dir(f".{path.name}.tmp-", path.parent)
+    try:
+        tmp = atomic.make_dir(f".{path.name}.tmp-", path.parent)
+    except OSError as e:  # named by the task's path, not by the scratch folder's random name
+        raise type(e)(e.errno, e.strerror, str(path)) from None
     if path.is_dir():
         os.chmod(tmp, path.stat().st_mode & 0o7777)
     try:
@@ -423,8 +431,9 @@ def _check_stages(stages: list, file) -> list[Stage]:
         except ValueError as e:
             raise TaskFormatError(file, f"{where}tool", str(e)) from None
         horizon = _need(s, "horizon", int, file, where)
-        if horizon < 1:
-            raise TaskFormatError(file, f"{where}horizon", f"must be >= 1, got {horizon}")
+        if not 1 <= horizon <= MAX_HORIZON:
+            raise TaskFormatError(file, f"{where}horizon", f"must be in 1..{MAX_HORIZON} env "
+                                  f"steps, got {horizon}")
         threshold = _need(s, "threshold", (int, float), file, where)
         if not (math.isfinite(threshold) and 0.0 <= threshold <= 1.0):
             raise TaskFormatError(file, f"{where}threshold", f"must lie in [0, 1], got {threshold}")
@@ -442,8 +451,12 @@ def _check_stages(stages: list, file) -> list[Stage]:
 
 def _load_npz(path: Path, field_file: str) -> dict[str, np.ndarray]:
     if not path.is_file():
-        raise TaskFormatError(field_file, "file", "key frame file is missing")
+        raise TaskFormatError(field_file, "file", "key frame file is not a file" if path.exists()
+                              else "key frame file is missing")
     try:
+        what = atomic.not_a_zip(path)
+        if what is not None:
+            raise TaskFormatError(field_file, "file", f"corrupt npz: {what}")
         with np.load(path, allow_pickle=False) as z:
             keys = list(z.files)
             arrays = {}

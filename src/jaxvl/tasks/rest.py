@@ -55,24 +55,6 @@ def pad_spot(x, spec, tool_q, cfg) -> np.ndarray | None:
     return corners[int(np.argmax(free))] if free.any() else None
 
 
-def parked_pose(spec, x, cfg) -> np.ndarray:
-    """The tool's default pose raised until every body is PAD_CLEARANCE cells clear of
-    every particle of x: where a goal frame that records no tool pose holds the tool.
-
-    Raises ValueError when no height up to 2 (twice the domain) clears the scene."""
-    from jaxvl.sim.tools import tool_sdf
-
-    q0 = np.asarray(spec.default_pose, np.float32)
-    ys = [1, 7] if spec.layout == "pair" else [1]  # a pair's two pushers' heights
-    pts = jnp.asarray(np.asarray(x, np.float32))
-    for y in np.arange(0.0, 2.0, 0.02, dtype=np.float32):
-        q = q0.copy()
-        q[ys] = y
-        if float(jnp.min(tool_sdf(spec, jnp.asarray(q), pts))) > PAD_CLEARANCE / cfg.n_grid:
-            return q
-    raise ValueError(f"no height clears the {spec.name} of the frame's particles")
-
-
 def rest_motion(frame, tool: str, cfg, steps: int = REST_STEPS,
                 pad: bool = True) -> dict[str, float]:
     """How far each object's centre moves in `steps` env steps from `frame` at rest.
@@ -81,7 +63,7 @@ def rest_motion(frame, tool: str, cfg, steps: int = REST_STEPS,
         frame: a `jaxvl.scene.Scene`.
         tool: the tool's name; it is held still at `frame.tool_q`, or, where the frame
             records no tool pose (the format allows that), parked clear of the scene
-            (`parked_pose`).
+            (`jaxvl.scene.validate.parked_tool_pose`).
         cfg: the `jaxvl.sim.SimConfig` to simulate with (the task's).
         steps: env steps to run.
         pad: pad to the next power of two with inert particles (see the module's
@@ -89,13 +71,14 @@ def rest_motion(frame, tool: str, cfg, steps: int = REST_STEPS,
     Returns:
         object name -> distance its centre of mass moved.
     """
+    from jaxvl.scene.validate import parked_tool_pose
     from jaxvl.sim import get_tool, init_state
     from jaxvl.solve.stage import _rollout_jit
 
     spec = get_tool(tool)
     cfg = cfg.replace(checkpoint=False, checkpoint_substeps=False)  # forward only
     x0, oid = frame.positions(), frame.object_ids()
-    tool_q = frame.tool_q if frame.tool_q is not None else parked_pose(spec, x0, cfg)
+    tool_q = frame.tool_q if frame.tool_q is not None else parked_tool_pose(spec, x0, cfg)
     mat = frame.materials()
     x = x0
     spot = pad_spot(x0, spec, tool_q, cfg) if pad else None

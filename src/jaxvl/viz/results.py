@@ -148,6 +148,12 @@ def render_result(path, out=None, *, view: str = "iso"):
     if "x" not in arrays:
         raise ValueError(f"{npz}: no positions (an array 'x' or 'x_final')")
     x = np.asarray(arrays["x"], np.float64)
+    if not np.isfinite(x).all():  # a NaN from a diverged rollout has no place on a picture
+        bad = np.argwhere(~np.isfinite(x))[0]
+        where = (f"frame {bad[0]}, particle {bad[1]}" if x.ndim == 3 else f"particle {bad[0]}")
+        n_bad = int((~np.isfinite(x)).sum())
+        raise ValueError(f"{npz}: positions 'x' hold NaN or inf ({n_bad} of {x.size} values, "
+                         f"the first at {where})")
     # pictures and the caption belong to the results directory, not to a stage's folder
     base = Path(path) if Path(path).is_dir() else npz.parent
     if x.ndim == 3 and x.shape[-1] == 3:
