@@ -234,3 +234,20 @@ def test_validate_warns_where_a_stage_succeeds_doing_nothing(root, tmp_path, cap
     assert (f"warn {tmp_path / 'idle'}: stage 0 succeeds without doing anything: its start "
             f"has IoU {iou0:.3f} with its goal, threshold {t.stages[0].threshold}") in out
     assert "stage 1" not in out
+
+
+def test_validate_warns_where_the_task_leaves_its_simulator_to_defaults(root, tmp_path, capsys):
+    """A task's `sim` that leaves out dt and substeps still loads (SimConfig's defaults
+    fill them in), but validate says which fields and what they default to."""
+    from jaxvl.cli.tasks import check_sim_recorded
+    from jaxvl.tasks import load_task
+
+    t = load_task(root / "toy")
+    assert check_sim_recorded(t) == []
+    t.sim = {"n_grid": t.sim["n_grid"]}
+    save_task(t, tmp_path / "bare")
+    capsys.readouterr()
+    assert main(["tasks", "validate", "--no-programs", str(tmp_path / "bare")]) == 0
+    out = capsys.readouterr().out
+    assert (f"warn {tmp_path / 'bare'}: sim does not record dt, substeps: simulated with the "
+            "defaults (dt = 0.0001, substeps = 20)") in out

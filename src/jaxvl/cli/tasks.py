@@ -95,6 +95,27 @@ def _calls(node):
         yield from _calls(node.operand)
 
 
+# The fields that decide what the key frames look like under the simulator; a task that
+# leaves one out is simulated with SimConfig's default, which it may not have been made with.
+_SIM_KEYS = ("n_grid", "dt", "substeps")
+
+
+def check_sim_recorded(task) -> list[str]:
+    """The `_SIM_KEYS` a task's `sim` leaves to SimConfig's defaults: one line naming them."""
+    import dataclasses
+
+    from jaxvl.sim import SimConfig
+
+    default = {f.name: f.default for f in dataclasses.fields(SimConfig)}
+    missing = [k for k in _SIM_KEYS if k not in task.sim]
+    if not missing:
+        return []
+    said = ", ".join(f"{k} = {default[k]}" for k in missing)
+    line = (f"sim does not record {', '.join(missing)}: simulated with the defaults ({said}), "
+            "which the key frames may not have been made with")
+    return [line]
+
+
 def check_idle_success(task) -> list[str]:
     """Stages that succeed with the tool never moving: key frame k already has an IoU with
     key frame k + 1 at or above the stage's threshold (on the solver's metric grid), so the
@@ -215,7 +236,7 @@ def _cmd_validate(args) -> int:
             n = len(t.stages)
             print(f"ok   {p} ({t.category}, {n} stage{'' if n == 1 else 's'}, "
                   f"{t.n_particles} particles)")
-        for w in check_fixed_objects(t) + check_idle_success(t):
+        for w in check_sim_recorded(t) + check_fixed_objects(t) + check_idle_success(t):
             print(f"warn {p}: {w}")
     return 1 if failed else 0
 
