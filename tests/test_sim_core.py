@@ -216,6 +216,28 @@ def test_bad_inputs_are_named():
         sim.step(cfg, spec, sim.Materials.uniform(4), st, jnp.zeros(7))
     with pytest.raises(ValueError, match="pose of shape"):
         sim.init_state(np.full((5, 3), 0.5), spec, np.zeros(6))
+    # every material field's length, not only E's
+    nu_short = sim.Materials.uniform(5).replace(nu=jnp.full(4, 0.2))
+    with pytest.raises(ValueError, match=r"materials.nu has shape \(4,\), expected \(5,\)"):
+        sim.step(cfg, spec, nu_short, st, jnp.zeros(7))
+    # a state made for another tool (a 6-D pusher pose stepped with the 7-D gripper)
+    pushed = sim.init_state(np.full((5, 3), 0.5), sim.get_tool("pusher"))
+    with pytest.raises(ValueError, match="made for another tool"):
+        sim.step(cfg, spec, sim.Materials.uniform(5), pushed, jnp.zeros(7))
+    # a NaN pose would only make the tool vanish from the contact; no particles at all
+    with pytest.raises(ValueError, match="pose holds NaN or inf"):
+        sim.init_state(np.full((5, 3), 0.5), spec, np.full(7, np.nan))
+    with pytest.raises(ValueError, match="x has no particles"):
+        sim.init_state(np.zeros((0, 3)), spec)
+    # sizes must be ints; float64 needs JAX's 64-bit mode, which is said, not ignored
+    with pytest.raises(ValueError, match="SimConfig.n_grid must be an int, got 32.0"):
+        sim.SimConfig.reduced(n_grid=32.0)
+    with jax.enable_x64(False), pytest.raises(ValueError, match="jax_enable_x64"):
+        sim.init_state(np.full((5, 3), 0.5), spec, dtype="float64")
+    with jax.enable_x64(True):  # float64 materials would change a float32 state's carry
+        st32 = sim.init_state(np.full((5, 3), 0.5, np.float32), spec)
+        with pytest.raises(ValueError, match="materials.E is float64 but the state is float32"):
+            sim.step(cfg, spec, sim.Materials.uniform(5, dtype=jnp.float64), st32, jnp.zeros(7))
 
 
 def test_contact_sdf_and_normal_match_geom_autodiff():

@@ -245,3 +245,15 @@ def test_no_sample_stage_starts_from_its_streams_pose():
     assert info["min_sdf"] >= 0.005
     v1, _ = random_pose(spec, X0, jax.random.PRNGKey(0), n=64)
     assert not np.array_equal(q0, v1)
+
+
+def test_a_float64_config_is_refused_by_the_solver_with_the_way_out():
+    """The solver's sampler, EMD objective and probes are float32; a float64 config is
+    refused at once, naming where float64 does work (the simulator), instead of failing
+    inside the rollout with advice the caller cannot follow."""
+    from jaxvl.solve.stage import solve_stage
+
+    with pytest.raises(ValueError, match="solve_stage solves in float32, got SimConfig.dtype "
+                                         "'float64'"):
+        solve_stage(SimConfig.reduced(dtype="float64"), None, np.zeros((4, 3)), None,
+                    np.zeros((4, 3)), 2)

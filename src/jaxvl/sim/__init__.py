@@ -3,7 +3,8 @@
 Pure functions over three kinds of data: a static `SimConfig`, differentiable `Materials`,
 and a per-step `SimState`; tools are static `ToolSpec`s. `step` advances one env step
 (`cfg.substeps` substeps), `rollout` a sequence of env steps under `lax.scan` with
-`jax.checkpoint`. Everything jits, vmaps and differentiates in float32 or float64.
+`jax.checkpoint`. Everything jits, vmaps and differentiates in reverse mode (grad, vjp;
+not jvp: the SVD has a custom_vjp) in float32 or float64.
 """
 
 from jaxvl.sim.config import SimConfig

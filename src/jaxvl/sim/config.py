@@ -16,6 +16,8 @@ kept so that forces, momenta and the mass grid match the original's numbers.
 
 from __future__ import annotations
 
+import numbers
+
 from flax import struct
 
 # Sanity bounds, so that a typo in a task file is an error and not an allocation that
@@ -58,6 +60,10 @@ class SimConfig:
     checkpoint_substeps: bool = struct.field(pytree_node=False, default=True)
 
     def __post_init__(self):
+        for name in ("n_grid", "substeps", "bound"):  # sizes of arrays and loops
+            v = getattr(self, name)
+            if not isinstance(v, numbers.Integral) or isinstance(v, bool):
+                raise ValueError(f"SimConfig.{name} must be an int, got {v!r}")  # noqa: TRY004 - one error type for every bad field
         if self.n_grid < 2 * self.bound + 4:
             raise ValueError(f"SimConfig.n_grid={self.n_grid} is too small for bound={self.bound}")
         if self.n_grid > MAX_GRID:  # before anything allocates n_grid^3 nodes

@@ -266,8 +266,19 @@ def _check_inputs(cfg: SimConfig, spec: ToolSpec, mat: Materials, state: SimStat
     if state.x.shape[-1] != 3 or state.x.ndim != 2:
         raise ValueError(f"state.x must have shape (n, 3), got {state.x.shape}")
     n = state.x.shape[0]
-    if mat.E.shape != (n,):
-        raise ValueError(f"materials have shape {mat.E.shape}, expected ({n},) for {n} particles")
+    for name in ("E", "nu", "yield_stress"):
+        a = getattr(mat, name)
+        if a.shape != (n,):
+            raise ValueError(f"materials.{name} has shape {a.shape}, expected ({n},) for {n} "
+                             "particles")
+        if jnp.promote_types(a.dtype, state.x.dtype) != state.x.dtype:
+            # a wider field (float64 for a float32 state) would change the scan's carry type
+            raise ValueError(f"materials.{name} is {a.dtype} but the state is {state.x.dtype}; "
+                             f"build both with one dtype (Materials.uniform(..., dtype=...))")
+    if state.tool_q.shape != (spec.pose_dim,):
+        raise ValueError(f"the state's tool pose has shape {state.tool_q.shape}, but tool "
+                         f"{spec.name!r} has poses of shape ({spec.pose_dim},): the state was "
+                         "made for another tool (init_state(x, spec))")
     if action.shape != (spec.action_dim,):
         raise ValueError(
             f"tool {spec.name!r} takes actions of shape ({spec.action_dim},), got {action.shape}"

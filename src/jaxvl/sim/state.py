@@ -84,9 +84,16 @@ def init_state(x, tool_spec: ToolSpec, tool_q=None, dtype=None) -> SimState:
     x = jnp.asarray(x)
     if dtype is None:
         dtype = x.dtype if jnp.issubdtype(x.dtype, jnp.floating) else jnp.float32
+    if jnp.dtype(dtype) == jnp.float64 and not jax.config.read("jax_enable_x64"):
+        # JAX would quietly make the state float32, and the rollout then refuse it
+        raise ValueError("init_state: a float64 state needs JAX's 64-bit mode: call "
+                         "jax.config.update('jax_enable_x64', True) first (or set "
+                         "JAX_ENABLE_X64=1)")
     x = x.astype(dtype)
     if x.ndim != 2 or x.shape[1] != 3:
         raise ValueError(f"init_state: x must have shape (n, 3), got {x.shape}")
+    if x.shape[0] == 0:
+        raise ValueError("init_state: x has no particles; a scene needs at least one")
     if tool_q is None:
         tool_q = tool_spec.default_pose
     tool_q = jnp.asarray(tool_q, dtype)
@@ -95,6 +102,11 @@ def init_state(x, tool_spec: ToolSpec, tool_q=None, dtype=None) -> SimState:
             f"init_state: tool {tool_spec.name!r} needs a pose of shape ({tool_spec.pose_dim},), "
             f"got {tool_q.shape}"
         )
+    if not isinstance(tool_q, jax.core.Tracer) and not bool(jnp.isfinite(tool_q).all()):
+        # the step's error flags watch the particles and actions; a NaN pose would only
+        # make the tool vanish from the contact
+        raise ValueError(f"init_state: the {tool_spec.name} pose holds NaN or inf: "
+                         f"{np.asarray(tool_q).tolist()}")
     n = x.shape[0]
     eye = jnp.broadcast_to(jnp.eye(3, dtype=dtype), (n, 3, 3))
     return SimState(

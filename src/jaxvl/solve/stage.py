@@ -391,6 +391,10 @@ def solve_stage(
     `stream` (default: `label`) names the random stream "- Sample" draws its pose from
     (`stream_key(scfg.seed, stream)`); `run_task` passes the task's name and the stage.
     """
+    if cfg.dtype != "float32":  # the sampler, the EMD objective and the probes are float32
+        raise ValueError(f"solve_stage solves in float32, got SimConfig.dtype {cfg.dtype!r}; "
+                         "float64 is for the simulator itself (gradient checks: init_state("
+                         "..., dtype='float64'))")
     spec = get_tool(compiled_stage.tool)
     x_start = np.asarray(x_start, np.float32)
     q0, info = start_pose(cfg, mat, x_start, compiled_stage, goal_x, horizon, scfg,
