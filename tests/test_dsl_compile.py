@@ -399,6 +399,23 @@ def test_objective_rejects_a_trajectory_of_another_scene():
         st.objective(_traj(np.zeros((2, 5, 3)), np.zeros((2, 6))))
 
 
+def test_objective_and_score_reject_another_tools_poses():
+    """A gripper's 7-coordinate poses given to a knife's stage (6) would be read as the
+    knife's, the width as nothing; a 5-wide one would index past its end, which JAX clamps
+    without a word. Both are refused, naming the tool and its pose width."""
+    st = dsl.compile_program(PROGRAM, SCENE, GOAL).stages[0]
+    assert st.tool == "knife"
+    x = np.broadcast_to(SCENE.positions(), (2, 6, 3))
+    for width in (5, 7):
+        with pytest.raises(ValueError, match=r"expected \(2, 6\): 6 pose coordinates of the "
+                                             r"stage's tool 'knife'"):
+            st.objective(_traj(x, np.zeros((2, width))))
+        with pytest.raises(ValueError, match=r"expected \(6,\) for the stage's tool 'knife'"):
+            st.sample.score_fn(jnp.asarray(SCENE.positions()), jnp.zeros(width))
+    loss, _ = st.objective(_traj(x, np.zeros((2, 6))))  # the right width still works
+    assert np.isfinite(float(loss))
+
+
 # ----- sample specs ----------------------------------------------------------------------------
 def test_sample_constraints_and_score():
     text = ("stage(sample('knife', touch('b'), vertical(), roll() < 0.1, lt(yaw(), 0.2), "

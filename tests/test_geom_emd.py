@@ -248,3 +248,19 @@ def test_bad_input_errors():
     # an empty cloud (an object selector that matched no particle) once divided by zero
     with pytest.raises(ValueError, match=r"at least one point each .* got x \(0, 3\)"):
         sinkhorn_divergence(jnp.zeros((0, 3)), x)
+
+
+def test_a_traced_setting_is_a_clear_error():
+    """blur, p, scaling ... fix the compiled loops; a traced blur (a jit argument not
+    marked static) failed with JAX's TracerBoolConversionError deep inside. It is now
+    refused by name, and the two ways out both work."""
+    x, y = (jnp.asarray(c, jnp.float32) for c in _clouds(40, 30, seed=2))
+    with pytest.raises(TypeError, match=r"blur is a setting .* static_argnames=\('blur',\)"):
+        jax.jit(lambda x, y, blur: sinkhorn_divergence(x, y, blur=blur))(x, y, 0.05)
+    with pytest.raises(TypeError, match="scaling is a setting"):
+        jax.jit(lambda s: sinkhorn_divergence(x, y, scaling=s))(0.5)
+    want = float(sinkhorn_divergence(x, y, blur=0.05))
+    static = jax.jit(sinkhorn_divergence, static_argnames=("blur",))
+    assert float(static(x, y, blur=0.05)) == pytest.approx(want, rel=1e-6)
+    assert float(jax.jit(lambda x, y: sinkhorn_divergence(x, y, blur=0.05))(x, y)) == \
+        pytest.approx(want, rel=1e-6)

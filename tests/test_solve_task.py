@@ -132,6 +132,16 @@ def test_cli_demo_solves_and_draws(tiny_push, tmp_path, capsys):
     assert (out / "stage_00" / "trajectory.gif").stat().st_size > 0
 
 
+def test_demo_refusals_name_the_demo(tiny_push, tmp_path, capsys):
+    """`jaxvl demo` runs the solve command; its refusals name the command the user typed
+    (they said "jaxvl solve:"), before anything is solved or written."""
+    out = tmp_path / "demo"
+    err = cli_refuses(capsys, ["demo", "--task", str(tiny_push), "--iters", "0",
+                               "--out", str(out)])
+    assert err.startswith("jaxvl demo: ") and "--iters" in err and "jaxvl solve" not in err
+    assert not out.exists()
+
+
 def test_bad_stage_and_method_are_clear_errors(tiny_push, capsys):
     task = load_task(tiny_push)
     with pytest.raises(ValueError, match="stages 0..0"):

@@ -74,6 +74,26 @@ def test_round_trip_is_exact(tmp_path):
     assert list_tasks(tmp_path) == [path2, path]
 
 
+def test_a_stage_names_its_tool_one_way(tmp_path):
+    """"rolling pin" and "Rolling-Pin" are the preset `rolling_pin` (get_tool's spelling
+    rule): a Stage stores the canonical name, so it is written to disk that way and equals
+    the stage written with it; an unknown tool is refused when the stage is made."""
+    st = Stage("Roll it flat.", "stage(sample('rolling pin'), optimize())", "Rolling-Pin",
+               10, 0.5)
+    assert st.tool == "rolling_pin"
+    assert st == Stage(st.instruction, st.program, "rolling_pin", 10, 0.5)
+    task = _task()
+    task.stages[1] = Stage("Roll it.", "stage(sample('rolling pin'), optimize())",
+                           "rolling pin", 30, 0.5)
+    path = save_task(task, tmp_path / "toy")
+    assert json.loads((path / "task.json").read_text())["stages"][1]["tool"] == "rolling_pin"
+    assert load_task(path).tools == ["gripper", "rolling_pin"]
+    with pytest.raises(ValueError, match="tool 'spatula' is unknown"):
+        Stage("Flip it.", "stage(sample('pusher'))", "spatula", 10, 0.5)
+    with pytest.raises(TypeError, match="tool name"):
+        Stage("Flip it.", "stage(sample('pusher'))", None, 10, 0.5)
+
+
 def test_save_is_atomic_and_validates(tmp_path):
     task = _task()
     path = save_task(task, tmp_path / "toy")

@@ -27,7 +27,12 @@ def solve_args(task: str, iters: int, out: str, video: bool = True) -> argparse.
 def run(args) -> int:
     from jaxvl.cli.solve import run as solve_run
 
-    return solve_run(solve_args(args.task, args.iters, args.out, video=not args.no_video))
+    try:
+        return solve_run(solve_args(args.task, args.iters, args.out, video=not args.no_video))
+    except SystemExit as e:  # solve's refusals, said as this command's
+        if isinstance(e.code, str) and e.code.startswith("jaxvl solve:"):
+            raise SystemExit("jaxvl demo:" + e.code[len("jaxvl solve:"):]) from None
+        raise
 
 
 def register(sub: argparse._SubParsersAction) -> None:

@@ -445,15 +445,19 @@ class _StageCompiler:
         n, scale, reduce = self.n, self.cfg.temporal_weight, self.cfg.keep_reduce
         batch = self.cfg.frame_batch
         names = tuple(names)
+        tool, pose_dim = self.spec.name, self.spec.pose_dim
 
         def objective(traj):
             x, tq = traj.x, traj.tool_q
             if x.ndim != 3 or x.shape[1:] != (n, 3):
                 raise ValueError(f"objective: traj.x has shape {x.shape}; expected (T+1, {n}, 3)"
                                  " for this stage's scene")
-            if tq.ndim != 2 or tq.shape[0] != x.shape[0]:
+            if tq.ndim != 2 or tq.shape != (x.shape[0], pose_dim):
+                # another tool's poses would be read as this one's (a gripper's width as
+                # a knife's yaw) or indexed past their end, which JAX clamps in silence
                 raise ValueError(f"objective: traj.tool_q has shape {tq.shape}; expected "
-                                 f"({x.shape[0]}, pose_dim)")
+                                 f"({x.shape[0]}, {pose_dim}): {pose_dim} pose coordinates "
+                                 f"of the stage's tool {tool!r}")
             frames = x.shape[0]
             x0, q0 = x[0], tq[0]
             terms = {}
@@ -495,7 +499,12 @@ class _StageCompiler:
             score_fns.append(self.value(c))
         default = jnp.asarray(self.spec.default_pose, jnp.float32)
 
+        tool, pose_dim = self.spec.name, self.spec.pose_dim
+
         def score_fn(x0, q):
+            if q.shape != (pose_dim,):
+                raise ValueError(f"sample score: the pose has shape {q.shape}; expected "
+                                 f"({pose_dim},) for the stage's tool {tool!r}")
             f = Frame(x0, q, x0, default.astype(q.dtype))
             return sum((s(f) for s in score_fns), jnp.zeros((), q.dtype))
 

@@ -261,7 +261,20 @@ def _divergence_bwd(cfg, res, ct):
 _divergence.defvjp(_divergence_fwd, _divergence_bwd)
 
 
+def _check_static(**settings):
+    """The solver's settings shape the compiled loops, so they are Python numbers, never
+    traced values (JAX's own error would be a TracerBoolConversionError deep in here)."""
+    for name, v in settings.items():
+        if isinstance(v, jax.core.Tracer):
+            raise TypeError(
+                f"{name} is a setting of the solver, fixed when it is compiled: give a "
+                f"Python number, not a traced value ({type(v).__name__}); under jit, close "
+                f"over it or mark it static (jax.jit(..., static_argnames=({name!r},)))")
+
+
 def _prepare(x, y, wx, wy, p, blur, scaling, block, diameter, tol, max_iter):
+    _check_static(p=p, blur=blur, scaling=scaling, block=block, diameter=diameter, tol=tol,
+                  max_iter=max_iter)
     x = jnp.asarray(x)
     dtype = jnp.result_type(x.dtype, jnp.asarray(y).dtype, jnp.float32)
     x, y = jnp.asarray(x, dtype), jnp.asarray(y, dtype)

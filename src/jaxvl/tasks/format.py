@@ -108,6 +108,15 @@ class Stage:
     check_no_break: bool = False
     check_split: int | None = None
 
+    def __post_init__(self):
+        # One spelling in memory and on disk: "rolling pin" and "Rolling-Pin" name the
+        # preset `rolling_pin` (get_tool), so comparisons with a program's tool hold.
+        from jaxvl.sim.tools import get_tool
+
+        if not isinstance(self.tool, str):
+            raise TypeError(f"Stage.tool must be a tool name (str), got {self.tool!r}")
+        self.tool = get_tool(self.tool).name
+
 
 @dataclasses.dataclass
 class Task:
