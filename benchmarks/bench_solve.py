@@ -403,11 +403,15 @@ def verify_results(tasks) -> list[str]:
     return stale
 
 
-def replay_results(tasks, names=None, out: Path | None = None) -> dict:
+def replay_results(tasks, names=None, out: Path | None = None, again: bool = False,
+                   fresh: set | None = None) -> dict:
     """Every stored result's actions simulated again (`jaxvl.eval.replay`), its IoUs
     compared with the stored ones: {results dir: entry}, written to `out` after each
     result (atomically), and read back from it so an interrupted run goes on where it
-    stopped. A result whose summary.json changed since it was replayed is replayed again.
+    stopped. An entry read back is kept only if it was replayed on this processor from
+    the summary.json stored now: a changed result, or a fresh clone on another machine,
+    is replayed again (`again`: every result is). `fresh` collects the results replayed
+    in this call.
     """
     import hashlib
 
@@ -427,7 +431,8 @@ def replay_results(tasks, names=None, out: Path | None = None) -> dict:
         if names is not None and rel.split("/")[0] not in names:
             continue
         digest = hashlib.sha256(f.read_bytes()).hexdigest()[:16]
-        if done.get(rel, {}).get("summary_sha") == digest:
+        prev = done.get(rel, {})
+        if not again and prev.get("summary_sha") == digest and prev.get("replayed_on") == cpu:
             continue
         entry = {"summary_sha": digest, "replayed_on": cpu}
         try:
@@ -451,6 +456,8 @@ def replay_results(tasks, names=None, out: Path | None = None) -> dict:
         except (UnreadableFileError, SimulationError, KeyError) as e:
             entry.update(state="failed", why=f"{type(e).__name__}: {e}")
         done[rel] = entry
+        if fresh is not None:
+            fresh.add(rel)
         print(f"{rel}: {entry['state']}" + (
             ", bit for bit" if entry.get("bit_for_bit") else
             f", max |dIoU| {entry['max_abs_d_iou']:.4f}" if entry["state"] == "replayed"
@@ -460,7 +467,9 @@ def replay_results(tasks, names=None, out: Path | None = None) -> dict:
     return done
 
 
-def replay_summary(done: dict) -> str:
+def replay_summary(done: dict, fresh: set | None = None) -> str:
+    """The replay log in words; with `fresh` (replay_results'), it also says how many
+    entries this run simulated and how many it read back from the log."""
     rep = [e for e in done.values() if e["state"] == "replayed"]
     bit = sum(e["bit_for_bit"] for e in rep)
     close = sum(not e["bit_for_bit"] and e["max_abs_d_iou"] <= 0.01 and e["same_success"]
@@ -470,6 +479,12 @@ def replay_summary(done: dict) -> str:
               f"{close} more within 0.01 IoU with the same success, {len(rep) - bit - close} "
               f"further off; {states.count('not replayable')} without actions to replay, "
               f"{states.count('failed')} failed")]
+    if fresh is not None:
+        old = sorted({str(done[k].get("replayed_on")) for k in done if k not in fresh})
+        lines.append(f"  {len(fresh)} of the {len(done)} simulated in this run"
+                     + (f"; the other {len(done) - len(fresh)} as the log records them "
+                        f"(replayed on {', '.join(old)}, from the summary.json stored now; "
+                        f"--again simulates every one)" if len(fresh) < len(done) else ""))
     for k, e in sorted(done.items()):
         if e["state"] == "replayed" and not e["bit_for_bit"]:
             lines.append(f"  {k}: max |dIoU| {e['max_abs_d_iou']:.4f}, success "
@@ -655,7 +670,11 @@ def main(argv=None) -> int:
     ap.add_argument("--replay", action="store_true",
                     help="solve nothing: simulate every stored result's actions again (those "
                          "of --tasks only, if given) and compare its IoUs with the stored "
-                         "ones; resumable, into results/replay.json")
+                         "ones; resumable, into results/replay.json: a result replayed on "
+                         "this processor since it last changed is not simulated again")
+    ap.add_argument("--again", action="store_true",
+                    help="with --replay: simulate every result again, even those the log "
+                         "has from this processor")
     ap.add_argument("--status", action="store_true",
                     help="solve nothing: say which of the selected solves are done, being "
                          "solved (how far), stopped part-way or not started, and about how "
@@ -683,6 +702,8 @@ def main(argv=None) -> int:
         ap.error(f"--patience must be >= 1; got {args.patience}")
     if args.starts < 1:
         ap.error(f"--starts must be >= 1; got {args.starts}")
+    if args.again and not args.replay:
+        ap.error("--again goes with --replay")
     if not args.hinge_width >= 0:
         ap.error(f"--hinge-width must be >= 0; got {args.hinge_width}")
     try:
@@ -701,8 +722,10 @@ def main(argv=None) -> int:
         return 1 if stale else 0
     if args.replay:
         names = None if args.tasks is None else set(args.tasks.split(","))
-        done = replay_results(tasks, names, RESULTS / "replay.json")
-        print(replay_summary(done))
+        fresh: set = set()
+        done = replay_results(tasks, names, RESULTS / "replay.json", again=args.again,
+                              fresh=fresh)
+        print(replay_summary(done, fresh))
         return 0
     todo = tasks if full else pick_quick(tasks)
     if args.stages != "all":
@@ -779,7 +802,10 @@ def main(argv=None) -> int:
             "hinge_width": args.hinge_width,
             "seeds": seeds,
             "tasks": sorted(names), "rows": rows, "table": table,
-            "seconds": time.perf_counter() - t0, "jax_devices": str(jax.devices())}
+            "jax_devices": str(jax.devices())}
+    # No run time in the table: it is built from the stored results alone (their own
+    # seconds are in its rows), so --table-only rebuilds the same file byte for byte.
+    print(f"this run: {time.perf_counter() - t0:.0f} s", flush=True)
     # A run at another budget than its mode's default gets its own table, so a reduced
     # full-set run never overwrites (or is mistaken for) the full-budget one.
     default_budget = (args.iters in (None, 500 if full else 60) and args.max_iters is None

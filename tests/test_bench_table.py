@@ -132,6 +132,25 @@ def test_a_run_of_one_method_keeps_the_others_in_the_table(bench, tmp_path, monk
     assert table["ours"]["Move"]["success"] == 1.0 and table["cpdeform"]["Move"]["success"] == 0.0
 
 
+def test_a_table_is_rebuilt_byte_for_byte(bench, tmp_path, monkeypatch):
+    """A table is a function of the stored results: --table-only writes the same bytes
+    again (the JSON once carried the run's own wall time, so no rebuild matched)."""
+    for method in ("ours", "cpdeform"):
+        d = tmp_path / "solve" / "move_push" / f"{method}_100it"
+        d.mkdir(parents=True)
+        (d / "summary.json").write_text(json.dumps({
+            "task": "move_push", "method": method, "config": {"solve": {"iters": 100}},
+            "final": {"success": method == "ours", "iou": 0.9, "seconds": 12.5}}))
+    monkeypatch.setattr(bench, "RESULTS", tmp_path)
+    args = ["--full", "--iters", "100", "--stages", "single", "--table-only"]
+    files = [tmp_path / f"solve_table_full_100it.{ext}" for ext in ("json", "md")]
+    assert bench.main(args) == 0
+    first = [f.read_bytes() for f in files]
+    assert "seconds" not in json.loads(first[0])  # only the rows' own
+    assert bench.main(args) == 0
+    assert [f.read_bytes() for f in files] == first
+
+
 def test_multi_stage_table_counts_stages_and_bolds_the_best(bench, tmp_path, monkeypatch):
     """The multi-stage table comes from stored summaries: final IoU per method (best in
     bold), the stages each passed (single left out: it has one), and the no-action IoU."""

@@ -152,12 +152,28 @@ def test_bench_replay_goes_through_the_stored_results_and_resumes(two_stage, sol
     # a second run reads the log back and replays nothing ...
     monkeypatch.setattr("jaxvl.eval.replay.replay_result",
                         lambda *a, **k: pytest.fail("replayed again"))
-    assert bench.replay_results([two_stage], out=log) == done
-    # ... unless a summary changed since
-    s = tree / "solve" / two_stage.name / "ours" / "summary.json"
-    s.write_text(s.read_text() + "\n")
+    fresh = set()
+    assert bench.replay_results([two_stage], out=log, fresh=fresh) == done
+    assert fresh == set()
+    assert ("0 of the 2 simulated in this run; the other 2 as the log records them"
+            in bench.replay_summary(done, fresh))
     monkeypatch.undo()
     monkeypatch.setattr(bench, "RESULTS", tree)
+    # ... but everything where the log was written on another processor (a fresh clone
+    # elsewhere: the committed log is not this machine's evidence), or with again=True
+    for edit, kw in ((lambda d: d.update(replayed_on="another cpu"), {}),
+                     (lambda d: None, {"again": True})):
+        logged = json.loads(log.read_text())
+        for e in logged["results"].values():
+            edit(e)
+        log.write_text(json.dumps(logged))
+        fresh = set()
+        redone = bench.replay_results([two_stage], out=log, fresh=fresh, **kw)
+        assert fresh == set(done) and redone[f"{two_stage.name}/ours"]["bit_for_bit"]
+        assert "2 of the 2 simulated in this run" in bench.replay_summary(redone, fresh)
+    # ... and a result whose summary changed since
+    s = tree / "solve" / two_stage.name / "ours" / "summary.json"
+    s.write_text(s.read_text() + "\n")
     again = bench.replay_results([two_stage], out=log)
     assert again[f"{two_stage.name}/ours"]["summary_sha"] != done[
         f"{two_stage.name}/ours"]["summary_sha"]
