@@ -65,6 +65,19 @@ def test_a_failed_write_leaves_the_old_file_and_no_temporary(tmp_path, monkeypat
     assert [q.name for q in tmp_path.iterdir()] == ["r.json"]
 
 
+def test_a_directory_in_the_way_is_named_and_kept(tmp_path):
+    """`-o DIR` by mistake: the error names the path given (os.replace's named the
+    scratch file beside it), and the directory and its files stay as they were."""
+    d = tmp_path / "out"
+    d.mkdir()
+    (d / "keep.txt").write_text("mine")
+    with pytest.raises(IsADirectoryError) as info:
+        atomic.write_text(d, "program")
+    assert info.value.filename == str(d)
+    assert sorted(q.name for q in tmp_path.iterdir()) == ["out"]
+    assert [q.name for q in d.iterdir()] == ["keep.txt"]
+
+
 def test_every_writer_of_user_files_goes_through_it(tmp_path):
     """Results, checkpoints, the LLM cache, translation reports and task directories all
     come out with a plain write's mode (each was 0600 or 0700 before)."""

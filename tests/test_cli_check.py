@@ -90,3 +90,11 @@ def test_conditions_inside_sample_are_listed(task_dir, capsys):
     assert "pose conditions (scored): lt;" in out
     assert main(["check", GOOD, "--task", str(task_dir)]) == 0
     assert "pose conditions" not in capsys.readouterr().out
+
+
+def test_a_program_file_with_a_byte_order_mark_checks(task_dir, tmp_path, capsys):
+    """Windows editors start a UTF-8 file with a BOM; it was a syntax error at 1:1."""
+    f = tmp_path / "bom.dsl"
+    f.write_bytes(b"\xef\xbb\xbf" + GOOD.encode())
+    assert main(["check", str(f), "--task", str(task_dir)]) == 0
+    assert "ok (1 stage(s))" in capsys.readouterr().out

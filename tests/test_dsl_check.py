@@ -61,6 +61,22 @@ def test_resolve_descriptions(desc, expected):
     assert resolve(desc, SCENE) == expected
 
 
+def test_plurals_in_s_and_in_es():
+    """"ropes" is rope + s, "boxes" box + es: both endings are tried (stripping "es"
+    first read "ropes" as "rop" and "spheres" as "spher", names of nothing)."""
+    sc = scene(obj("r1", "blue", "rope", (0.2, 0.05, 0.3)),
+               obj("r2", "red", "rope", (0.8, 0.05, 0.7), seed=1),
+               obj("ball", "green", "sphere", (0.5, 0.1, 0.5), seed=2),
+               obj("b2", "green", "box", (0.5, 0.1, 0.8), seed=3))
+    assert resolve("ropes", sc) == (0, 1)
+    assert resolve("blue ropes", sc) == (0,)
+    assert resolve("spheres", sc) == (2,)
+    assert resolve("boxes", sc) == (3,) and resolve("cubes", sc) == (3,)
+    with pytest.raises(DSLError) as info:
+        resolve("knives", sc)
+    assert info.value.kind == "unknown_object"
+
+
 def test_position_words_filter_then_pick_the_extreme():
     sc = scene(
         obj("m1", "white", "mat", (0.2, 0.3, 0.5)),

@@ -170,3 +170,29 @@ def test_too_deep_a_program_is_a_syntax_error_and_assignments_are_the_way_out():
     half = " + ".join([term] * (n // 2))
     prog = parse(f"p = {half}\nq = {half}\n" + wrap.format("p + q"))
     assert len(prog.statements) == 3
+
+
+def test_an_unclosed_string_is_said_to_be_one():
+    """`"pusher, touch("ball")`: the string runs to the quote before ball, so the parser
+    sees a name after a string. The hint says a quote is missing (it said that names
+    cannot contain spaces)."""
+    with pytest.raises(DSLError) as info:
+        parse('stage(sample("pusher, touch("ball")))')
+    assert "closing \" missing" in info.value.message and "spaces" not in info.value.message
+    with pytest.raises(DSLError) as info:  # a real space in a name keeps its own hint
+        parse("stage(sample(blue rope))")
+    assert "names cannot contain spaces" in info.value.message
+
+
+def test_the_caret_keeps_the_tabs_before_it():
+    """A tab-indented line: the caret line copies the tabs, so it lands under the error
+    however wide a tab is drawn (spaces put it under another token)."""
+    text = "stage(\n\tsample('knife'),\n\toptimize(requre(away())))"
+    with pytest.raises(DSLError) as info:
+        from jaxvl.dsl import check
+        from jaxvl.scene import Scene
+
+        check(parse(text), Scene([]))
+    src, caret = str(info.value).splitlines()[1:3]
+    assert src == "    \toptimize(requre(away())))"
+    assert caret == "    \t" + " " * len("optimize(") + "^"

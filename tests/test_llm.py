@@ -9,6 +9,7 @@ tests/data/llm/ and records each request body. The SDK's backoff is made tiny: 4
 
 from __future__ import annotations
 
+import itertools
 import json
 import os
 import re
@@ -366,7 +367,7 @@ def test_refusal_and_empty_are_failed_attempts_then_resampled(tmp_path):
     assert api.requests[0]["messages"] == api.requests[1]["messages"] == api.requests[2]["messages"]
     last = api.requests[3]["messages"]
     assert [m["role"] for m in last] == ["user", "assistant", "user"]
-    assert "could not find a program" in last[2]["content"]
+    assert "could not take a program" in last[2]["content"]
 
 
 def test_truncated_answer_is_repaired_with_a_note(tmp_path):
@@ -376,6 +377,59 @@ def test_truncated_answer_is_repaired_with_a_note(tmp_path):
     assert first.stop_reason == "max_tokens" and first.error_kind == "syntax"
     assert first.program.endswith('goal("ro')  # the unclosed fence ran to the end
     assert "cut off at the token limit" in api.user_turns(1)[-1]
+
+
+def test_two_programs_in_one_answer_are_sent_back_not_guessed(tmp_path):
+    """A draft and its fix (or one block per stage) read alike; taking the tagged first
+    block kept the draft, taking the last could drop a stage. The answer is sent back."""
+    api = FakeAPI("two_blocks_rope", "good_rope")
+    t = translate("deform the rope", None, client=api.client(), cache_dir=tmp_path)
+    first = t.attempts[0]
+    assert first.error_kind == "several_programs" and "2 code blocks" in first.error
+    assert "2 code blocks that call stage" in api.user_turns(1)[-1]
+    assert t.attempts[1].ok and t.program == extract_program(answer_text("good_rope"))
+
+
+def test_a_cut_off_answer_is_not_taken_even_when_it_checks(tmp_path):
+    """stop_reason max_tokens: the program in it checks, but an answer cut off may have
+    lost its end (a stage, a term); it is asked again, not taken."""
+    api = FakeAPI("cut_after_program_rope", "good_rope")
+    t = translate("deform the rope", None, client=api.client(), cache_dir=tmp_path)
+    first = t.attempts[0]
+    assert first.stop_reason == "max_tokens" and first.error_kind == "truncated"
+    assert first.program is not None and "cut off" in first.error
+    assert "cut off at the token limit" in api.user_turns(1)[-1]
+    assert t.n_attempts == 2 and t.attempts[1].ok
+
+
+def test_a_failed_translation_from_the_cache_says_how_to_ask_anew(tmp_path):
+    api = FakeAPI("bad_syntax_rope", repeat_last=True)
+    with pytest.raises(TranslationError):
+        translate("deform the rope", None, client=api.client(), cache_dir=tmp_path,
+                  max_attempts=2)
+    n = len(api.requests)
+    with pytest.raises(TranslationError) as info:  # the same two answers, from the cache
+        translate("deform the rope", None, client=api.client(), cache_dir=tmp_path,
+                  max_attempts=2)
+    assert len(api.requests) == n
+    assert "2 of the 2 answers came from the response cache" in str(info.value)
+    assert "--no-cache" in str(info.value)
+
+
+def test_a_request_failing_past_the_time_limit_ends_as_the_time_limit(tmp_path, monkeypatch):
+    """The SDK's retries of one request can run past --time-limit; when they fail past
+    it, the limit ended the translation (TranslationError "time_limit"), not the API."""
+    import jaxvl.llm.translation as tr
+
+    clock = itertools.count()  # a second passes at every reading: 2 s are gone by the end
+    monkeypatch.setattr(tr.time, "monotonic", lambda: float(next(clock)))
+    api = FakeAPI(httpx.ReadTimeout, repeat_last=True)
+    with pytest.raises(TranslationError) as info:
+        translate("deform the rope", None, client=api.client(max_retries=1),
+                  cache_dir=tmp_path, time_limit_s=2.0)
+    assert info.value.reason == "time_limit"
+    assert "failed past the time limit of 2 s" in str(info.value)
+    assert "timed out" in str(info.value)
 
 
 def test_error_report_without_position():
@@ -552,7 +606,8 @@ def test_cache_files_are_whole_and_corruption_is_a_miss(tmp_path):
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         assert cache.get(key) is None  # set aside: now a plain miss, with no warning
-    # A well-formed file holding something that is not a reply is a miss for translate too.
+    # A well-formed file holding something that is not a reply is a miss for translate
+    # too, and is set aside with a warning as well (it was skipped, then overwritten).
     api = FakeAPI("good_rope")
     translate("deform the rope", None, client=api.client(), cache_dir=tmp_path)
     (entry,) = [p for p in tmp_path.glob("*/*.json") if p != path]
@@ -560,8 +615,11 @@ def test_cache_files_are_whole_and_corruption_is_a_miss(tmp_path):
     record["response"] = {"unexpected": True}
     entry.write_text(json.dumps(record))
     again = FakeAPI("good_rope")
-    assert translate("deform the rope", None, client=again.client(), cache_dir=tmp_path).program
+    with pytest.warns(UserWarning, match=r"not a Messages-API reply .* set aside"):
+        assert translate("deform the rope", None, client=again.client(),
+                         cache_dir=tmp_path).program
     assert len(again.requests) == 1
+    assert json.loads(entry.with_name(entry.name + ".unreadable").read_text()) == record
 
 
 # --- normalisation ------------------------------------------------------------------------

@@ -221,6 +221,26 @@ def test_evaluation_records_failures_and_names_missing_tasks(tasks, tmp_path):
         evaluate(tasks, names=["nope"], cache_dir=tmp_path)
 
 
+def test_evaluation_leaves_out_what_the_api_never_answered(tasks, tmp_path, capsys):
+    """A rate limit on one task is no verdict on the model: that task is counted as
+    unanswered and left out of the rates (it read as a wrong translation), and the
+    command exits 3, not 0."""
+    # ball_task first (name order): two 429s spend its request's one retry; rope_task then
+    # gets the good answer
+    api = FakeAPI((429, "error_429"), (429, "error_429"), "good_rope")
+    code = eval_main(["--tasks-root", str(tasks), "--cache-dir", str(tmp_path)],
+                     client=api.client(max_retries=1))
+    out, err = capsys.readouterr()
+    assert code == 3 and "1 stage(s) got no answer from the API" in err
+    assert "1/1 stages match (100.0%)" in out and "1 stage(s) unanswered" in out
+    report = evaluate(tasks, client=FakeAPI((429, "error_429"), (429, "error_429")).client(
+        max_retries=1), cache_dir=tmp_path)  # rope_task now from the cache
+    m = report["summary"]
+    assert (m["n_unanswered"], m["n_stages"], m["n_valid"], m["valid_rate"]) == (1, 1, 1, 1.0)
+    ball = next(t for t in report["tasks"] if t["task"] == "ball_task")["stages"][0]
+    assert ball["unanswered"] and "429" in ball["error"]
+
+
 def test_eval_script_replays_cache_in_a_fresh_process(tasks, tmp_path):
     cache = tmp_path / "cache"
     api = FakeAPI("other_ball", "good_rope")

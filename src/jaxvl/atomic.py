@@ -17,6 +17,7 @@ Imports none of jaxvl's subpackages, so that every layer can use it.
 
 from __future__ import annotations
 
+import errno
 import os
 import stat
 import tempfile
@@ -62,6 +63,8 @@ def write_bytes(path: Path, data: bytes) -> Path:
     parent directory is made when missing. Returns `path`."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
+    if path.is_dir():  # os.replace would name the scratch file, not this path
+        raise IsADirectoryError(errno.EISDIR, os.strerror(errno.EISDIR), str(path))
     try:
         mode = stat.S_IMODE(path.stat().st_mode)
     except FileNotFoundError:

@@ -24,7 +24,7 @@ def read_program_arg(arg: str) -> tuple[str, str]:
         return arg, "<argument>"  # "" is a program with nothing in it, not the folder "."
     data = path.read_bytes()
     try:
-        return data.decode("utf-8"), str(path)
+        return data.decode("utf-8-sig"), str(path)  # a BOM (Windows editors) is no token
     except UnicodeDecodeError as e:  # an OSError, as callers report unreadable files
         import errno
 

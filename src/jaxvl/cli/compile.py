@@ -87,6 +87,12 @@ def run(args: argparse.Namespace) -> int:
             f"jaxvl compile: no valid program after {len(e.attempts)} attempt(s)", file=sys.stderr
         )
         _print_attempts(e.attempts, sys.stderr)
+        n_cached = sum(a.cached for a in e.attempts)
+        if n_cached:
+            from jaxvl.llm.errors import CACHED_HINT
+
+            print(f"jaxvl compile: {CACHED_HINT.format(n=n_cached, of=len(e.attempts))}",
+                  file=sys.stderr)
         return 1
     except ValueError as e:  # bad --max-attempts / --time-limit
         print(f"jaxvl compile: {e}", file=sys.stderr)
@@ -136,7 +142,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--cache-dir", default=None, help="response cache directory")
     p.add_argument("--max-attempts", type=int, default=4, help="requests at most (default 4)")
-    p.add_argument("--time-limit", type=float, default=120.0, help="seconds in all (default 120)")
+    p.add_argument("--time-limit", type=float, default=120.0, help="seconds in all, checked before each request (default 120; one request's "
+             "retries can run past it)")
     p.add_argument(
         "--json", action="store_true", help="print the translation with attempts as JSON"
     )

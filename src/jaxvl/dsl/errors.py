@@ -80,11 +80,17 @@ class DSLError(Exception):
         head = f"line {self.short()}" if self.line else f"{self.kind} error: {self.message}"
         if not self.source_line:
             return head
-        caret = " " * (max(self.column, 1) - 1) + "^"
-        return f"{head}\n    {self.source_line}\n    {caret}"
+        return f"{head}\n    {self.source_line}\n    {caret_under(self.source_line, self.column)}"
 
     def __reduce__(self):
         return (_rebuild, (self.kind, self.message, self.line, self.column, self.source_line))
+
+
+def caret_under(source_line: str, column: int) -> str:
+    """A `^` under column `column` (1-based) of `source_line`: the tabs before it are
+    kept, so the caret lines up however wide the terminal draws a tab."""
+    pad = source_line[: max(column, 1) - 1]
+    return "".join("\t" if c == "\t" else " " for c in pad) + "^"
 
 
 def _rebuild(kind, message, line, column, source_line):

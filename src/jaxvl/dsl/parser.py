@@ -235,7 +235,13 @@ def _syntax_error(exc: lark.exceptions.LarkError, text: str) -> DSLError:
         msg = f"found {_found_word(tok)}; expected {_expected_words(exc.expected)}"
         if tok.type in ("$END", "_NL") and "RPAR" in exc.expected:
             msg += " (is a ')' missing?)"
-        if tok.type == "NAME" and "RPAR" in exc.expected | {"COMMA"}:
+        before = text[tok.start_pos - 1] if getattr(tok, "start_pos", None) else ""
+        if tok.type == "NAME" and before in "\"'" and before:
+            # `"pusher, touch("ball")`: the string opened at "pusher ran to the quote
+            # before ball, which is read as a name after it
+            msg += (f" (a string ends just before it: is a closing {before} missing "
+                    f"earlier on the line?)")
+        elif tok.type == "NAME" and "RPAR" in exc.expected | {"COMMA"}:
             msg += " (names cannot contain spaces: write blue_rope, or a string 'blue rope')"
         return DSLError("syntax", msg, line, column, text)
     if isinstance(exc, lark.exceptions.UnexpectedEOF):

@@ -88,12 +88,15 @@ def _object_words(obj) -> set[str]:
     return words
 
 
-def _singular(word: str) -> str | None:
-    if word.endswith("es") and len(word) > 3:
-        return word[:-2]
+def _singulars(word: str) -> list[str]:
+    """The singulars an English plural may have, most likely first: "boxes" -> box,
+    "ropes" -> rope (not "rop"), "spheres" -> sphere, "cubes" -> cube."""
+    out = []
     if word.endswith("s") and len(word) > 2:
-        return word[:-1]
-    return None
+        out.append(word[:-1])
+    if word.endswith("es") and len(word) > 3:
+        out.append(word[:-2])
+    return out
 
 
 def resolve(desc: str, scene: Scene, line: int = 0, column: int = 0) -> tuple[int, ...]:
@@ -142,10 +145,11 @@ def resolve(desc: str, scene: Scene, line: int = 0, column: int = 0) -> tuple[in
             continue
         match = [i for i in range(len(objs)) if word in obj_words[i]]
         if not match:
-            single = _singular(word)
-            if single is not None:
+            for single in _singulars(word):
                 match = [i for i in range(len(objs)) if single in obj_words[i]]
-                plural = plural or bool(match)
+                if match:
+                    plural = True
+                    break
         if not match and COLOUR_SYNONYMS.get(word, word) in PALETTE:
             raise DSLError("unknown_object", f"no object matches {desc!r}: no object is "
                            f"{word}; {object_list(scene)}", line, column)

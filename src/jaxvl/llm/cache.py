@@ -71,7 +71,15 @@ class ResponseCache:
             self._unreadable(path, f"not a cache record of format {CACHE_FORMAT}")
             return None
         response = record.get("response")
-        return response if isinstance(response, dict) else None
+        if not isinstance(response, dict):
+            self._unreadable(path, "its record holds no response")
+            return None
+        return response
+
+    def discard(self, key: str, why: str) -> None:
+        """Set the entry for `key` aside (as `get` does a corrupt file), with a warning:
+        for a record that reads but holds no usable reply."""
+        self._unreadable(self.path(key), why)
 
     @staticmethod
     def _unreadable(path: Path, why: str) -> None:

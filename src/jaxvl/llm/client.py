@@ -158,14 +158,17 @@ def send(
         raise APIKeyError(f"{MISSING_KEY_HELP} (the SDK says: {e})") from e
     except anthropic.AuthenticationError as e:
         raise APIKeyError(
-            f"the Anthropic API rejected the key (401): {e.message}. {MISSING_KEY_HELP}"
+            f"the Anthropic API rejected the key (401): {e.message}. The key was found "
+            "but is not valid: check that ANTHROPIC_API_KEY (or the client's api_key) is "
+            "a current key of your account (https://console.anthropic.com)"
         ) from e
     except anthropic.PermissionDeniedError as e:
         raise APIKeyError(f"the API key may not use model {model!r} (403): {e.message}") from e
     except anthropic.RateLimitError as e:
         raise LLMTransportError(
             f"rate limited by the Anthropic API (429) after {client.max_retries} retries: "
-            f"{e.message}; wait and try again, or raise max_retries",
+            f"{e.message}; wait a minute and try again (answers already received are "
+            "cached; from Python, translate(..., max_retries=N) waits longer)",
             cause=e,
         ) from e
     except anthropic.NotFoundError as e:

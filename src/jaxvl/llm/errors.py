@@ -24,6 +24,11 @@ MISSING_KEY_HELP = (
     "replay offline."
 )
 
+CACHED_HINT = (
+    "{n} of the {of} answers came from the response cache, so asking again replays them; "
+    "`jaxvl compile --no-cache` (translate(..., use_cache=False)) asks the model anew"
+)
+
 MISSING_SDK_HELP = (
     "the Anthropic SDK is not installed; install the 'llm' extra: pip install 'jaxvl[llm]' "
     "(or pip install 'anthropic>=2.20,<3')"
@@ -61,10 +66,12 @@ class TranslationError(LLMError):
         reason: why it stopped ("max_attempts" or "time_limit").
     """
 
-    def __init__(self, instruction: str, attempts: list[Attempt], reason: str):
+    def __init__(self, instruction: str, attempts: list[Attempt], reason: str,
+                 note: str | None = None):
         self.instruction = instruction
         self.attempts = list(attempts)
         self.reason = reason
+        self.note = note  # what ended it, when not an attempt (a request past the limit)
         super().__init__(self._message())
 
     def _message(self) -> str:
@@ -76,4 +83,9 @@ class TranslationError(LLMError):
         for a in self.attempts:
             error = (a.error or "ok").replace("\n", "\n      ")
             lines.append(f"  attempt {a.index}: {error}")
+        if self.note:
+            lines.append(f"  then: {self.note}")
+        cached = sum(bool(getattr(a, "cached", False)) for a in self.attempts)
+        if cached:  # the same conversation replays the same answers: say how to ask anew
+            lines.append(f"  ({CACHED_HINT.format(n=cached, of=len(self.attempts))})")
         return "\n".join(lines)

@@ -10,11 +10,12 @@ do. The report is a JSON document and a text table:
     {"model": str, "prompt_version": str, "tasks_root": str,
      "summary": {"n_tasks", "n_stages", "n_valid", "n_match", "n_token_match",
                  "n_tasks_match", "valid_rate", "match_rate", "task_match_rate",
-                 "mean_attempts"},
+                 "mean_attempts", "n_unanswered"},
      "tasks": [{"task": str, "match": bool, "stages": [
          {"stage": int, "instruction": str, "reference": str, "program": str | null,
           "valid": bool, "match": bool, "token_match": bool, "attempts": int,
-          "cached_attempts": int, "reference_valid": bool, "error": str | null}]}]}
+          "cached_attempts": int, "reference_valid": bool, "error": str | null,
+          "unanswered": true (only where the API failed)}]}]}
 
 Rates are fractions in [0, 1] (0 when there is nothing to count). Answers come from the
 response cache when present, so a repeated evaluation is offline and gives the same
@@ -98,9 +99,10 @@ def evaluate_stage(task, k: int, *, translate_fn: Callable = translate, **option
         entry["program"] = last.program if last else None
         entry["error"] = str(e)
         return entry
-    except LLMTransportError as e:
+    except LLMTransportError as e:  # no verdict on the model: left out of the rates
         entry["attempts"] = len(e.attempts)
         entry["error"] = str(e)
+        entry["unanswered"] = True
         return entry
     entry["program"] = result.program
     entry["valid"] = True
@@ -173,7 +175,11 @@ def evaluate(
 
 
 def summarize(tasks_out: list[dict]) -> dict:
-    """Counts and rates over the task entries of a report."""
+    """Counts and rates over the task entries of a report. A stage the API never
+    answered (a transport failure) says nothing about the translation: it is counted as
+    `n_unanswered` and left out of every rate, and so is a task with such a stage."""
+    n_unanswered = sum(bool(s.get("unanswered")) for t in tasks_out for s in t["stages"])
+    tasks_out = [t for t in tasks_out if not any(s.get("unanswered") for s in t["stages"])]
     stages = [s for t in tasks_out for s in t["stages"]]
     n, n_tasks = len(stages), len(tasks_out)
 
@@ -194,6 +200,7 @@ def summarize(tasks_out: list[dict]) -> dict:
         "match_rate": rate(n_match, n),
         "task_match_rate": rate(n_tasks_match, n_tasks),
         "mean_attempts": rate(sum(s["attempts"] for s in stages), n),
+        "n_unanswered": n_unanswered,
     }
 
 
@@ -227,6 +234,8 @@ def format_table(report: dict) -> str:
         f"{m['n_tasks_match']}/{m['n_tasks']} tasks ({m['task_match_rate']:.1%}), "
         f"{m['n_valid']}/{m['n_stages']} valid ({m['valid_rate']:.1%}), "
         f"{m['mean_attempts']:.2f} attempts per stage"
+        + (f"; {m['n_unanswered']} stage(s) unanswered by the API, left out"
+           if m.get("n_unanswered") else "")
     )
     return "\n".join(lines)
 
@@ -255,7 +264,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None, *, translate_fn: Callable = translate, client=None) -> int:
-    """The command line; returns the exit code (0 done, 2 no API key / SDK, 4 bad input)."""
+    """The command line; returns the exit code (0 done, 2 no API key / SDK, 3 some stage
+    got no answer from the API, 4 bad input)."""
     args = build_parser().parse_args(argv)
     options: dict[str, Any] = {
         "cache_dir": args.cache_dir,
@@ -284,6 +294,11 @@ def main(argv: list[str] | None = None, *, translate_fn: Callable = translate, c
     print(json.dumps(report, indent=2) if args.json else format_table(report))
     if args.out:
         print(f"report written to {args.out}", file=sys.stderr)
+    if report["summary"]["n_unanswered"]:
+        print(f"eval_translation: {report['summary']['n_unanswered']} stage(s) got no answer "
+              "from the API (see the notes); the rates leave them and their tasks out. Run "
+              "again: the answers received are cached", file=sys.stderr)
+        return 3
     return 0
 
 

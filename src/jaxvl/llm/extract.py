@@ -7,7 +7,10 @@ explanation), a block cut off by the token limit, or no fence at all. The rules,
 1. Fenced blocks (``` or ~~~, any tag). A block whose fence is never closed runs to the
    end of the answer (a truncated answer). Among the blocks, those that contain a
    `stage(` call are preferred, and among those the ones tagged `dsl`; of the remaining
-   candidates the last one wins (answers put the final version last).
+   candidates the last one wins (answers put the final version last). The translator
+   does not guess between two blocks that both call `stage(`: a draft and its fix, or a
+   program split into one block per stage, read alike, and taking either one silently
+   could drop a stage. `program_blocks` counts them, and the translator asks again.
 2. No fence: the program starts at the first line that looks like a statement
    (`name = ...` or `stage(`), and ends at the last line that closes a parenthesis.
    A leading `Program:` label, as in the paper's few-shot format, is dropped.
@@ -62,6 +65,13 @@ def _unfenced_program(text: str) -> str | None:
     if end is None:
         return None
     return "\n".join(lines[start : end + 1])
+
+
+def program_blocks(answer: str) -> list[str]:
+    """The fenced blocks of an answer that call `stage(` (each one a whole program, or a
+    part of one), in order."""
+    return [body for _, body in _fenced_blocks(answer or "")
+            if body.strip() and re.search(r"\bstage\s*\(", body)]
 
 
 def extract_program(answer: str) -> str | None:

@@ -9,7 +9,7 @@ scene description and the instruction to translate. It lives in
     === system ===       the DSL reference, composition examples, few-shot pairs, rules
     === user ===         the request: $scene, $instruction
     === repair ===       the follow-up after a failed program: $program, $error
-    === no_program ===   the follow-up when no program could be found: $problem
+    === no_program ===   the follow-up when no program could be taken from the answer: $problem
 
 Placeholders use `string.Template` syntax (`$name`): the DSL has no `$`, so the program
 text and the examples need no escaping. Changing the file's text changes `prompt_sha256()`
@@ -48,7 +48,8 @@ class PromptTemplate:
         system: the system prompt (DSL reference, examples, rules).
         user: the first user turn, with `$scene` and `$instruction`.
         repair: the follow-up after a failed program, with `$program` and `$error`.
-        no_program: the follow-up when the answer held no program, with `$problem`.
+        no_program: the follow-up when no program could be taken from the answer (none,
+            several, or cut off), with `$problem`.
         sha256: hex digest of the whole file's text.
     """
 

@@ -38,7 +38,7 @@ from jaxvl.llm.client import (
     send,
 )
 from jaxvl.llm.errors import LLMTransportError, TranslationError
-from jaxvl.llm.extract import extract_program
+from jaxvl.llm.extract import extract_program, program_blocks
 from jaxvl.llm.prompt import PROMPT_VERSION, PromptTemplate, load_prompt
 
 NO_SCENE_DESCRIPTION = (
@@ -57,7 +57,8 @@ class Attempt:
         answer: the model's raw answer text.
         program: the program extracted from the answer (None when none was found).
         error: why the attempt failed (None when the program is valid).
-        error_kind: "refusal", "empty", "no_program", or the DSL error's kind
+        error_kind: "refusal", "empty", "no_program", "several_programs" (two fenced
+            blocks call stage(...)), "truncated" (stop_reason max_tokens), or the DSL error's kind
             ("syntax", "name", "type", ...).
         line, column: where the DSL error is (1-based), when it says.
         feedback: the follow-up message sent to the model after this attempt.
@@ -197,7 +198,9 @@ def format_error_report(err: BaseException, program: str) -> tuple[str, int | No
         parts.append("")
         parts.append(gutter + lines[line - 1])
         if column is not None:
-            parts.append(" " * (len(gutter) + column - 1) + "^")
+            from jaxvl.dsl.errors import caret_under
+
+            parts.append(" " * len(gutter) + caret_under(lines[line - 1], column))
     return "\n".join(parts), line, column
 
 
@@ -236,6 +239,14 @@ def _judge(
             program=None, error=error, error_kind="no_program", feedback=feedback, **base
         )
         return attempt, None
+    several = len(program_blocks(reply.text))
+    if several > 1:
+        problem = (f"It has {several} code blocks that call stage(...), and I cannot tell "
+                   "whether they are drafts of one program or parts of it.")
+        error = f"several programs in the answer. {problem}"
+        feedback = template.no_program_message(problem)
+        return Attempt(program=program, error=error, error_kind="several_programs",
+                       feedback=feedback, **base), None
     try:
         checked = validate(program, scene, goal_scene)
     except invalid_program_errors() as err:
@@ -252,6 +263,15 @@ def _judge(
             **base,
         )
         return attempt, None
+    if reply.stop_reason == "max_tokens":
+        # It parses and checks, but the answer was cut off: a program that ends early can
+        # still be valid (a stage short, a term short), so it is not taken.
+        problem = ("The answer was cut off at the token limit, so the program may be "
+                   "missing its end; answer with the program only, without explanation.")
+        error = ("the answer was cut off at the token limit (stop_reason 'max_tokens'); "
+                 "its program checks but may be incomplete")
+        return Attempt(program=program, error=error, error_kind="truncated",
+                       feedback=template.no_program_message(problem), **base), None
     return Attempt(program=program, error=None, **base), checked
 
 
@@ -273,15 +293,20 @@ def build_messages(
 
 
 def _cached_reply(cache: ResponseCache, key: str) -> Reply | None:
-    """The cached reply for `key`; None when absent or not a reply (then asked again)."""
+    """The cached reply for `key`; None when absent or not a reply (then set aside with
+    a warning, and asked again)."""
     stored = cache.get(key)
     if stored is None:
         return None
     try:
         reply = Reply.from_json(stored)
-    except (KeyError, TypeError):
+    except (KeyError, TypeError) as e:
+        cache.discard(key, f"not a Messages-API reply ({type(e).__name__}: {e})")
         return None
-    return reply if isinstance(reply.text, str) else None
+    if not isinstance(reply.text, str):
+        cache.discard(key, "its reply has no text")
+        return None
+    return reply
 
 
 def translate(
@@ -311,7 +336,10 @@ def translate(
         goal_scene: the next key frame, for `goal(...)` names (passed to the checker).
         model: the model name; default `$JAXVL_MODEL`, else `DEFAULT_MODEL`.
         max_attempts: the most requests (first try plus repairs), >= 1.
-        time_limit_s: the total time budget in seconds, > 0.
+        time_limit_s: the total time budget in seconds, > 0: checked before each request,
+            and a request's timeout is at most the time left. The SDK's retries of one
+            request (and a `retry-after` wait) can run past it; a request that fails past
+            it ends in a `TranslationError` with reason "time_limit".
         cache_dir: the response cache's directory (default `default_cache_dir()`).
         use_cache: False: ask the API even when an answer is cached (fresh answers are still
             stored, replacing the old ones).
@@ -386,6 +414,12 @@ def translate(
                     )
                 except LLMTransportError as e:
                     e.attempts = list(attempts)
+                    if time.monotonic() - start >= time_limit_s:
+                        # the request ran out the time limit (its own retries included):
+                        # the limit ended the translation, not the API
+                        raise TranslationError(instruction, attempts, "time_limit",
+                                               note=f"the request failed past the time "
+                                                    f"limit of {time_limit_s:g} s: {e}") from e
                     raise
                 try:
                     cache.put(key, key_data, reply.to_json())
