@@ -61,6 +61,20 @@ def test_resolve_descriptions(desc, expected):
     assert resolve(desc, SCENE) == expected
 
 
+def test_an_exact_name_wins():
+    """A name as written is the object so named (case and spaces too), before the
+    word-by-word reading ("Dough" and "dough" read alike; `get("dough")` was "Dough")."""
+    sc = scene(obj("Dough", "white", "box", (0.2, 0.05, 0.3)),
+               obj("dough", "white", "box", (0.8, 0.05, 0.7), seed=1),
+               obj("red_cube", "red", "cube", (0.5, 0.1, 0.5), seed=2),
+               obj("red cube", "red", "cube", (0.5, 0.1, 0.2), seed=3),
+               obj("all", "blue", "sphere", (0.3, 0.1, 0.8), seed=4))
+    assert resolve("dough", sc) == (1,) and resolve("Dough", sc) == (0,)
+    assert resolve("red cube", sc) == (3,) and resolve("red_cube", sc) == (2,)
+    assert resolve("all", sc) == (4,)
+    assert resolve("everything", sc) == (0, 1, 2, 3, 4)
+
+
 def test_plurals_in_s_and_in_es():
     """"ropes" is rope + s, "boxes" box + es: both endings are tried (stripping "es"
     first read "ropes" as "rop" and "spheres" as "spher", names of nothing)."""

@@ -132,6 +132,19 @@ def test_cli_demo_solves_and_draws(tiny_push, tmp_path, capsys):
     assert (out / "stage_00" / "trajectory.gif").stat().st_size > 0
 
 
+def test_a_task_directory_is_no_results_directory(tiny_push, tmp_path, capsys):
+    """`jaxvl solve tasks/X --out tasks/X` put final_state.npz among the key frames, and
+    the task then failed validation; it is refused before anything is written."""
+    import shutil
+
+    task_dir = tmp_path / "task"
+    shutil.copytree(tiny_push, task_dir)
+    before = sorted(p.name for p in task_dir.iterdir())
+    err = cli_refuses(capsys, ["solve", str(task_dir), "--iters", "1", "--out", str(task_dir)])
+    assert "is a task directory (it holds task.json)" in err
+    assert sorted(p.name for p in task_dir.iterdir()) == before
+
+
 def test_demo_refusals_name_the_demo(tiny_push, tmp_path, capsys):
     """`jaxvl demo` runs the solve command; its refusals name the command the user typed
     (they said "jaxvl solve:"), before anything is solved or written."""

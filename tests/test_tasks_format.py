@@ -1,5 +1,6 @@
 """The task file format: exact round trip, atomic writes, and corrupted files."""
 
+import dataclasses
 import json
 import shutil
 from pathlib import Path
@@ -92,6 +93,72 @@ def test_a_stage_names_its_tool_one_way(tmp_path):
         Stage("Flip it.", "stage(sample('pusher'))", "spatula", 10, 0.5)
     with pytest.raises(TypeError, match="tool name"):
         Stage("Flip it.", "stage(sample('pusher'))", None, 10, 0.5)
+
+
+def test_save_never_replaces_what_is_not_a_task(tmp_path):
+    """save_task replaces a task directory whole. Given a folder of tasks, a project
+    folder, a task folder with the author's notes in it, or a file, it deleted them; it
+    now refuses, before writing anything, and leaves every byte where it was."""
+    task = _task()
+    project = tmp_path / "project"
+    (project / "sub").mkdir(parents=True)
+    (project / "notes.txt").write_text("mine")
+    (project / "sub" / "data.csv").write_text("1,2")
+    a_file = tmp_path / "afile"
+    a_file.write_text("not a task")
+    noted = save_task(task, tmp_path / "noted")
+    (noted / "README.md").write_text("how I made it")
+    before = {p: p.read_bytes() for p in tmp_path.rglob("*") if p.is_file()}
+    for target, says in ((project, "holds files of its own and no task.json (notes.txt, sub)"),
+                         (a_file, "is not a directory"),
+                         (noted, "also holds files of no task (README.md)")):
+        with pytest.raises(FileExistsError) as info:
+            save_task(task, target)
+        assert info.value.filename == str(target) and says in str(info.value)
+        assert "nothing was written" in str(info.value)
+    assert {p: p.read_bytes() for p in tmp_path.rglob("*") if p.is_file()} == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["afile", "noted", "project"]
+    # a new path, an empty directory and a task directory of task files only: saved
+    (tmp_path / "empty").mkdir()
+    for target in (tmp_path / "new", tmp_path / "empty", tmp_path / "new"):
+        assert tasks_equal(load_task(save_task(task, target)), task) == []
+
+
+def test_numpy_numbers_and_a_simconfig_are_taken(tmp_path):
+    """A threshold computed as np.float32, a horizon as np.int64 and sim=SimConfig(...)
+    were a TypeError from json (or an AttributeError) at save; they are the numbers and
+    fields they hold. What is no number of env steps or no flag is refused when made."""
+    st = Stage("Push it.", "stage(sample('knife'), optimize())", "knife", np.int64(30),
+               np.float32(0.75), np.bool_(True), np.int64(2))
+    assert (type(st.horizon), type(st.threshold), type(st.check_no_break),
+            type(st.check_split)) == (int, float, bool, int)
+    task = dataclasses.replace(_task(), stages=[_task().stages[0], st],
+                               sim=SimConfig.reduced())
+    assert task.sim == sim_dict(SimConfig.reduced())
+    back = load_task(save_task(task, tmp_path / "np"))
+    assert back.stages[1] == st and back.sim_config() == SimConfig.reduced()
+    for field, bad in (("horizon", 5.7), ("threshold", "0.7"), ("check_no_break", "no"),
+                       ("check_split", 2.5), ("check_split", True)):
+        with pytest.raises(TypeError, match=f"Stage.{field}"):
+            dataclasses.replace(st, **{field: bad})
+    with pytest.raises(TypeError, match="Task.sim must be"):
+        dataclasses.replace(_task(), sim=[("n_grid", 16)])
+
+
+def test_a_task_name_is_one_folder_name(tmp_path):
+    """Results go to runs/<name>/<method>: a name "../../x" or "/abs" wrote outside runs/.
+    Such names are refused when a Task is made and when a task.json is read."""
+    for bad in ("../../evil", "/abs/path", "a/b", "..", "  "):
+        with pytest.raises(ValueError, match="Task name"):
+            dataclasses.replace(_task(), name=bad)
+    path = save_task(_task(), tmp_path / "toy")
+    meta = json.loads((path / "task.json").read_text())
+    meta["name"] = "../../evil"
+    (path / "task.json").write_text(json.dumps(meta))
+    with pytest.raises(TaskFormatError, match=r"task.json: name: '../../evil' is not one "
+                                              r"folder name"):
+        load_task(path)
+    assert dataclasses.replace(_task(), name="Seil-ü").name == "Seil-ü"  # unicode is fine
 
 
 def test_save_is_atomic_and_validates(tmp_path):
@@ -256,6 +323,7 @@ CORRUPTIONS = {
     "stage split 1": (_stage("check_split", 1), J, "stages[0].check_split"),
     "stage extra": (_stage("reward", 1), J, "stages[0].reward"),
     "object bad colour": (_obj("color", "mauve"), J, "objects[1].color"),
+    "object empty shape": (_obj("shape", ""), J, "objects[1].shape"),  # was a SceneError
     "object bad material": (_obj("material", "jelly"), J, "objects[1].material"),
     "object nu range": (_obj("nu", 0.7), J, "objects[1].nu"),
     "duplicate names": (_obj("name", "dough"), J, "objects[1].name"),

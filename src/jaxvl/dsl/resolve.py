@@ -122,6 +122,12 @@ def resolve(desc: str, scene: Scene, line: int = 0, column: int = 0) -> tuple[in
     if not key:
         raise DSLError("unknown_object", f"the description {desc!r} is empty; "
                        f"{object_list(scene)}", line, column)
+    # An object's own name, exactly as written, names it before anything else does: of
+    # "Dough" and "dough", "dough" is the second; "red cube" is the object so named even
+    # where `red_cube` spells the same words; an object named "all" is that object.
+    exact = [i for i, o in enumerate(objs) if o.name == desc]
+    if len(exact) == 1:
+        return (exact[0],)
     if key in ("all", "everything", "all objects", "all the objects", "all things"):
         return tuple(range(len(objs)))
     for i, o in enumerate(objs):

@@ -316,6 +316,11 @@ def _check_owner(out: Path, task_name: str, method: str) -> None:
     """Refuse a results directory whose summary.json names another task or method: the
     solve would replace those results stage by stage. An unreadable summary is left to the
     run (it sets the file aside); a directory without one is taken as this solve's."""
+    if (out / "task.json").exists():  # `--out tasks/X`: results would make it invalid
+        raise OtherResultsError(
+            f"{out} is a task directory (it holds task.json): results written there would "
+            "sit among its key frames and make it fail validation; give another results "
+            "directory")
     try:
         stored = read_json(out / "summary.json")
     except (FileNotFoundError, UnreadableFileError):

@@ -42,10 +42,13 @@ written twice gives identical files.
 from __future__ import annotations
 
 import dataclasses
+import errno
 import io
 import json
 import math
+import operator
 import os
+import re
 import shutil
 import tempfile
 import zipfile
@@ -116,6 +119,42 @@ class Stage:
         if not isinstance(self.tool, str):
             raise TypeError(f"Stage.tool must be a tool name (str), got {self.tool!r}")
         self.tool = get_tool(self.tool).name
+        # NumPy's scalars (a threshold computed as np.float32, a horizon as np.int64) are
+        # the numbers they hold; JSON cannot write them. Anything else is refused here,
+        # not when the task is saved: 5.7 env steps, a check_no_break of "no".
+        try:
+            self.horizon = operator.index(self.horizon)
+        except TypeError:
+            raise TypeError(f"Stage.horizon must be an integer number of env steps, got "
+                            f"{self.horizon!r}") from None
+        if isinstance(self.threshold, (bool, np.bool_)) or not isinstance(
+                self.threshold, (int, float, np.integer, np.floating)):
+            raise TypeError(f"Stage.threshold must be a number, got {self.threshold!r}")
+        self.threshold = float(self.threshold)
+        if not isinstance(self.check_no_break, (bool, np.bool_)):
+            raise TypeError(f"Stage.check_no_break must be True or False, got "
+                            f"{self.check_no_break!r}")
+        self.check_no_break = bool(self.check_no_break)
+        if self.check_split is not None:
+            if isinstance(self.check_split, (bool, np.bool_)):
+                raise TypeError(f"Stage.check_split must be a number of pieces or None, got "
+                                f"{self.check_split!r}")
+            try:
+                self.check_split = operator.index(self.check_split)
+            except TypeError:
+                raise TypeError(f"Stage.check_split must be a number of pieces or None, got "
+                                f"{self.check_split!r}") from None
+
+
+def bad_task_name(name: str) -> str | None:
+    """Why `name` cannot name a task, or None. A name is one path component: results go
+    to `runs/<name>/<method>`, so "../x", "a/b" or an absolute path would write elsewhere."""
+    if not name or not name.strip():
+        return "empty name"
+    if name in (".", "..") or any(c in name for c in "/\\\0"):
+        return (f"{name!r} is not one folder name (no '/', '\\', '.' or '..'): results are "
+                f"written under runs/<name>/")
+    return None
 
 
 @dataclasses.dataclass
@@ -135,6 +174,9 @@ class Task:
     description: str = ""
 
     def __post_init__(self):
+        why = bad_task_name(self.name) if isinstance(self.name, str) else "not a string"
+        if why:
+            raise ValueError(f"Task name: {why}")
         self.sim = _normalise_sim(self.sim)
 
     def sim_config(self):
@@ -153,8 +195,15 @@ class Task:
 
 
 def _normalise_sim(sim) -> dict:
+    from jaxvl.sim.config import SimConfig
+
+    if isinstance(sim, SimConfig):  # Task(..., sim=cfg) means the config's fields
+        return sim_dict(sim)
+    if sim is None:
+        return {}
     if not isinstance(sim, dict):
-        return sim
+        raise TypeError(f"Task.sim must be a dict of SimConfig fields or a SimConfig, got "
+                        f"{type(sim).__name__}")
     return {k: tuple(v) if isinstance(v, list) else v for k, v in sim.items()}
 
 
@@ -256,14 +305,41 @@ def _write_file(path: Path, data: bytes) -> None:
         os.fsync(f.fileno())
 
 
+_KEYFRAME_FILE = re.compile(r"keyframe_\d{3,}\.npz")
+
+
+def _check_target(path: Path) -> None:
+    """FileExistsError unless saving a task at `path` can replace what is there whole."""
+    if path.is_symlink() or (path.exists() and not path.is_dir()):
+        raise FileExistsError(errno.EEXIST, "is not a directory: a task is saved as one, "
+                              "and this would replace it (nothing was written)", str(path))
+    if not path.is_dir():
+        return
+    names = sorted(p.name for p in path.iterdir())
+    others = [n for n in names if n != TASK_FILE and not _KEYFRAME_FILE.fullmatch(n)]
+    if not others:
+        return
+    what = ("holds files of its own and no task.json" if TASK_FILE not in names
+            else "is a task directory that also holds files of no task")
+    shown = ", ".join(others[:5]) + (f" and {len(others) - 5} more" if len(others) > 5 else "")
+    raise FileExistsError(errno.EEXIST, f"{what} ({shown}): saving replaces the directory "
+                          "whole and would delete them; save to a new path, or move them "
+                          "(nothing was written)", str(path))
+
+
 def save_task(task: Task, path) -> Path:
     """Write `task` to the directory `path` atomically; returns the path.
 
     The files are written to a temporary directory beside `path`, fsynced, checked by
-    `load_task`, and renamed into place (an existing directory is replaced). A task that
-    does not validate raises TaskFormatError and leaves `path` untouched.
+    `load_task`, and renamed into place: an existing task directory is replaced whole.
+    So `path` must be new, an empty directory, or a task directory holding only a task's
+    files (task.json and key frames); anything else there (a folder of tasks, a project,
+    notes beside a task, a file) raises FileExistsError before anything is written, since
+    replacing it would delete it. A task that does not validate raises TaskFormatError
+    and leaves `path` untouched.
     """
     path = Path(path)
+    _check_target(path)
     meta = task_json(task)
     frames = [_frame_arrays(kf, task.keyframes[0].objects) for kf in task.keyframes]
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -399,7 +475,9 @@ def _check_objects(objs: list, file) -> list[dict]:
                 f"{where}color",
                 f"unknown colour {color!r}; expected one of {sorted(PALETTE)}",
             )
-        _need(o, "shape", str, file, where)
+        if not _need(o, "shape", str, file, where).strip():
+            raise TaskFormatError(file, f"{where}shape", "empty shape (a word such as 'rope', "
+                                  "'box', 'sphere': prompts and descriptions use it)")
         material = _need(o, "material", str, file, where)
         if material not in MATERIALS:
             raise TaskFormatError(
@@ -646,8 +724,9 @@ def load_task(path) -> Task:
         )
     _no_extra(meta, allowed, jfile, "")
     name = _need(meta, "name", str, jfile, "")
-    if not name:
-        raise TaskFormatError(jfile, "name", "empty name")
+    why = bad_task_name(name)
+    if why:
+        raise TaskFormatError(jfile, "name", why)
     category = _need(meta, "category", str, jfile, "")
     if category not in CATEGORIES:
         raise TaskFormatError(
