@@ -107,6 +107,39 @@ def test_another_tasks_or_methods_results_are_never_solved_over(solved, tiny_pus
     assert {p: p.read_bytes() for p in sorted(out.rglob("*")) if p.is_file()} == before
 
 
+def test_a_stored_result_about_to_be_replaced_is_said_first(solved, tiny_push, tmp_path,
+                                                            monkeypatch, capsys):
+    """Another task of the same name (a copied folder) or an edited one: its stage keys
+    differ, so the stored stage is solved again and replaced. That is said before the
+    solve starts, while Ctrl-C can still keep the stored result."""
+    import dataclasses
+    import shutil
+
+    out, _ = solved
+    mine = tmp_path / "out"
+    shutil.copytree(out, mine)
+    stored = (mine / "stage_00" / "result.json").read_bytes()
+    task = load_task(tiny_push)
+    goal = task.keyframes[1]
+    twin = dataclasses.replace(task, keyframes=[task.keyframes[0], goal.with_positions(
+        goal.positions() + np.float32(0.01))])
+
+    class Stop(Exception):
+        pass
+
+    def stop(*a, **k):
+        raise Stop
+
+    monkeypatch.setattr(run_mod, "solve_stage", stop)
+    capsys.readouterr()
+    with pytest.raises(Stop):
+        run_task(twin, "ours", mine, SolveConfig(iters=3, n_samples=64, progress=True))
+    err = capsys.readouterr().err
+    assert (f"tiny_push stage 0: the result stored in {mine / 'stage_00'} is solved again and "
+            "will be replaced: its program, tools, start or goal changed") in err
+    assert (mine / "stage_00" / "result.json").read_bytes() == stored
+
+
 def test_cli_solve_prints_the_table(solved, tiny_push, capsys):
     out, _ = solved  # same config: the CLI resumes from the finished results
     rc = cli_main(["solve", str(tiny_push), "--iters", "3", "--samples", "64", "--out", str(out),

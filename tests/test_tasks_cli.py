@@ -251,3 +251,48 @@ def test_validate_warns_where_the_task_leaves_its_simulator_to_defaults(root, tm
     out = capsys.readouterr().out
     assert (f"warn {tmp_path / 'bare'}: sim does not record dt, substeps: simulated with the "
             "defaults (dt = 0.0001, substeps = 20)") in out
+
+
+def test_validate_warns_where_objects_overlap_and_says_2_for_no_task(root, tmp_path, capsys):
+    """Two objects sharing space (a ball inside the dough) passed every task-level check
+    though `scene.validate` names it; validate now warns, per key frame. A path with no
+    task is "could not look" (2), as the guide says, after the other paths are checked."""
+    from jaxvl import scene as S
+    from jaxvl.sim.config import SimConfig
+    from jaxvl.tasks import Stage, Task, sim_dict
+
+    dough = S.box("dough", (0.5, 0.2, 0.5), (0.2, 0.08, 0.2), density=5e4)
+    apart = S.sphere("ball", (0.25, 0.2, 0.25), 0.04, color="blue", density=5e4)
+    inside = S.sphere("ball", (0.5, 0.2, 0.5), 0.04, color="blue", density=5e4)
+    start, goal = S.Scene([dough, apart]), S.Scene([dough, inside])
+    stage = Stage("Push the ball into the dough.", "stage(sample('pusher'))", "pusher", 10, 0.5)
+    save_task(Task("over", "move", [start, goal], [stage], sim_dict(SimConfig.reduced())),
+              tmp_path / "over")
+    capsys.readouterr()
+    assert main(["tasks", "validate", "--no-programs", str(tmp_path / "over")]) == 0
+    out = capsys.readouterr().out
+    assert f"warn {tmp_path / 'over'}: key frame 1: objects 'dough' and 'ball' overlap" in out
+    assert "key frame 0:" not in out
+    assert main(["tasks", "validate", str(tmp_path / "nope"), str(root / "toy")]) == 2
+    cap = capsys.readouterr()
+    assert f"no task at {str(tmp_path / 'nope')!r}" in cap.err and f"ok   {root / 'toy'}" in cap.out
+
+
+def test_show_finds_what_jaxvl_solve_wrote_under_runs(tmp_path, capsys, monkeypatch):
+    """`jaxvl solve X` writes to runs/X/<method> from where it runs; `tasks show X` looked
+    only in benchmarks/results and said "no stored results". It now lists runs/ too."""
+    import json
+    from pathlib import Path
+
+    repo = Path(__file__).resolve().parents[1]
+    summary = json.loads((repo / "benchmarks" / "results" / "solve" / "cut_half" / "ours_500it"
+                          / "summary.json").read_text())
+    monkeypatch.chdir(tmp_path)
+    assert main(["tasks", "show", "cut_half"]) == 0
+    assert "runs/cut_half" not in capsys.readouterr().out  # nothing solved here yet
+    (tmp_path / "runs" / "cut_half" / "mine").mkdir(parents=True)
+    (tmp_path / "runs" / "cut_half" / "mine" / "summary.json").write_text(json.dumps(summary))
+    assert main(["tasks", "show", "cut_half"]) == 0
+    out = capsys.readouterr().out
+    assert "stored results (runs/cut_half):" in out and "ours_500it" in out
+    assert any(ln.split()[:3] == ["mine", "ours", "500"] for ln in out.splitlines())

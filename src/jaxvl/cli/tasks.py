@@ -11,13 +11,15 @@ checks each stage's reference program with the DSL against the stage's key frame
 `--rest` also loads every goal key frame as the solver does and simulates it briefly
 (`jaxvl.tasks.rest`): a frame saved while an object was still moving (mid-bounce, mid-fall)
 fails. It warns (without failing) where a stage's program keeps an object in place
-(`fix_place`) that the stage's own goal has moved. Exit status 1 if any task fails.
+(`fix_place`) that the stage's own goal has moved, and where two objects of a key frame
+overlap. Exit status 1 if any task fails, 2 if a path given holds no task.
 
 `show` prints one task (a directory or a name in dataset/tasks): its objects, and per
 stage the tool, horizon, threshold, checks, instruction, reference program and the IoU of
 doing nothing (the stage's start key frame against its goal, on the task's grid); then
-the results stored for it under `benchmarks/results/solve/<task>/` (or `--results DIR`),
-one line per results directory.
+the results stored for it under `benchmarks/results/solve/<task>/` and, where `jaxvl
+solve` wrote there, `runs/<task>/` (or `--results DIR` alone), one line per results
+directory.
 """
 
 from __future__ import annotations
@@ -114,6 +116,19 @@ def check_sim_recorded(task) -> list[str]:
     line = (f"sim does not record {', '.join(missing)}: simulated with the defaults ({said}), "
             "which the key frames may not have been made with")
     return [line]
+
+
+def check_overlaps(task) -> list[str]:
+    """Key frames in which two objects' particles overlap (`scene.validate.check_overlap`:
+    closer than half their spacing): in the simulator they would share the space at twice
+    the density and push apart at the first step. A warning: a goal frame may show
+    objects pressed together on purpose."""
+    from jaxvl.scene.validate import check_overlap
+
+    out = []
+    for k, frame in enumerate(task.keyframes):
+        out += [f"key frame {k}: {p}" for p in check_overlap(frame)]
+    return out
 
 
 def check_idle_success(task) -> list[str]:
@@ -216,8 +231,13 @@ def _cmd_list(args) -> int:
 def _cmd_validate(args) -> int:
     from jaxvl.tasks import TaskFormatError, load_task
 
-    failed = 0
+    failed = missing = 0
     for p in _task_dirs(args.paths):
+        if not p.exists():  # could not look (exit 2), unlike a task that fails (exit 1)
+            print(f"jaxvl tasks validate: no task at {str(p)!r} (a task directory, a "
+                  f"directory of tasks, or a task name in {_REPO_TASKS})", file=sys.stderr)
+            missing += 1
+            continue
         try:
             t = load_task(p)
         except TaskFormatError as e:
@@ -236,9 +256,10 @@ def _cmd_validate(args) -> int:
             n = len(t.stages)
             print(f"ok   {p} ({t.category}, {n} stage{'' if n == 1 else 's'}, "
                   f"{t.n_particles} particles)")
-        for w in check_sim_recorded(t) + check_fixed_objects(t) + check_idle_success(t):
+        for w in (check_sim_recorded(t) + check_fixed_objects(t) + check_idle_success(t)
+                  + check_overlaps(t)):
             print(f"warn {p}: {w}")
-    return 1 if failed else 0
+    return 2 if missing else 1 if failed else 0
 
 
 _REPO_RESULTS = Path(__file__).resolve().parents[3] / "benchmarks" / "results" / "solve"
@@ -341,26 +362,32 @@ def format_task(task, results: list[dict] | None = None, results_root: Path | No
         lines += ["", f"doing nothing, against the last key frame: {iou0:.3f}"]
     if results is not None:
         where = (results_root if results_root is not None else _REPO_RESULTS) / task.name
-        lines.append("")
-        if not results:
-            lines.append(f"no stored results in {where}")
-        else:
-            lines.append(f"stored results ({where}):")
-            checked = any("stale" in r for r in results)
-            rows = [("dir", "method", "iters", "final IoU", "success", "stages passed",
-                     "s", "processor") + (("current",) if checked else ())]
-            for r in (r for r in results if "error" not in r):
-                rows.append((r["dir"], r["method"], r["iters"], f"{r['iou']:.3f}",
-                             "yes" if r["success"] else "no",
-                             f"{r['passed']} of {r['stages']}", f"{r['seconds']:.0f}",
-                             r["cpu"])
-                            + ((("yes" if r.get("stale") is None else "no"),) if checked
-                               else ()))
-            lines += ["  " + r for r in _table(rows)] if len(rows) > 1 else []
-            lines += [f"  {r['dir']}: {r['error']}" for r in results if "error" in r]
-            lines += [f"  {r['dir']}: not current: {r['stale']}" for r in results
-                      if r.get("stale") is not None]
+        lines += results_lines(results, where)
     return "\n".join(lines)
+
+
+def results_lines(results: list[dict], where: Path) -> list[str]:
+    """The lines of `jaxvl tasks show` for the results stored under `where`."""
+    lines = [""]
+    if not results:
+        lines.append(f"no stored results in {where}")
+    else:
+        lines.append(f"stored results ({where}):")
+        checked = any("stale" in r for r in results)
+        rows = [("dir", "method", "iters", "final IoU", "success", "stages passed",
+                 "s", "processor") + (("current",) if checked else ())]
+        for r in (r for r in results if "error" not in r):
+            rows.append((r["dir"], r["method"], r["iters"], f"{r['iou']:.3f}",
+                         "yes" if r["success"] else "no",
+                         f"{r['passed']} of {r['stages']}", f"{r['seconds']:.0f}",
+                         r["cpu"])
+                        + ((("yes" if r.get("stale") is None else "no"),) if checked
+                           else ()))
+        lines += ["  " + r for r in _table(rows)] if len(rows) > 1 else []
+        lines += [f"  {r['dir']}: {r['error']}" for r in results if "error" in r]
+        lines += [f"  {r['dir']}: not current: {r['stale']}" for r in results
+                  if r.get("stale") is not None]
+    return lines
 
 
 def _cmd_show(args) -> int:
@@ -371,6 +398,11 @@ def _cmd_show(args) -> int:
     root = Path(args.results) if args.results else None
     results = None if args.no_results else stored_results(task.name, root, task=task)
     print(format_task(task, results, root))
+    runs = Path("runs")  # where `jaxvl solve` writes by default, from this directory
+    if (not args.no_results and root is None and (runs / task.name).is_dir()
+            and (runs / task.name).resolve() != (_REPO_RESULTS / task.name).resolve()):
+        print("\n".join(results_lines(stored_results(task.name, runs, task=task),
+                                       runs / task.name)))
     return 0
 
 
@@ -395,7 +427,8 @@ def register(subparsers) -> None:
     ps = sub.add_parser("show", help="describe one task: objects, stages, programs, results")
     ps.add_argument("task", help="task directory, or a task name in dataset/tasks")
     ps.add_argument("--results", default=None,
-                    help="directory of results by task (default benchmarks/results/solve)")
+                    help="directory of results by task (default benchmarks/results/solve, "
+                         "and runs/ where jaxvl solve wrote there)")
     ps.add_argument("--no-results", action="store_true", help="leave out stored results")
     ps.set_defaults(func=_cmd_show)
     p.set_defaults(func=lambda args: (p.print_help(), 0)[1])

@@ -447,6 +447,11 @@ def _run_stages(task, method: str, out: Path | None, scfg: SolveConfig, cfg: Sim
             moved = set_aside(unreadable.path)
             warnings.warn(f"{unreadable}; set aside as {moved.name}, and stage {k} is solved "
                           "again", stacklevel=2)
+        elif prev is not None and scfg.progress:
+            # said before solving, so a results directory given by mistake (another task
+            # of the same name, a copied folder) can still be kept with Ctrl-C
+            print(f"{task.name} stage {k}: the result stored in {sdir} is solved again and "
+                  f"will be replaced: {why}", file=sys.stderr, flush=True)
         solved_now = True
         t_stage = time.perf_counter()
         if sdir is not None:
