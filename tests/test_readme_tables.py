@@ -147,3 +147,23 @@ def test_category_and_seed_blocks_carry_the_note_on_their_marks(rt, bench, tmp_p
         "header\n\n" + bench.build_table(rows[:2])[1] + "\n\n" + bench.OLD_DRAW_NOTE + "\n")
     cats = rt.render("q", "categories", tmp_path)
     assert "\u2020" not in cats and cats.count("\n") == 3
+
+
+def test_the_multi_stage_block_copies_its_table_and_its_marks_note(rt, tmp_path):
+    """`multi` quotes the table of solve_multi_<tag>.md (the README typed it by hand, and
+    its copy had lost the table's † marks), with the note on a mark it shows."""
+    md = ("Multi-stage tasks (header)\n\n"
+          "| task | no action | ours | no-sample | stages passed: ours / no-sample |\n"
+          "|---|---|---|---|---|\n"
+          "| `m_a` | 0.300 | **0.800** | 0.400\u2020 | 2 / 0 of 3 |\n\n"
+          "\u2020 a \"- Sample\" result of the first draw.\n")
+    (tmp_path / "solve_multi_x.md").write_text(md)
+    out, changed = rt.sync("<!-- readme_tables: x multi -->\nold\n<!-- /readme_tables -->\n",
+                           tmp_path)
+    assert changed == ["line 1: x multi"]
+    body = out.split("x multi -->\n")[1].split("<!-- /readme_tables")[0]
+    assert body.startswith("| task | no action | ours | no-sample |")
+    assert "| `m_a` | 0.300 | **0.800** | 0.400\u2020 | 2 / 0 of 3 |" in body
+    assert body.rstrip().endswith("\u2020 a \"- Sample\" result of the first draw.")
+    with pytest.raises(rt.StaleError, match="solve_multi_y.md does not exist"):
+        rt.render("y", "multi", tmp_path)
