@@ -143,6 +143,12 @@ def test_stages_save_and_load_round_trip(tmp_path):
         s.set_stage(0, threshold=1.5)
     with pytest.raises(ValueError, match="unknown stage fields"):
         s.set_stage(0, colour="red")
+    # refused when set, not at save (or never: 5.7 was cut to 5, "no" read as True)
+    for field, bad in (("horizon", 5.7), ("horizon", 0), ("check_no_break", "no"),
+                       ("check_split", 1), ("check_split", 2.5)):
+        with pytest.raises(ValueError, match=field):
+            s.set_stage(0, **{field: bad})
+    assert s.set_stage(0, horizon=30.0).horizon == 30  # a number box's 30.0 is 30 steps
     s.set_stage(0, instruction="push the blue cube to the right", horizon=30, tool="rolling pin")
     path = s.save(tmp_path / "task")
     task = load_task(path)

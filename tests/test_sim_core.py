@@ -63,6 +63,14 @@ def test_config_defaults_and_reduced():
     assert hash(r) != hash(c) and hash(r) == hash(sim.SimConfig.reduced())
     with pytest.raises(ValueError, match="dtype"):
         sim.SimConfig(dtype="float16")
+    # physics no simulation can mean: refused when made (a task.json with them loaded)
+    for field, bad, says in (("bound", 0, "bound must be >= 1"), ("dt", float("inf"), "dt"),
+                             ("floor_friction", -1.0, "floor_friction must be >= 0"),
+                             ("softness", -5.0, "softness must be > 0"),
+                             ("softness", float("nan"), "softness must be > 0"),
+                             ("gravity", (0.0, float("nan"), 0.0), "gravity must have 3 finite")):
+        with pytest.raises(ValueError, match=f"SimConfig.{says}"):
+            sim.SimConfig(**{field: bad})
 
 
 def test_materials():

@@ -145,6 +145,28 @@ def test_numpy_numbers_and_a_simconfig_are_taken(tmp_path):
         dataclasses.replace(_task(), sim=[("n_grid", 16)])
 
 
+def test_key_frames_that_disagree_say_how(tmp_path):
+    """"key frames disagree on the objects" named nothing; it now names the object and
+    the field, or the two name lists. A material override set in a goal frame only was
+    dropped from task.json and then failed as "must have E = ..."; it is named too."""
+    t = _task()
+    k1 = t.keyframes[1]
+    cases = [
+        (S.Scene([k1.objects[0].replace(color="red"), k1.objects[1]]),
+         "object 'dough': color is 'white' in key frame 0, 'red' here"),
+        (S.Scene([k1.objects[1], k1.objects[0]]),
+         "key frame 0 has ['dough', 'ball'], this one ['ball', 'dough']"),
+        (S.Scene([k1.objects[0], S.set_material(k1.objects[1], "dough", E=1234.0)]),
+         "object 'ball': E is None in key frame 0, 1234.0 here"),
+    ]
+    for frame, says in cases:
+        bad = dataclasses.replace(t, keyframes=[t.keyframes[0], frame, t.keyframes[2]])
+        with pytest.raises(TaskFormatError) as info:
+            save_task(bad, tmp_path / "bad")
+        assert info.value.field == "keyframes[1]" and says in info.value.message
+    assert not (tmp_path / "bad").exists()
+
+
 def test_a_task_name_is_one_folder_name(tmp_path):
     """Results go to runs/<name>/<method>: a name "../../x" or "/abs" wrote outside runs/.
     Such names are refused when a Task is made and when a task.json is read."""
@@ -159,6 +181,12 @@ def test_a_task_name_is_one_folder_name(tmp_path):
                                               r"folder name"):
         load_task(path)
     assert dataclasses.replace(_task(), name="Seil-ü").name == "Seil-ü"  # unicode is fine
+    # ... and written as UTF-8, as the format says (json's default wrote "Seil-\\u00fc")
+    uni = save_task(dataclasses.replace(_task(), name="Seil-ü", description="Teig 🍩"),
+                    tmp_path / "uni")
+    raw = (uni / "task.json").read_bytes()
+    assert "Seil-ü".encode() in raw and "🍩".encode() in raw and b"\\u" not in raw
+    assert load_task(uni).description == "Teig 🍩"
 
 
 def test_save_is_atomic_and_validates(tmp_path):

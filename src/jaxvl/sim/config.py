@@ -16,6 +16,7 @@ kept so that forces, momenta and the mass grid match the original's numbers.
 
 from __future__ import annotations
 
+import math
 import numbers
 
 from flax import struct
@@ -69,13 +70,23 @@ class SimConfig:
         if self.n_grid > MAX_GRID:  # before anything allocates n_grid^3 nodes
             raise ValueError(f"SimConfig.n_grid={self.n_grid} is over {MAX_GRID} (a {MAX_GRID}^3 "
                              f"grid is {MAX_GRID ** 3 / 1e6:.0f} M nodes, per substep)")
-        if not self.dt > 0:
+        if not (self.bound >= 1):  # the floor and walls are the grid's outer `bound` cells
+            raise ValueError(f"SimConfig.bound must be >= 1 (cells of floor and walls; 0 has "
+                             f"none, and particles would fall off the grid), got {self.bound}")
+        if not (self.dt > 0 and math.isfinite(self.dt)):
             raise ValueError(f"SimConfig.dt must be > 0, got {self.dt}")
+        if not (self.floor_friction >= 0 and math.isfinite(self.floor_friction)):
+            raise ValueError(f"SimConfig.floor_friction must be >= 0 (Coulomb), got "
+                             f"{self.floor_friction}")
+        if not (self.softness > 0 and math.isfinite(self.softness)):
+            raise ValueError(f"SimConfig.softness must be > 0 (the contact's sharpness), got "
+                             f"{self.softness}")
         if not 1 <= self.substeps <= MAX_SUBSTEPS:
             raise ValueError(f"SimConfig.substeps must be in 1..{MAX_SUBSTEPS}, got "
                              f"{self.substeps}")
-        if len(self.gravity) != 3:
-            raise ValueError(f"SimConfig.gravity must have 3 components, got {self.gravity}")
+        if len(self.gravity) != 3 or not all(math.isfinite(g) for g in self.gravity):
+            raise ValueError(f"SimConfig.gravity must have 3 finite components, got "
+                             f"{self.gravity}")
         if self.dtype not in ("float32", "float64"):
             raise ValueError(f"SimConfig.dtype must be 'float32' or 'float64', got {self.dtype!r}")
 

@@ -274,18 +274,34 @@ def _json_sim(sim: dict) -> dict:
     return {k: list(v) if isinstance(v, tuple) else v for k, v in sim.items()}
 
 
+_OBJECT_FIELDS = ("name", "color", "shape", "material", "E", "nu", "yield_stress")
+
+
+def _objects_differ(first: Scene, kf: Scene) -> str | None:
+    """What differs between key frame 0's objects and another key frame's, or None."""
+    a, b = first.objects, kf.objects
+    if [o.name for o in a] != [o.name for o in b]:
+        return (f"key frame 0 has {[o.name for o in a]}, this one {[o.name for o in b]}")
+    for oa, ob in zip(a, b):
+        for f in _OBJECT_FIELDS[1:]:
+            va, vb = getattr(oa, f), getattr(ob, f)
+            if va != vb:
+                return f"object {oa.name!r}: {f} is {va!r} in key frame 0, {vb!r} here"
+    return None
+
+
 def task_json(task: Task) -> dict:
     """The `task.json` content of a task (a plain JSON-able dict)."""
     if not task.keyframes:
         raise TaskFormatError("<memory>", "keyframes", "a task needs at least one key frame")
     first = task.keyframes[0]
     for k, kf in enumerate(task.keyframes):
-        if [(o.name, o.color, o.shape, o.material) for o in kf.objects] != [
-            (o.name, o.color, o.shape, o.material) for o in first.objects
-        ]:
+        why = _objects_differ(first, kf)
+        if why:
             raise TaskFormatError(
-                "<memory>", f"keyframes[{k}]", "key frames disagree on the objects"
-            )
+                "<memory>", f"keyframes[{k}]", f"key frames disagree on the objects: {why} "
+                "(every key frame holds the same objects, in the same order, with the same "
+                "name, colour, shape, material and material overrides; only positions change)")
     return {
         "format_version": FORMAT_VERSION,
         "name": task.name,
@@ -351,7 +367,8 @@ def save_task(task: Task, path) -> Path:
     if path.is_dir():
         os.chmod(tmp, path.stat().st_mode & 0o7777)
     try:
-        text = json.dumps(meta, indent=2, sort_keys=False, allow_nan=False) + "\n"
+        text = json.dumps(meta, indent=2, sort_keys=False, allow_nan=False,
+                          ensure_ascii=False) + "\n"  # UTF-8, as the format says
         _write_file(tmp / TASK_FILE, text.encode("utf-8"))
         for fname, arrays in zip(meta["keyframes"], frames):
             _write_file(tmp / fname, _npz_bytes(arrays))

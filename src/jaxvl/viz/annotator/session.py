@@ -653,17 +653,25 @@ class AnnotatorSession:
             if "program" not in fields and st.program == default_program(st.tool):
                 fields["program"] = default_program(fields["tool"])
         if "horizon" in fields:
-            h = int(fields["horizon"])
-            if h < 1:
-                raise ValueError(f"horizon must be >= 1, got {h}")
-            fields["horizon"] = h
+            h = fields["horizon"]  # a number box may give 30.0; 5.7 steps is no horizon
+            if isinstance(h, bool) or not isinstance(h, (int, float)) or h != int(h) or h < 1:
+                raise ValueError(f"horizon must be a whole number of env steps >= 1, got "
+                                 f"{h!r}")
+            fields["horizon"] = int(h)
         if "threshold" in fields:
             t = float(fields["threshold"])
             if not 0.0 <= t <= 1.0:
                 raise ValueError(f"threshold must lie in [0, 1], got {t}")
             fields["threshold"] = t
+        if "check_no_break" in fields and not isinstance(fields["check_no_break"], bool):
+            raise ValueError(f"check_no_break must be True or False, got "
+                             f"{fields['check_no_break']!r}")  # "no" is truthy
         if "check_split" in fields and fields["check_split"] is not None:
-            fields["check_split"] = int(fields["check_split"])
+            n = fields["check_split"]
+            if isinstance(n, bool) or not isinstance(n, (int, float)) or n != int(n) or n < 2:
+                raise ValueError(f"check_split must be a number of pieces >= 2, or None, got "
+                                 f"{n!r}")
+            fields["check_split"] = int(n)
         self.stages[i] = dataclasses.replace(st, **fields)
         return self.stages[i]
 
