@@ -164,6 +164,14 @@ def test_stages_save_and_load_round_trip(tmp_path):
     bad.mkdir()
     with pytest.raises(TaskFormatError):
         other.load(bad)
+    # saving the same task again replaces it; another task into its folder (the page's
+    # folder box keeps tasks/<first name>) is refused and the stored task kept
+    assert other.save(path) == path
+    before = {p.name: p.read_bytes() for p in path.iterdir()}
+    other.name = "another"
+    with pytest.raises(ValueError, match=f"{path} holds the task 't', and saving 'another'"):
+        other.save(path)
+    assert {p.name: p.read_bytes() for p in path.iterdir()} == before
 
 
 def test_task_needs_two_keyframes_and_a_known_category(tmp_path):

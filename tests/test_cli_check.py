@@ -98,3 +98,24 @@ def test_a_program_file_with_a_byte_order_mark_checks(task_dir, tmp_path, capsys
     f.write_bytes(b"\xef\xbb\xbf" + GOOD.encode())
     assert main(["check", str(f), "--task", str(task_dir)]) == 0
     assert "ok (1 stage(s))" in capsys.readouterr().out
+
+
+def test_a_term_that_compares_a_value_with_itself_is_warned(task_dir, tmp_path, capsys):
+    """`similar('cube', 'cube')` (goal(...) forgotten) checks, and is 0 for every
+    trajectory; check still passes (exit 0) but warns with the term's position, and a
+    term with a goal gets no warning."""
+    from jaxvl import dsl
+    from jaxvl.tasks import load_task
+
+    f = tmp_path / "same.dsl"
+    f.write_text("stage(sample('knife'),\n  optimize(require(similar('cube', 'cube')),\n"
+                 "           keep(y(com('cube')) < y(com('cube')))))")
+    assert main(["check", str(f), "--task", str(task_dir)]) == 0
+    cap = capsys.readouterr()
+    lines = [ln for ln in cap.err.splitlines() if "compares a value with itself" in ln]
+    assert len(lines) == 2 and lines[0].startswith(f"{f}:2:20: similar(...)")
+    assert lines[1].startswith(f"{f}:3:") and "lt(...)" in lines[1]
+    assert "ok (1 stage(s))" in cap.out
+    task = load_task(task_dir)
+    good = dsl.check(dsl.parse(GOOD), task.keyframes[0], task.keyframes[1])
+    assert dsl.lint(good) == []

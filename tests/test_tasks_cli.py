@@ -296,3 +296,18 @@ def test_show_finds_what_jaxvl_solve_wrote_under_runs(tmp_path, capsys, monkeypa
     out = capsys.readouterr().out
     assert "stored results (runs/cut_half):" in out and "ours_500it" in out
     assert any(ln.split()[:3] == ["mine", "ours", "500"] for ln in out.splitlines())
+
+
+def test_validate_warns_where_a_program_term_is_always_zero(root, tmp_path, capsys):
+    from jaxvl.tasks import load_task
+
+    t = load_task(root / "toy")
+    t.stages[1].program = ('ball = get("ball")\n'
+                           'stage(sample("knife"), optimize(require(similar(ball, ball))))\n')
+    save_task(t, tmp_path / "zero")
+    capsys.readouterr()
+    assert main(["tasks", "validate", str(tmp_path / "zero")]) == 0  # a warning, not a fail
+    out = capsys.readouterr().out
+    assert (f"warn {tmp_path / 'zero'}: stage 1: line 2:41: similar(...) compares a value "
+            "with itself") in out
+    assert "stage 0: line" not in out

@@ -62,6 +62,10 @@ def run(args) -> int:
         print(f"stage {st.index} (line {st.line}): tool {st.tool}; pose constraints: {cons}; "
               + (f"pose conditions (scored): {conds}; " if conds else "")
               + f"terms: {', '.join(st.term_names)}")
+    from jaxvl.dsl import lint
+
+    for w in lint(prog.checked):
+        print(f"{name}:{w} (warning)", file=sys.stderr)
     print(f"{name}: ok ({len(prog.stages)} stage(s))")
     return 0
 

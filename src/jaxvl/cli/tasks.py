@@ -118,6 +118,22 @@ def check_sim_recorded(task) -> list[str]:
     return [line]
 
 
+def lint_programs(task) -> list[str]:
+    """`jaxvl.dsl.lint`'s warnings on the stages' programs that check (a term that is 0
+    whatever the tool does), each with its stage."""
+    from jaxvl import dsl
+
+    out = []
+    for k, stage in enumerate(task.stages):
+        try:
+            checked = dsl.check(dsl.parse(stage.program), task.keyframes[k],
+                                task.keyframes[k + 1])
+        except dsl.DSLError:
+            continue  # check_programs says why
+        out += [f"stage {k}: line {w}" for w in dsl.lint(checked)]
+    return out
+
+
 def check_overlaps(task) -> list[str]:
     """Key frames in which two objects' particles overlap (`scene.validate.check_overlap`:
     closer than half their spacing): in the simulator they would share the space at twice
@@ -257,7 +273,7 @@ def _cmd_validate(args) -> int:
             print(f"ok   {p} ({t.category}, {n} stage{'' if n == 1 else 's'}, "
                   f"{t.n_particles} particles)")
         for w in (check_sim_recorded(t) + check_fixed_objects(t) + check_idle_success(t)
-                  + check_overlaps(t)):
+                  + check_overlaps(t) + ([] if args.no_programs else lint_programs(t))):
             print(f"warn {p}: {w}")
     return 2 if missing else 1 if failed else 0
 

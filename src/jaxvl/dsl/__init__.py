@@ -112,7 +112,7 @@ ambiguous_object, unknown_tool, type, structure, range), ``.line``, ``.column`` 
 ``.message``; ``str(err)`` shows ``line:col``, the source line and a caret.
 """
 
-from jaxvl.dsl.checker import FUNCTIONS, CheckedProgram, CheckedStage, Value, check
+from jaxvl.dsl.checker import FUNCTIONS, CheckedProgram, CheckedStage, Value, check, lint
 from jaxvl.dsl.compiler import (
     DEFAULT_WEIGHTS,
     CompileConfig,
@@ -151,6 +151,7 @@ __all__ = [
     "compile_stage",
     "grammar_path",
     "keep_frames",
+    "lint",
     "parse",
     "require_frame",
     "resolve",

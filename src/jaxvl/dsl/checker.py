@@ -657,6 +657,31 @@ class _Checker:
                                      f"{where}, which uses {tool!r}", n)
 
 
+def _shape(v: Value) -> tuple:
+    """A Value without its source positions: two equal shapes compute the same thing."""
+    return (v.type, v.op, v.params, tuple(_shape(a) for a in v.args))
+
+
+# Conds that are 0 when their two arguments are the same value, whatever the tool does.
+_ZERO_ON_EQUAL = {"similar": "similar", "l2": "l2", "hinge": "the comparison"}
+
+
+def lint(checked: CheckedProgram) -> list[str]:
+    """Warnings on a program that checks but cannot mean what it says (`jaxvl check` and
+    `jaxvl tasks validate` print them; nothing refuses them): a term comparing a value
+    with itself, such as `similar(dough, dough)` where `goal(dough)` was meant, is 0 for
+    every trajectory and so gives the optimiser nothing. Each is `line:col: message`."""
+    out = []
+    for st in checked.stages:
+        for v in (*st.sample.walk(), *st.optimize.walk()):
+            what = _ZERO_ON_EQUAL.get(v.op)
+            if what and len(v.args) == 2 and _shape(v.args[0]) == _shape(v.args[1]):
+                name = f"{v.params[0]}(...)" if v.op == "hinge" else f"{v.op}(...)"
+                out.append(f"{v.line}:{v.column}: {name} compares a value with itself, so it "
+                           f"is 0 whatever the tool does (is a goal(...) missing?)")
+    return out
+
+
 def check(program: nodes.Program, scene: Scene, goal_scene: Scene | None = None
           ) -> CheckedProgram:
     """Resolve names and object descriptions, check types and structure.

@@ -103,6 +103,17 @@ def default_program(tool: str) -> str:
     )
 
 
+def _task_name_at(path: Path) -> str | None:
+    """The name in `path/task.json`, or None where there is none (or it does not read)."""
+    import json
+
+    try:
+        name = json.loads((path / "task.json").read_text(encoding="utf-8")).get("name")
+    except (OSError, ValueError, AttributeError):
+        return None
+    return name if isinstance(name, str) else None
+
+
 class AnnotatorSession:
     """Editing state and actions of the task annotator.
 
@@ -730,6 +741,12 @@ class AnnotatorSession:
         problems = self.check_programs()
         if problems:
             raise ValueError("not saved: " + "; ".join(problems))
+        other = _task_name_at(Path(path))
+        if other is not None and other != task.name:
+            # the folder box kept tasks/<first name>: the next task would replace this one
+            raise ValueError(f"not saved: {path} holds the task {other!r}, and saving "
+                             f"{task.name!r} there would replace it; choose another folder "
+                             f"(or give this task that name)")
         out = save_task(task, path)
         load_task(out)
         return out
