@@ -363,6 +363,11 @@ CORRUPTIONS = {
     ),
     "extra frame file": (_write("keyframe_003.npz", b"PK"), "keyframe_003.npz", "file"),
     "missing frame": (_delete(F1), F1, "file"),
+    # a typo in task.json's list: the list is named, not the real file it missed
+    "frame name typo": (_edit_json(lambda m: m["keyframes"].__setitem__(1, "keyframe_0001.npz")),
+                        J, "keyframes[1]"),
+    "repeated key": (_edit_json(lambda m: json.dumps(m)[:-1] + ', "name": "again"}',
+                                as_text=True), J, "file"),
     "npz truncated": (_truncate(F1, -1), F1, "file"),
     "npz garbage": (_write(F2, b"\x89garbage" * 50), F2, "file"),
     "npz empty": (_write(F0, b""), F0, "file"),

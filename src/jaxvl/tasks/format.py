@@ -715,7 +715,8 @@ def load_task(path) -> Task:
         raise TaskFormatError(path, "path", "not a task directory")
     try:
         text = jfile.read_bytes().decode("utf-8")
-        meta = json.loads(text, parse_constant=_refuse_constant)
+        meta = json.loads(text, parse_constant=_refuse_constant,
+                          object_pairs_hook=_no_repeated_keys)
     except FileNotFoundError:
         raise TaskFormatError(jfile, "file", "missing") from None
     except (UnicodeDecodeError, json.JSONDecodeError, ValueError) as e:
@@ -775,9 +776,16 @@ def load_task(path) -> Task:
     if len(set(frames)) != len(frames):
         raise TaskFormatError(jfile, "keyframes", "repeated key frame file names")
     listed = set(frames)
+    unlisted = sorted(p.name for p in path.glob("*.npz") if p.name not in listed)
+    for k, f in enumerate(frames):  # a typo in a listed name: the name is at fault, not the file
+        if unlisted and not (path / f).is_file():
+            raise TaskFormatError(jfile, f"keyframes[{k}]", f"{f!r} is not in {path}; the key "
+                                  f"frame files there not listed: {', '.join(unlisted)}")
     for p in sorted(path.glob("*.npz")):
         if p.name not in listed:
-            raise TaskFormatError(p, "file", "key frame file not listed in task.json keyframes")
+            raise TaskFormatError(p, "file", "key frame file not listed in task.json keyframes "
+                                  "(a task directory holds its key frames only: move other "
+                                  ".npz files elsewhere)")
     scenes, first_ids = [], None
     for k, f in enumerate(frames):
         fpath = path / f
@@ -796,6 +804,17 @@ def load_task(path) -> Task:
         return Task(name, category, scenes, stages, sim, description)
     except SceneError as e:
         raise TaskFormatError(jfile, "objects", str(e)) from None
+
+
+def _no_repeated_keys(pairs: list[tuple]) -> dict:
+    """A JSON object whose keys are all different (json keeps the last of two silently,
+    so a hand edit that adds "threshold" a second time would win unseen)."""
+    out = {}
+    for k, v in pairs:
+        if k in out:
+            raise ValueError(f"the key {k!r} appears twice in one object")
+        out[k] = v
+    return out
 
 
 def _refuse_constant(token: str):
