@@ -75,6 +75,22 @@ def test_an_exact_name_wins():
     assert resolve("everything", sc) == (0, 1, 2, 3, 4)
 
 
+def test_an_object_named_like_a_tool_is_the_object_where_one_may_stand():
+    """com takes an object: with an object called "board", com("board") is it (it was
+    the board tool, and with a gripper stage an unknown_tool error). Where no object is
+    so named, a tool's name is still the tool."""
+    sc = scene(obj("board", "white", "box", (0.7, 0.2, 0.5)),
+               obj("cube", "red", "cube", (0.3, 0.2, 0.5), seed=1))
+    for tool in ("board", "gripper"):
+        ck = check(parse(f'stage(sample("{tool}"), optimize(require(gt(0, x(com("board"))))))'),
+                   sc, sc)
+        ops = [(n.op, n.params) for n in ck.stages[0].optimize.walk()
+               if n.op in ("tool_pos", "objects")]
+        assert ops == [("objects", ((0,),))]
+    ck = check(parse('stage(sample("knife"), optimize(require(gt(0, x(com("knife"))))))'), sc, sc)
+    assert [n.op for n in ck.stages[0].optimize.walk() if n.op == "tool_pos"] == ["tool_pos"]
+
+
 def test_plurals_in_s_and_in_es():
     """"ropes" is rope + s, "boxes" box + es: both endings are tried (stripping "es"
     first read "ropes" as "rop" and "spheres" as "spher", names of nothing)."""

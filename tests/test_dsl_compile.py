@@ -273,6 +273,17 @@ def test_temporal_frames_exact(temporal, frames):
         assert set(range(a, b)) == frames
 
 
+def test_a_fraction_names_the_frame_it_says_despite_rounding():
+    """0.58 x 50 is 28.999999999999996 in floating point: the original's int() took frame
+    28 for require(c, end=0.58) at horizon 50, and keep(c, end=0.58) stopped a frame short
+    at 51 frames x 0.58 = 29.58 only by luck. The frame is now the one the fraction names."""
+    assert 0.58 * 50 < 29 and 0.29 * 100 < 29 and 0.57 * 100 < 57  # the products themselves
+    assert dsl.require_frame(51, 0.58) == 29
+    assert dsl.require_frame(101, 0.29) == 29 and dsl.require_frame(101, 0.57) == 57
+    assert dsl.keep_frames(100, 0.29, 0.57) == (29, 57)
+    assert dsl.require_frame(11, 0.33) == 3 and dsl.keep_frames(11, 0.25, 0.5) == (2, 5)
+
+
 def _fractions(temporal):
     args = temporal[len(f"keep({C}"):].strip(", )").replace("start=", "").replace("end=", "e")
     parts = [p.strip() for p in args.split(",") if p.strip()]

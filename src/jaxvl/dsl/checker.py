@@ -61,24 +61,27 @@ FUNCTIONS: dict[str, tuple[str, str]] = {
     "y": ("y(v: Vec) -> Scalar", "y component (up)"),
     "z": ("z(v: Vec) -> Scalar", "z component (front to back)"),
     "l2": ("l2(a: Vec, b: Vec) -> Cond", "Euclidean distance"),
-    "lt": ("lt(a: Scalar, b: Scalar) -> Cond", "relu(a - b)"),
-    "le": ("le(a: Scalar, b: Scalar) -> Cond", "relu(a - b)"),
-    "gt": ("gt(a: Scalar, b: Scalar) -> Cond", "relu(b - a)"),
-    "ge": ("ge(a: Scalar, b: Scalar) -> Cond", "relu(b - a)"),
+    "lt": ("lt(a: Scalar | Vec, b: Scalar | Vec) -> Cond",
+           "relu(a - b); for Vecs summed over x, y, z (a Scalar is broadcast), as the paper's table allows"),
+    "le": ("le(a: Scalar | Vec, b: Scalar | Vec) -> Cond", "relu(a - b), as lt"),
+    "gt": ("gt(a: Scalar | Vec, b: Scalar | Vec) -> Cond", "relu(b - a), as lt"),
+    "ge": ("ge(a: Scalar | Vec, b: Scalar | Vec) -> Cond", "relu(b - a), as lt"),
     "similar": ("similar(a: Obj | Goal, b: Obj | Goal) -> Cond", "Sinkhorn EMD shape distance"),
     "touch": ("touch(o: Obj) -> Cond", "tool-to-object distance"),
-    "away": ("away() -> Cond", "the tool keeps away from every object"),
+    "away": ("away() -> Cond", ("0.1 relu(0.1 - gap): the tool at least 0.1 beyond eps (0.01) from "
+             "every object (the original's -min(gap, 0.1))")),
     "fix_place": ("fix_place(o: Obj) -> Cond", "mean squared displacement from the start"),
     "fix_shape": ("fix_shape(o: Obj) -> Cond", "fix_place after removing the c.o.m. motion"),
     "no_break": ("no_break(o: Obj) -> Cond", "neighbour pairs of the first frame stay close"),
-    "roll": ("roll() -> Scalar", "tool rotation about x since the stage start"),
-    "pitch": ("pitch() -> Scalar", "tool rotation about y since the stage start"),
-    "yaw": ("yaw() -> Scalar", "tool rotation about z since the stage start"),
+    "roll": ("roll() -> Scalar", "|tool rotation about x| since the stage start"),
+    "pitch": ("pitch() -> Scalar", "|tool rotation about y| since the stage start"),
+    "yaw": ("yaw() -> Scalar", "|tool rotation about z| since the stage start"),
     "vertical": ("vertical() -> Cond", "the tool's main (body y) axis is vertical"),
     "horizontal": ("horizontal() -> Cond", "the tool's main (body y) axis is horizontal"),
     "and": ("and(c: Cond, ...) -> Cond", "all of them (sum)"),
     "keep": ("keep(c: Cond, start: Number = 0, end: Number = 1) -> Temporal",
-             "c over the frames in [start, end]"),
+             ("c over frames floor(start T) .. floor(end T) - 1 of T = horizon + 1 (the original's "
+             "rule: end=0.5 stops before the middle frame)")),
     "require": ("require(c: Cond, end: Number = 1) -> Temporal", "c at fraction end"),
     "grasp": ("grasp(o: Obj) -> PoseCond", "gripper centred on the object, open around it"),
     "above": ("above(o: Obj) -> PoseCond", "tool centre over the object's top"),
@@ -291,7 +294,11 @@ class _Checker:
             return Value("Scalar", "const", params=v.params, line=v.line, column=v.column)
         if v.type == "Str":
             text = v.params[0]
-            if "Vec" in want and canonical_tool(text) is not None:
+            # An object named exactly so is that object where one may stand ("board" is
+            # the object called board, not the board tool, in com("board")).
+            named = ("Obj" in want or "Points" in want) and any(
+                o.name == text for o in self.scene.objects)
+            if "Vec" in want and canonical_tool(text) is not None and not named:
                 return Value("Vec", "tool_pos", params=(canonical_tool(text),), line=v.line,
                              column=v.column)
             if "Obj" in want or "Points" in want:

@@ -463,7 +463,7 @@ class _StageCompiler:
             terms = {}
             for name, (kind, params, fn) in zip(names, fns):
                 if kind == "require":
-                    t = int((frames - 1) * params[0])
+                    t = require_frame(frames, params[0])
                     val = fn(Frame(x[t], tq[t], x0, q0))
                 else:
                     a, b = keep_frames(frames, params[0], params[1])
@@ -557,16 +557,30 @@ class _StageCompiler:
         )
 
 
+# A fraction times a frame count that is an integer on paper (0.58 x 50 = 29) can come out
+# of floating point a hair below it (28.999999999999996); the original's int() then took
+# the frame before. The floor is taken this far above the product instead, so a fraction
+# means the frame it names on paper (no program of the task set lands on such a product,
+# so none of its stored results changes).
+_FRAME_EPS = 1e-9
+
+
+def _frame_floor(v: float) -> int:
+    return math.floor(v + _FRAME_EPS)
+
+
 def keep_frames(frames: int, start: float, end: float) -> tuple[int, int]:
-    """The frame range [a, b) a keep(c, start, end) sees in a trajectory of `frames` frames."""
-    a = min(int(start * frames), frames - 1)
-    b = min(max(int(end * frames), a + 1), frames)
+    """The frame range [a, b) a keep(c, start, end) sees in a trajectory of `frames` frames
+    (the original's rule: frames floor(start x frames) to floor(end x frames) - 1)."""
+    a = min(_frame_floor(start * frames), frames - 1)
+    b = min(max(_frame_floor(end * frames), a + 1), frames)
     return a, b
 
 
 def require_frame(frames: int, end: float) -> int:
-    """The frame a require(c, end) sees in a trajectory of `frames` frames."""
-    return int((frames - 1) * end)
+    """The frame a require(c, end) sees in a trajectory of `frames` frames: floor((frames
+    - 1) x end), the frame at fraction `end` of the horizon."""
+    return _frame_floor((frames - 1) * end)
 
 
 def _config(weights, temporal_weight, keep_reduce, config) -> CompileConfig:
