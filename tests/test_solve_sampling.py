@@ -202,3 +202,23 @@ def test_double_pushers_grasp_takes_the_closing_axis_from_an_explicit_pitch(turn
     assert a < lo[k] and b > hi[k]  # one on each side of the mat
     # ...and close to it: within the grasp's 1-6 cm of slack plus a plate's half thickness
     assert lo[k] - a < 0.06 + 0.02 and b - hi[k] < 0.06 + 0.02
+
+
+def test_a_drawn_gripper_gap_never_starts_below_the_fingers_stop():
+    """The gap is drawn from [0.02, 0.3], but the fingers touch at min_gap (0.06): a draw
+    below it started them inside each other, and the first step opened them by up to
+    0.04 at once. It starts at the stop; a gap at or above it is kept to the bit."""
+    from jaxvl.solve.sampling import params_to_pose
+    from jaxvl.solve.stage import random_pose, stream_key
+
+    spec = get_tool("gripper")
+    assert spec.min_gap == pytest.approx(0.06)
+    p = jnp.asarray(spec.default_pose, jnp.float32)
+    assert float(params_to_pose(spec, p.at[6].set(0.03))[6]) == pytest.approx(spec.min_gap)
+    kept = params_to_pose(spec, p.at[6].set(0.0725))
+    assert np.array_equal(np.asarray(kept), np.asarray(p.at[6].set(0.0725)))
+    box = pose_box(spec, (), X)
+    assert box.lo[6] < spec.min_gap  # draws below the stop do happen
+    for k in range(6):  # a few streams, as "- Sample" draws them
+        q, _ = random_pose(spec, X, stream_key(0, f"t{k}/stage 0"), n=64)
+        assert q[6] >= np.float32(spec.min_gap)

@@ -103,7 +103,14 @@ def default_params(spec: ToolSpec) -> np.ndarray:
 
 
 def params_to_pose(spec: ToolSpec, p: jax.Array) -> jax.Array:
-    """Sampling parameters (param_dim,) -> the tool's pose vector (pose_dim,)."""
+    """Sampling parameters (param_dim,) -> the tool's pose vector (pose_dim,).
+
+    A gripper's gap is drawn from [0.02, 0.3] but stops at `spec.min_gap` (0.06), where
+    the fingers touch: a draw below it starts the fingers at the stop. (It started them
+    inside each other, and the first step opened them by up to 0.04 at once; only draws
+    without a `grasp`, the "- Sample" ablation's, reach it.)"""
+    if spec.layout == "gripper" and spec.min_gap is not None:
+        return p.at[6].set(jnp.maximum(p[6], jnp.asarray(spec.min_gap, p.dtype)))
     if spec.layout != "pair":
         return p
     from jaxvl.geom import euler_to_matrix
