@@ -7,7 +7,8 @@ radius of yield_stress / (2 mu)). Units: stress over density, with density 1.
 
 The presets are the GUI materials of the DiffVL paper. Only dough is given by the original
 code (E 5000, nu 0.2, yield 50, the default of every object); the others are chosen here to
-span the same range the original's tasks used (yield 2 for cutting, 1000 for near-rigid), and
+span the same range the original's tasks used (yield 2 for cutting, which the task set's cut
+tasks raise to 5 per object; 1000 for near-rigid), and
 every E is kept inside the explicit stability bound of both `SimConfig()` and
 `SimConfig.reduced()` (P-wave CFL number c dt / dx <= 0.7, c = sqrt((lambda + 2 mu) / rho)):
 

@@ -33,7 +33,8 @@ import numpy as np
 
 from jaxvl.sim import ToolSpec, tool_sdf
 
-# Domain margins: the simulator clamps particles to [3dx, 1-3dx]; keep tools inside too.
+# Tool-centre limits, a fixed margin inside the unit box (not the simulator's particle domain
+# [bound dx, 1 - bound dx], which is 0.047 at 64^3 and 0.094 at 32^3): tools may reach past it.
 _LO, _HI = 0.06, 0.94
 COLLISION_PENALTY = 1e3
 
