@@ -426,7 +426,14 @@ def replay_results(tasks, names=None, out: Path | None = None, again: bool = Fal
         except UnreadableFileError:
             done = {}
     cpu = machine_info()["cpu"]
-    for f in sorted((RESULTS / "solve").glob("*/*/summary.json")):
+    stored = sorted((RESULTS / "solve").glob("*/*/summary.json"))
+    present = {str(f.parent.relative_to(RESULTS / "solve")) for f in stored}
+    gone = [k for k in done if k not in present]  # results removed since
+    for k in gone:
+        del done[k]
+    if gone and out is not None:
+        atomic_write_json(out, {"machine": machine_info(), "results": done})
+    for f in stored:
         rel = str(f.parent.relative_to(RESULTS / "solve"))
         if names is not None and rel.split("/")[0] not in names:
             continue

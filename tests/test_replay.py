@@ -171,6 +171,13 @@ def test_bench_replay_goes_through_the_stored_results_and_resumes(two_stage, sol
         redone = bench.replay_results([two_stage], out=log, fresh=fresh, **kw)
         assert fresh == set(done) and redone[f"{two_stage.name}/ours"]["bit_for_bit"]
         assert "2 of the 2 simulated in this run" in bench.replay_summary(redone, fresh)
+    # a result removed since leaves the log (it was counted as stored forever)
+    import shutil as _sh
+
+    _sh.move(str(old), str(tmp_path / "old_aside"))
+    assert set(bench.replay_results([two_stage], out=log)) == {f"{two_stage.name}/ours"}
+    assert list(json.loads(log.read_text())["results"]) == [f"{two_stage.name}/ours"]
+    _sh.move(str(tmp_path / "old_aside"), str(old))
     # ... and a result whose summary changed since
     s = tree / "solve" / two_stage.name / "ours" / "summary.json"
     s.write_text(s.read_text() + "\n")
