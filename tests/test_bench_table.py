@@ -116,16 +116,22 @@ def test_solve_time_rows_merge_by_scale_and_device():
     assert mod.merge_rows(None, quick) == quick
 
 
-def test_a_run_of_one_method_keeps_the_others_in_the_table(bench, tmp_path, monkeypatch):
-    """--methods picks what to solve, not what the table shows (it once dropped every row
-    but the re-solved method's from the stored table)."""
+def _two_summaries(bench, root, monkeypatch):
+    """Stored move_push results of ours (a success) and CPDeform at 100 iterations under
+    `root`, which becomes bench_solve's results directory."""
     for method in ("ours", "cpdeform"):
-        d = tmp_path / "solve" / "move_push" / f"{method}_100it"
+        d = root / "solve" / "move_push" / f"{method}_100it"
         d.mkdir(parents=True)
         (d / "summary.json").write_text(json.dumps({
             "task": "move_push", "method": method, "config": {"solve": {"iters": 100}},
-            "final": {"success": method == "ours", "iou": 0.9, "seconds": 1.0}}))
-    monkeypatch.setattr(bench, "RESULTS", tmp_path)
+            "final": {"success": method == "ours", "iou": 0.9, "seconds": 12.5}}))
+    monkeypatch.setattr(bench, "RESULTS", root)
+
+
+def test_a_run_of_one_method_keeps_the_others_in_the_table(bench, tmp_path, monkeypatch):
+    """--methods picks what to solve, not what the table shows (it once dropped every row
+    but the re-solved method's from the stored table)."""
+    _two_summaries(bench, tmp_path, monkeypatch)
     assert bench.main(["--full", "--iters", "100", "--stages", "single", "--methods", "ours",
                        "--table-only"]) == 0
     table = json.loads((tmp_path / "solve_table_full_100it.json").read_text())["table"]
@@ -135,13 +141,7 @@ def test_a_run_of_one_method_keeps_the_others_in_the_table(bench, tmp_path, monk
 def test_a_table_is_rebuilt_byte_for_byte(bench, tmp_path, monkeypatch):
     """A table is a function of the stored results: --table-only writes the same bytes
     again (the JSON once carried the run's own wall time, so no rebuild matched)."""
-    for method in ("ours", "cpdeform"):
-        d = tmp_path / "solve" / "move_push" / f"{method}_100it"
-        d.mkdir(parents=True)
-        (d / "summary.json").write_text(json.dumps({
-            "task": "move_push", "method": method, "config": {"solve": {"iters": 100}},
-            "final": {"success": method == "ours", "iou": 0.9, "seconds": 12.5}}))
-    monkeypatch.setattr(bench, "RESULTS", tmp_path)
+    _two_summaries(bench, tmp_path, monkeypatch)
     args = ["--full", "--iters", "100", "--stages", "single", "--table-only"]
     files = [tmp_path / f"solve_table_full_100it.{ext}" for ext in ("json", "md")]
     assert bench.main(args) == 0
