@@ -365,3 +365,49 @@ def test_a_resumed_run_says_where_it_resumes(tmp_path, capsys):
     err = capsys.readouterr().err
     assert err.startswith(f"stage 0: resuming from {ck} at iteration 10 of 12 (best loss "
                           f"{best:.4g} at ")
+
+
+def test_a_run_killed_before_its_last_actions_were_evaluated_resumes_with_them(tmp_path):
+    """After the last iteration's checkpoint the optimiser evaluates the last update's
+    actions once more (on a falling loss they are the best). A run that died between that
+    checkpoint and the evaluation (a kill, a Ctrl-C in the last iteration) must do it when
+    resumed, or the resumed result is worse than an uninterrupted one's."""
+    from jaxvl.solve.optimize import make_update_fn
+
+    cfg = OptimConfig(iters=10, lr=0.05, checkpoint_every=3, progress=False)
+    full = optimize_actions(quad, 4, 3, cfg)
+    assert full.best_iter == cfg.iters  # the quadratic's loss falls: the last actions win
+
+    class Killed(Exception):
+        pass
+
+    opt, update = make_update_fn(quad, cfg.lr)
+    calls = []
+
+    def dies_at_the_final_evaluation(*args):
+        calls.append(1)
+        if len(calls) == cfg.iters + 1:
+            raise Killed
+        return update(*args)
+
+    ck = tmp_path / "ck.npz"
+    with pytest.raises(Killed):
+        optimize_actions(quad, 4, 3, cfg, checkpoint=ck,
+                         update_fn=(opt, dies_at_the_final_evaluation))
+    assert int(read_npz(ck)["iteration"]) == cfg.iters
+    resumed = optimize_actions(quad, 4, 3, cfg, checkpoint=ck)
+    assert resumed.best_iter == full.best_iter and resumed.best_loss == full.best_loss
+    np.testing.assert_array_equal(resumed.actions, full.actions)  # same arithmetic: the bit
+    # Once evaluated, it is not evaluated again: a further resume makes no update call.
+    assert read_npz(ck)["final_checked"]
+    calls.clear()
+    again = optimize_actions(quad, 4, 3, cfg, checkpoint=ck,
+                             update_fn=(opt, dies_at_the_final_evaluation))
+    assert calls == [] and again.best_loss == full.best_loss
+    # A longer budget goes on from there as an uninterrupted run of that length does.
+    cfg13 = dataclasses.replace(cfg, iters=13)
+    longer = optimize_actions(quad, 4, 3, cfg13, checkpoint=ck)
+    assert not read_npz(ck)["final_checked"] or int(read_npz(ck)["iteration"]) == 13
+    full13 = optimize_actions(quad, 4, 3, cfg13)
+    assert (longer.best_iter, longer.best_loss) == (full13.best_iter, full13.best_loss)
+    np.testing.assert_array_equal(longer.losses, full13.losses)

@@ -320,6 +320,11 @@ def optimize_actions(
     best_feasible: bool | None = None
     seconds_before = 0.0  # time spent by earlier runs of a resumed optimisation
     stopped = False
+    # Whether the last update's actions have been evaluated (after the loop). A run killed
+    # or interrupted between the last iteration's checkpoint and that evaluation resumes
+    # with it still to do; checkpoints from before this flag do it again, which changes
+    # nothing where it was done (the same actions give the same loss, not a better one).
+    final_checked = False
     # The plateau restarts' state: the step's multiplier, the iteration from which the
     # patience is counted (the last new best, or the last restart, whose iteration
     # evaluates the best actions again), and the restarts so far. A restart comes once
@@ -369,6 +374,7 @@ def optimize_actions(
             seconds_before = float(ck["seconds"]) if "seconds" in ck else 0.0
             # A run that `stop` ended is over, whatever budget it is resumed with.
             stopped = bool(ck["stopped"]) if "stopped" in ck else False
+            final_checked = bool(ck["final_checked"]) if "final_checked" in ck else False
             if "scale" in ck:
                 scale, since = float(ck["scale"]), int(ck["since"])
                 restarts = [int(i) for i in ck["restarts"]]
@@ -386,6 +392,7 @@ def optimize_actions(
             best_feasible=-1 if best_feasible is None else int(best_feasible), ranked=ranked,
             feasible_curve=feas_curve,
             skipped=skipped, seconds=seconds_before + time.perf_counter() - t0, stopped=stopped,
+            final_checked=final_checked,
             patience=-1 if cfg.patience is None else cfg.patience, scale=scale, since=since, restarts=np.asarray(restarts, np.int64), lrs=lrs,
             **{f"opt_{i}": np.asarray(v) for i, v in enumerate(jax.tree.leaves(opt_state))},
             **{f"term_{k}": v for k, v in terms.items()},
@@ -405,6 +412,7 @@ def optimize_actions(
         for it in range(start, cfg.iters):
             if stopped:
                 break
+            final_checked = False  # the iterations go on past the evaluated last one
             evaluated = np.asarray(actions)
             lrs[it] = cfg.lr * scale
             actions, opt_state, loss, tvals, ok = update(actions, opt_state, np.float32(scale), data)
@@ -450,8 +458,9 @@ def optimize_actions(
         raise KeyboardInterrupt(f"{label}: interrupted after its last iteration; its "
                                 f"checkpoint {checkpoint} is saved")
     n_run = min(n_done, cfg.iters) if stopped else cfg.iters
-    # The last update's actions were never evaluated; evaluate them once.
-    if start < cfg.iters and not stopped:
+    # The last update's actions were never evaluated; evaluate them once (also when a
+    # resumed checkpoint is of the last iteration but its run ended before this).
+    if not stopped and (start < cfg.iters or (start == cfg.iters and not final_checked)):
         # Reuse the compiled update (its loss is evaluated at its input); discard the step.
         _, _, final_loss, final_terms, final_ok = update(actions, opt_state, np.float32(scale), data)
         final_loss = float(final_loss) if bool(final_ok) else np.inf
@@ -462,7 +471,8 @@ def optimize_actions(
             best_loss, best_iter, best_actions = final_loss, cfg.iters, np.asarray(actions)
             best_feasible = final_feas
             since = cfg.iters
-            save(cfg.iters)
+        final_checked = True
+        save(cfg.iters)
     return OptimResult(
         actions=np.asarray(best_actions, np.float32),
         best_loss=float(best_loss),
