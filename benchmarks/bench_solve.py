@@ -35,7 +35,14 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "src"))
 
 from jaxvl import atomic
-from jaxvl.eval.run import machine_info, progress, run_task, solve_record, task_solve_config
+from jaxvl.eval.run import (
+    machine_info,
+    progress,
+    read_summary,
+    run_task,
+    solve_record,
+    task_solve_config,
+)
 from jaxvl.solve.io import (
     ResultsInUseError,
     UnreadableFileError,
@@ -297,7 +304,7 @@ def collect(tasks, methods) -> list[dict]:
     rows = []
     for d in sorted((RESULTS / "solve").glob("*/*/summary.json")):
         try:
-            s = read_json(d)
+            s = read_summary(d)
         except UnreadableFileError as e:  # left out of the table, said so, not a crash
             print(f"bench_solve: left out of the tables: {e}", file=sys.stderr)
             continue
@@ -390,7 +397,7 @@ def verify_results(tasks) -> list[str]:
     stale = []
     for f in sorted((RESULTS / "solve").glob("*/*/summary.json")):
         try:
-            name = read_json(f)["task"]
+            name = read_summary(f)["task"]
         except UnreadableFileError as e:
             stale.append(f"{f.parent}: {e.path.name} cannot be read: {e.reason}")
             continue
@@ -422,8 +429,14 @@ def replay_results(tasks, names=None, out: Path | None = None, again: bool = Fal
     done = {}
     if out is not None and out.exists():
         try:
-            done = read_json(out).get("results", {})
-        except UnreadableFileError:
+            log = read_json(out)
+            if not isinstance(log, dict) or not isinstance(log.get("results", {}), dict):
+                raise UnreadableFileError(out, "not a replay log (no 'results' object)")
+            done = log.get("results", {})
+        except UnreadableFileError as e:  # never replaced unseen: set aside, said so
+            moved = atomic.set_aside(out)
+            print(f"bench_solve: the replay log {e.path} cannot be read ({e.reason}); set "
+                  f"aside as {moved.name}, and every result is replayed", file=sys.stderr)
             done = {}
     cpu = machine_info()["cpu"]
     stored = sorted((RESULTS / "solve").glob("*/*/summary.json"))
@@ -443,7 +456,7 @@ def replay_results(tasks, names=None, out: Path | None = None, again: bool = Fal
             continue
         entry = {"summary_sha": digest, "replayed_on": cpu}
         try:
-            s = read_json(f)
+            s = read_summary(f)
             entry["solved_on"] = s.get("machine", {}).get("cpu")
             task = by_name.get(s["task"])
             if task is None:
@@ -527,7 +540,7 @@ def cell_progress(d: Path, n_stages: int, method: str, iters: int,
     """
     if (d / "summary.json").is_file():
         try:
-            s = read_json(d / "summary.json")
+            s = read_summary(d / "summary.json")
             got = {"state": "done", "iou": float(s["final"]["iou"]),
                    "success": bool(s["final"]["success"]),
                    "seconds": float(s["final"]["seconds"])}
@@ -628,6 +641,30 @@ def worker_env(jobs: int, environ) -> dict[str, str]:
     if jobs <= 1 or any(v in environ for v in ALLOCATOR_VARS):
         return {}
     return {"XLA_CLIENT_MEM_FRACTION": f"{0.9 / jobs:.3f}"}
+
+
+def _exit_with_parent(parent: int, every: float = 1.0) -> None:
+    """A worker's initializer: end the worker once `parent` (the bench) is gone.
+
+    A bench killed (SIGKILL, or SIGTERM, whose default ends it at once) left its workers
+    solving on, re-parented, holding their results directories' locks, so the next run
+    skipped those cells as in use. A daemon thread looks at the worker's parent every
+    `every` s; once it is not `parent` the worker ends as a kill would end it: its
+    results are written atomically and the next run resumes from the last checkpoint.
+    """
+    import os
+    import threading
+
+    def watch():
+        while True:
+            time.sleep(every)
+            if os.getppid() != parent:
+                print(f"bench_solve: worker {os.getpid()}: the bench (process {parent}) has "
+                      "ended; stopping too (the next run resumes from the last checkpoint)",
+                      file=sys.stderr, flush=True)
+                os._exit(1)
+
+    threading.Thread(target=watch, daemon=True, name="exit-with-parent").start()
 
 
 def _run_job(job) -> str:
@@ -792,7 +829,9 @@ def main(argv=None) -> int:
 
             os.environ.update(worker_env(args.jobs, os.environ))  # the workers inherit it
 
-            with ProcessPoolExecutor(args.jobs, mp_context=mp.get_context("spawn")) as ex:
+            with ProcessPoolExecutor(args.jobs, mp_context=mp.get_context("spawn"),
+                                     initializer=_exit_with_parent,
+                                     initargs=(os.getpid(),)) as ex:
                 for f in as_completed([ex.submit(_run_job, w) for w in work]):
                     print(f.result(), flush=True)
     # Like --tasks, --methods picks what to solve now, not what the table shows: the table

@@ -212,6 +212,13 @@ def test_verify_lists_results_that_would_be_solved_again(bench, tmp_path, monkey
     torn = tmp_path / "res" / "solve" / "t_one" / "cpdeform" / "summary.json"
     torn.parent.mkdir(parents=True)
     torn.write_text('{"task": "t_one", "meth')
+    # JSON, but not a summary: a list, and an object without its final metrics
+    not_one = tmp_path / "res" / "solve" / "t_one" / "ours_x" / "summary.json"
+    not_one.parent.mkdir(parents=True)
+    not_one.write_text("[1, 2]")
+    bare = tmp_path / "res" / "solve" / "t_one" / "ours_y" / "summary.json"
+    bare.parent.mkdir(parents=True)
+    bare.write_text('{"task": "t_one", "method": "ours"}')
     monkeypatch.setattr(bench, "RESULTS", tmp_path / "res")
     monkeypatch.setattr(bench, "TASKS", tmp_path / "tasks")
     assert bench.main(["--full", "--verify"]) == 1
@@ -219,11 +226,16 @@ def test_verify_lists_results_that_would_be_solved_again(bench, tmp_path, monkey
     assert "task 'gone' is not in the task set" in out
     assert "t_one (ours): stage 0 would be solved again: no stored result" in out
     assert "cpdeform: summary.json cannot be read: not valid JSON" in out
-    assert "0 of 3 stored results are current" in out
-    # and the tables leave it out with a line that names it, instead of failing
-    rows = bench.collect(bench.all_tasks(), {"cpdeform"})
-    assert rows == [] and f"left out of the tables: {torn}: not valid JSON" in \
-        capsys.readouterr().err
+    assert "ours_x: summary.json cannot be read: not a solve summary (a JSON list" in out
+    assert "ours_y: summary.json cannot be read: not a solve summary (no dict 'final')" in out
+    assert "0 of 5 stored results are current" in out
+    # and the tables leave them out with a line that names each, instead of failing
+    rows = bench.collect(bench.all_tasks(), {"cpdeform", "ours"})
+    err = capsys.readouterr().err
+    assert [r["task"] for r in rows] == ["t_one"]  # the readable one (ours)
+    assert f"left out of the tables: {torn}: not valid JSON" in err
+    assert f"left out of the tables: {not_one}: not a solve summary" in err
+    assert f"left out of the tables: {bare}: not a solve summary" in err
     assert not (tmp_path / "res" / "solve" / "t_one" / "ours" / "stage_00").exists()
 
 
@@ -529,3 +541,42 @@ def test_no_sample_results_of_an_old_draw_are_marked(bench, tmp_path, monkeypatc
     # today's draw alone: no mark anywhere
     new = [r for r in rows if r["task"] == "new"]
     assert "\u2020" not in bench.build_table(new)[1] + bench.build_task_table(new, tasks)[1]
+
+
+ORPHAN_SCRIPT = """
+import multiprocessing as mp, os, sys, time
+from concurrent.futures import ProcessPoolExecutor
+sys.path.insert(0, sys.argv[1])
+import bench_solve
+ex = ProcessPoolExecutor(1, mp_context=mp.get_context("spawn"),
+                         initializer=bench_solve._exit_with_parent, initargs=(os.getpid(), 0.2))
+print(ex.submit(os.getpid).result(), flush=True)
+ex.submit(time.sleep, 120)  # a long solve
+time.sleep(1.0)
+os._exit(0)  # the bench is killed: nothing of the executor's shutdown runs
+"""
+
+
+def test_a_killed_bench_takes_its_workers_with_it(tmp_path):
+    """A worker outliving its bench kept solving and holding its cell's lock; it now ends
+    within a few of its watcher's periods (0.2 s here) once its parent is gone."""
+    import subprocess
+    import sys
+    import time
+
+    run = subprocess.run([sys.executable, "-c", ORPHAN_SCRIPT, str(REPO / "benchmarks")],
+                         capture_output=True, text=True, timeout=300, check=True,
+                         env={**os.environ, "JAX_PLATFORMS": "cpu"})
+    worker = int(run.stdout.split()[0])
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline:
+        try:
+            state = Path(f"/proc/{worker}/stat").read_text().rsplit(")", 1)[1].split()[0]
+        except (FileNotFoundError, ProcessLookupError):
+            break
+        if state in ("Z", "X"):  # ended, not yet reaped by whoever adopted it
+            break
+        time.sleep(0.1)
+    else:
+        os.kill(worker, 9)
+        pytest.fail(f"worker {worker} still runs 30 s after its bench ended")

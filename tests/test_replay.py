@@ -1,5 +1,7 @@
 """`jaxvl.eval.replay` / `jaxvl replay`: a stored result's actions simulated again."""
 
+import contextlib
+import io
 import json
 from pathlib import Path
 
@@ -184,3 +186,16 @@ def test_bench_replay_goes_through_the_stored_results_and_resumes(two_stage, sol
     again = bench.replay_results([two_stage], out=log)
     assert again[f"{two_stage.name}/ours"]["summary_sha"] != done[
         f"{two_stage.name}/ours"]["summary_sha"]
+    # A damaged log is set aside, said so, and every result is replayed into a new one;
+    # one that is JSON of another shape too.
+    for damage in (log.read_text()[:40], "[1, 2]"):
+        log.write_text(damage)
+        for f in tree.glob("replay.json.unreadable*"):
+            f.unlink()
+        fresh = set()
+        with contextlib.redirect_stderr(io.StringIO()) as err:
+            redone = bench.replay_results([two_stage], out=log, fresh=fresh)
+        assert "the replay log" in err.getvalue() and "set aside as replay.json.unreadable" \
+            in err.getvalue()
+        assert (tree / "replay.json.unreadable").read_text() == damage
+        assert fresh == set(done) and set(json.loads(log.read_text())["results"]) == set(done)

@@ -37,6 +37,10 @@ def test_reading_names_the_file_and_the_fault(tmp_path):
                                                   r"column 1\)") as e:
         read_json(j)
     assert e.value.path == j and isinstance(e.value, ValueError)
+    (tmp_path / "ctl.json").write_text('{"note": "a\tb"}')  # a raw tab inside a string
+    with pytest.raises(UnreadableFileError) as e:
+        read_json(tmp_path / "ctl.json")
+    assert "(Invalid control character at line 1, column 12)" in str(e.value)  # one "at"
     (tmp_path / "bin.json").write_bytes(b"\xff\xfe{}")
     with pytest.raises(UnreadableFileError, match="not UTF-8 text"):
         read_json(tmp_path / "bin.json")
@@ -212,3 +216,21 @@ def test_check_stored_says_whether_a_result_is_current_and_why_not(tiny, tmp_pat
                  sim=task.sim)
     assert check_stored(other, solved) == "it is a result of task 'tiny_push', not 'other'"
     assert check_stored(task, tmp_path) == "no summary.json"
+
+
+@pytest.mark.parametrize("damage", ["<<<<<<< HEAD\n", "[1, 2]"])
+def test_a_damaged_summary_is_set_aside_also_when_a_stage_is_solved_again(tiny, tmp_path,
+                                                                          damage):
+    """A stage solved in the same call used to write the new summary over one that could
+    not be read (or was JSON but no summary), which only a call that solved nothing set
+    aside."""
+    task_dir, solved, summary = tiny
+    out = shutil.copytree(solved, tmp_path / "r")
+    (out / "summary.json").write_text(damage)
+    (out / "stage_00" / "result.json").unlink()  # solved again, from its checkpoint
+    with pytest.warns(UserWarning, match="set aside as summary.json.unreadable and written "
+                                         "anew"):
+        again = run_task(load_task(task_dir), "ours", out, SCFG)
+    assert (out / "summary.json.unreadable").read_text() == damage
+    assert read_json(out / "summary.json")["final"] == again["final"]
+    assert again["stages"][0]["metrics"] == summary["stages"][0]["metrics"]

@@ -304,6 +304,29 @@ def _recompile(program, j, scene, goal_scene, scfg: SolveConfig | None = None):
     return compile_stage(program.checked, j, scene, goal_scene, config=_compile_config(scfg))
 
 
+def read_summary(path: Path) -> dict:
+    """A results directory's summary.json (its path), checked to be one: an object naming
+    its task and method, with `final` metrics (iou, success, seconds) and `config.solve`.
+    `UnreadableFileError` (naming the file and what is wrong) for anything else: not
+    JSON, JSON of another shape, a field missing; a missing file stays FileNotFoundError.
+    """
+    s = read_json(path)
+    if not isinstance(s, dict):
+        raise UnreadableFileError(path, f"not a solve summary (a JSON {type(s).__name__}, "
+                                        "not an object)")
+    for key, kind in (("task", str), ("method", str), ("final", dict), ("config", dict)):
+        if not isinstance(s.get(key), kind):
+            raise UnreadableFileError(path, f"not a solve summary (no {kind.__name__} "
+                                            f"{key!r})")
+    missing = [k for k in ("iou", "success", "seconds") if k not in s["final"]]
+    if missing:
+        raise UnreadableFileError(path, f"not a solve summary (its 'final' lacks "
+                                        f"{', '.join(missing)})")
+    if not isinstance(s["config"].get("solve"), dict):
+        raise UnreadableFileError(path, "not a solve summary (no 'config.solve')")
+    return s
+
+
 class StaleResultError(RuntimeError):
     """A stored result that today's task, code and settings would solve again."""
 
@@ -551,13 +574,10 @@ def _run_stages(task, method: str, out: Path | None, scfg: SolveConfig, cfg: Sim
     if not solved_now and out is not None and (out / "summary.json").exists():
         # Nothing solved here: the stored summary's machine solved it, not this one.
         try:
-            stored = read_json(out / "summary.json")
-        except UnreadableFileError as e:
+            stored = read_summary(out / "summary.json")
+        except UnreadableFileError:
             stored = None  # its stages are all read back; the summary is written anew
-            if not reuse_only:
-                moved = set_aside(out / "summary.json")
-                warnings.warn(f"{e}; set aside as {moved.name} and written anew", stacklevel=2)
-        if isinstance(stored, dict):
+        if stored is not None:
             summary["machine"] = stored.get("machine", summary["machine"])
             summary["code"] = stored.get("code")
             final = stored.get("final")
@@ -574,6 +594,13 @@ def _run_stages(task, method: str, out: Path | None, scfg: SolveConfig, cfg: Sim
             atomic_write_npz(out / "final_state.npz", x=x_cur, colors=frames[0].colors(),
                              object_ids=object_ids, x_goal=frames[(todo[-1] + 1)].positions())
         if not keep_summary:
+            try:  # one that is not a summary is set aside, never written over
+                read_summary(out / "summary.json")
+            except FileNotFoundError:
+                pass
+            except UnreadableFileError as e:
+                moved = set_aside(out / "summary.json")
+                warnings.warn(f"{e}; set aside as {moved.name} and written anew", stacklevel=2)
             atomic_write_json(out / "summary.json", summary)
     return summary
 
@@ -585,7 +612,7 @@ def check_stored(task, results_dir: Path) -> str | None:
     a file cannot be read, the summary is not for this task)."""
     results_dir = Path(results_dir)
     try:
-        s = read_json(results_dir / "summary.json")
+        s = read_summary(results_dir / "summary.json")
     except FileNotFoundError:
         return "no summary.json"
     except UnreadableFileError as e:
