@@ -104,3 +104,32 @@ def test_every_writer_of_user_files_goes_through_it(tmp_path):
               tmp_path / "report.json", *(p for p in saved.iterdir())):
         assert mode(f) == 0o644, f
     assert mode(again) == 0o750
+
+
+FSIZE_SCRIPT = """
+import resource, signal, sys
+from jaxvl import atomic
+signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # else the kernel ends the process
+resource.setrlimit(resource.RLIMIT_FSIZE, (1000, 1000))
+try:
+    atomic.write_bytes(sys.argv[1], b"x" * 5000)
+except OSError as e:
+    print(e.errno, e.filename, e.strerror, sep="|")
+"""
+
+
+def test_a_write_past_a_file_size_limit_names_the_file_and_leaves_nothing(tmp_path):
+    """A full disk or a file size limit fails in write(), whose OSError names no file, so
+    the command line (which prints `cannot use <path>: <reason>` for an OSError with a
+    filename) printed a traceback. A real limit, in a process of its own (RLIMIT_FSIZE)."""
+    import errno
+    import subprocess
+    import sys
+
+    p = tmp_path / "result.json"
+    p.write_text("old")
+    run = subprocess.run([sys.executable, "-c", FSIZE_SCRIPT, str(p)], capture_output=True,
+                         text=True, timeout=60, check=True)
+    code, name, reason = run.stdout.strip().split("|")
+    assert int(code) == errno.EFBIG and name == str(p) and reason == os.strerror(errno.EFBIG)
+    assert p.read_text() == "old" and [q.name for q in tmp_path.iterdir()] == ["result.json"]

@@ -690,3 +690,22 @@ def test_checker_errors_are_repaired_twice(tmp_path):
     assert obj_err.error.splitlines()[0] in second and "rope" in second
     assert "requre" in third and "require" in third
     assert len(api.requests[2]["messages"]) == 5
+
+
+def test_a_cache_file_under_another_request_s_name_is_not_its_answer(tmp_path):
+    """A record copied or moved to another key's file name used to answer that request."""
+    cache = ResponseCache(tmp_path)
+    k1, k2 = request_key({"a": 1}), request_key({"a": 2})
+    p1 = cache.put(k1, {"a": 1}, {"text": "one"})
+    cache.path(k2).parent.mkdir(parents=True, exist_ok=True)
+    cache.path(k2).write_bytes(p1.read_bytes())  # request 1's record as request 2's file
+    with pytest.warns(UserWarning, match="record of another request"):
+        assert cache.get(k2) is None
+    assert cache.get(k1) == {"text": "one"}  # its own name still answers
+    # The key field alone, or the key data alone, disagreeing is caught too.
+    record = json.loads(p1.read_text())
+    for edit in ({"key": k2}, {"key_data": {"a": 2}}):
+        p1.write_text(json.dumps({**record, **edit}))
+        with pytest.warns(UserWarning, match="record of another request"):
+            assert cache.get(k1) is None
+        p1.with_name(p1.name + ".unreadable").unlink()

@@ -257,3 +257,18 @@ def test_a_float64_config_is_refused_by_the_solver_with_the_way_out():
                                          "'float64'"):
         solve_stage(SimConfig.reduced(dtype="float64"), None, np.zeros((4, 3)), None,
                     np.zeros((4, 3)), 2)
+
+
+def test_a_scene_that_blows_up_whatever_the_tool_does_says_so():
+    """dt 100 times the stable one: every iteration's loss is NaN, so no iteration is ever
+    the best, and the error says that no trajectory was finite and where to look (it used
+    to speak of "the best trajectory" there was none of)."""
+    from jaxvl.sim import SimulationError
+
+    cfg = dataclasses.replace(CFG, dt=4e-2)  # the block falls, is squeezed and blows up
+    with pytest.warns(UserWarning, match="skipped: non-finite"), \
+            pytest.raises(SimulationError, match=r"no iteration had a finite loss .* rollout "
+                                                 r"of the first actions failed too: .*NaN.* "
+                                                 r"time step \(dt\)"):
+        solve_stage(cfg, MAT, X0, stage_towards_goal(), GOAL, horizon=6,
+                    scfg=SolveConfig(iters=2, n_samples=16, progress=False))

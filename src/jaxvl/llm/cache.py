@@ -70,6 +70,12 @@ class ResponseCache:
         if not isinstance(record, dict) or record.get("format") != CACHE_FORMAT:
             self._unreadable(path, f"not a cache record of format {CACHE_FORMAT}")
             return None
+        # A file copied or moved under another request's name would answer that request.
+        if record.get("key", key) != key or (
+                "key_data" in record and request_key(record["key_data"]) != key):
+            self._unreadable(path, "it is the record of another request (its key does not "
+                                   "match its name)")
+            return None
         response = record.get("response")
         if not isinstance(response, dict):
             self._unreadable(path, "its record holds no response")

@@ -89,7 +89,7 @@ def read_json(path: Path) -> Any:
         raise UnreadableFileError(path, f"not UTF-8 text ({e.reason} at byte {e.start})") \
             from None
     except json.JSONDecodeError as e:
-        raise UnreadableFileError(path, f"not valid JSON ({e.msg} at line {e.lineno}, "
+        raise UnreadableFileError(path, f"not valid JSON ({e.msg.removesuffix(' at')} at line {e.lineno}, "
                                         f"column {e.colno})") from None
 
 

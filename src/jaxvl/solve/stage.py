@@ -310,12 +310,20 @@ def probe_starts(cfg: SimConfig, spec: ToolSpec, mat: Materials, x_start: np.nda
         "chosen": k, "probe_iters": iters}
 
 
-def _check_final(state: SimState, label: str) -> None:
-    """NaN in the best trajectory is an error; CFL / domain flags are warnings."""
+def _check_final(state: SimState, label: str, none_finite: bool = False) -> None:
+    """NaN in the best trajectory is an error; CFL / domain flags are warnings.
+    `none_finite`: no iteration had a finite loss, so there is no best, only the first
+    actions, and the message says so (the scene blows up whatever the tool does)."""
     soft = ERROR_CFL | ERROR_OUT_OF_DOMAIN
     try:
         check_state(state, allow=soft)
     except SimulationError as e:
+        if none_finite:
+            raise SimulationError(
+                f"{label}: no iteration had a finite loss or gradient, and the rollout of the "
+                f"first actions failed too: {e}. The scene blows up whatever the tool does: "
+                "look at the time step (dt) and the materials (a stiffer material needs a "
+                "smaller dt)") from None
         raise SimulationError(f"{label}: the best trajectory's rollout failed: {e}") from None
     flags = int(np.asarray(state.error)) & soft
     if flags:
@@ -464,7 +472,7 @@ def solve_stage(
         seconds += o.seconds
         skipped += o.skipped
         final, traj = _rollout_jit(cfg, spec, mat, state0, jnp.asarray(o.actions))
-        _check_final(final, label)
+        _check_final(final, label, none_finite=not np.isfinite(o.best_loss))
         traj_x.append(np.asarray(traj.x))
         traj_q.append(np.asarray(traj.tool_q))
         actions_all.append(o.actions)
