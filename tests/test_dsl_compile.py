@@ -282,6 +282,10 @@ def test_a_fraction_names_the_frame_it_says_despite_rounding():
     assert dsl.require_frame(101, 0.29) == 29 and dsl.require_frame(101, 0.57) == 57
     assert dsl.keep_frames(100, 0.29, 0.57) == (29, 57)
     assert dsl.require_frame(11, 0.33) == 3 and dsl.keep_frames(11, 0.25, 0.5) == (2, 5)
+    # require counts over the frames - 1 steps (ANCHORS.md), keep over the frames: at 11
+    # frames, end 0.95 is frame 9 for require (9.5) and the range up to 10 for keep (10.45)
+    assert dsl.require_frame(11, 0.95) == 9 and dsl.keep_frames(11, 0.0, 0.95) == (0, 10)
+    assert dsl.require_frame(11, 1.0) == 10  # the last frame, never one past it
 
 
 def _fractions(temporal):

@@ -78,3 +78,25 @@ def test_success_needs_threshold_no_break_and_split():
     assert m.broken and not m.success
     m = M.stage_metrics(x0, x0, two, ids, Stage(0.9, check_split=2), n_grid=32)
     assert m.pieces == 1 and not m.success and m.initial_iou == m.iou < 0.9
+
+
+def test_success_is_at_least_the_threshold_and_initial_iou_is_the_start_s():
+    """A stage passes at IoU >= threshold (an IoU equal to it passes), and `initial_iou` is
+    the start's IoU with the goal, not the end's."""
+    @dataclasses.dataclass
+    class Stage:
+        threshold: float
+        check_no_break: bool = False
+        check_split: int | None = None
+
+    rng = np.random.default_rng(5)
+    x0 = _blob(rng, 600, (0.45, 0.3, 0.5), half=0.06)
+    goal = x0 + np.float32([0.06, 0, 0])
+    x_end = x0 + np.float32([0.03, 0, 0])  # half way
+    ids = np.zeros(len(x0), np.int32)
+    iou_end, iou_start = M.scene_iou(x_end, goal, 32), M.scene_iou(x0, goal, 32)
+    assert 0 < iou_start < iou_end < 1
+    m = M.stage_metrics(x0, x_end, goal, ids, Stage(iou_end), n_grid=32)
+    assert m.iou == iou_end and m.success and m.initial_iou == iou_start
+    assert not M.stage_metrics(x0, x_end, goal, ids, Stage(np.nextafter(iou_end, 1.0)),
+                               n_grid=32).success

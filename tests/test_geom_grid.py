@@ -77,6 +77,24 @@ def test_iou_matches_numpy_reference():
         assert abs(ours - ref) < 1e-6, (thr, ours, ref)
 
 
+def test_iou_defaults_and_unequal_weights_match_the_reference():
+    """The default threshold (0.5 of one particle's mass: ANCHORS.md), behind every
+    reported IoU and success, and the unit mass taken over both sets' particles: masses
+    1 (400 of them) and 3 (300) give a unit of 1300 / 700, which one set's alone is not."""
+    xa = _blob(400, [0.45, 0.5, 0.5], [0.15, 0.1, 0.1], 12)
+    xb = _blob(300, [0.55, 0.5, 0.5], [0.1, 0.1, 0.15], 13)
+    one, three = np.ones(400), np.full(300, 3.0)
+    ref = _iou_np(xa, one, xb, three, 16, 0.5)
+    assert abs(float(iou(xa, one, xb, three, n_grid=16)) - ref) < 1e-6  # as above
+    assert abs(float(iou(xa, None, xb, None, n_grid=16))
+               - _iou_np(xa, one, xb, np.ones(300), 16, 0.5)) < 1e-6
+    # The data tells the rules apart: another threshold, or a unit from set a alone.
+    assert abs(_iou_np(xa, one, xb, three, 16, 0.25) - ref) > 0.01
+    ga, gb = _splat_np(xa, one, 16), _splat_np(xb, three, 16)
+    oa, ob = ga > 0.5, gb > 0.5
+    assert abs((oa & ob).sum() / (oa | ob).sum() - ref) > 0.01
+
+
 def test_iou_identity_disjoint_and_padding():
     xa = _blob(300, [0.3, 0.5, 0.5], [0.1, 0.1, 0.1], 4)
     xb = _blob(300, [0.75, 0.5, 0.5], [0.1, 0.1, 0.1], 5)

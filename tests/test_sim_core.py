@@ -301,3 +301,23 @@ def test_windowed_contact_equals_contact_on_every_node():
         # (i / n in float32 vs float64 rounded): ~1e-7 in p becomes ~1e-3 in the body
         # velocity (moved - p) / dt with dt = 1e-4.
         np.testing.assert_allclose(got.reshape(-1, 3), ref, rtol=1e-4, atol=3e-3, err_msg=name)
+
+
+def test_the_cfl_flag_is_set_just_above_the_bound_and_not_just_below():
+    """|v| dt > dx sets ERROR_CFL (a warning of the solver's, not an error). A uniform
+    velocity with F = I and C = 0 carries no stress and comes back from the grid as it
+    went in (B-spline weights sum to 1), so the particles' speed is the one set here."""
+    cfg = _cfg16(substeps=1, gravity=(0.0, 0.0, 0.0))
+    spec = sim.get_tool("pusher")
+    rng = np.random.default_rng(4)
+    x = rng.uniform(0.45, 0.55, size=(200, 3)).astype(np.float32)
+    mat = sim.Materials.uniform(200, "dough")
+    f = jax.jit(lambda s: sim.step(cfg, spec, mat, s, jnp.zeros(6)))
+    for factor, flagged in ((0.9, False), (1.1, True)):
+        st = sim.init_state(x, spec, (0.5, 5.0, 0.5, 0, 0, 0))
+        st = st.replace(v=st.v.at[:, 0].set(factor * cfg.dx / cfg.dt))
+        out = f(st)
+        np.testing.assert_allclose(np.asarray(out.v[:, 0]), factor * cfg.dx / cfg.dt,
+                                   rtol=1e-4)  # float32 round-off of a 280 m/s velocity
+        assert bool(int(out.error) & sim.ERROR_CFL) == flagged, factor
+        assert not int(out.error) & (sim.ERROR_NAN | sim.ERROR_OUT_OF_DOMAIN)

@@ -9,6 +9,7 @@ Both run in float64, so they must agree to round-off.
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from jaxvl import sim
 
@@ -136,12 +137,16 @@ def np_substep(cfg, half, mu_f, q0, q1, E, nu, ys, x, v, F, C):
     return x, nv, F, nC
 
 
-def test_substeps_match_numpy_reference():
+@pytest.mark.parametrize("tool", ["pusher", "knife"])
+def test_substeps_match_numpy_reference(tool):
+    """The pusher (friction 1) mostly sticks, where the grid velocity becomes the body's
+    whatever the contact normal is; the knife (friction 0) slides, where the normal sets
+    the result, so a normal left in the tool's frame shows only there."""
     rng = np.random.default_rng(3)
     n_p = 120
     with jax.enable_x64(True):
         cfg = sim.SimConfig(n_grid=16, dt=2e-4, substeps=3, dtype="float64")
-        spec = sim.get_tool("pusher")
+        spec = sim.get_tool(tool)
         # Particles in a block the pusher sweeps through (so contact, friction and both
         # branches of the return mapping are exercised), some touching the floor band.
         x = rng.uniform([0.3, cfg.lower, 0.3], [0.6, 0.45, 0.6], size=(n_p, 3))
@@ -171,8 +176,14 @@ def test_substeps_match_numpy_reference():
     for got, want, name in zip((out.x, out.v, out.F, out.C), ref, "xvFC"):
         scale = np.abs(want).max()
         np.testing.assert_allclose(got, want, rtol=0, atol=1e-9 * scale, err_msg=name)
-    # The scene really exercised the tool and plasticity.
-    assert np.abs(out.v - v).max() > 0.1
+    # The scene really exercised the tool: the same substeps with the tool far away end
+    # elsewhere (by more than 0.1, against 1e-9 agreement), so the match covers contact.
+    far = np.array([10.0, 0, 0, 0, 0, 0])
+    ref_far = (x, v, F, C)
+    for k in range(cfg.substeps):
+        qa, qb = q + k / 3 * (q1 - q), q + (k + 1) / 3 * (q1 - q)
+        ref_far = np_substep(cfg, half, spec.friction, qa + far, qb + far, E, nu, ys, *ref_far)
+    assert np.abs(ref[1] - ref_far[1]).max() > 0.1
     np.testing.assert_allclose(out.tool_q, q1, rtol=1e-12)
 
 

@@ -54,7 +54,22 @@ def test_stages_chain_through_final_states(task, solved, tmp_path):
     np.testing.assert_array_equal(starts[0], task.keyframes[0].positions())
     final0 = np.load(tmp_path / "stage_00" / "solution.npz")["x_final"]
     np.testing.assert_array_equal(starts[1], final0)  # stage 1 starts where stage 0 ended
+    assert not np.array_equal(final0, starts[0])  # ... which is not where it began
     assert s["final"]["success"] == all(st["metrics"]["success"] for st in s["stages"])
+    # Stage k is judged against key frame k + 1, from its own start: recomputed here from
+    # the stored final states and the task's frames.
+    from jaxvl.eval.metrics import scene_iou
+
+    n_grid = task.sim_config().n_grid
+    for k, st in enumerate(s["stages"]):
+        x_k = np.load(tmp_path / f"stage_{k:02d}" / "solution.npz")["x_final"]
+        goal = task.keyframes[k + 1].positions()
+        assert st["metrics"]["iou"] == scene_iou(x_k, goal, n_grid)
+        assert st["metrics"]["initial_iou"] == scene_iou(starts[k], goal, n_grid)
+        assert st["metrics"]["success"] == (st["metrics"]["iou"] >= task.stages[k].threshold)
+    # the two goals differ, so a stage judged against the other frame would show
+    assert scene_iou(final0, task.keyframes[1].positions(), n_grid) != scene_iou(
+        final0, task.keyframes[2].positions(), n_grid)
 
     # Without stage 0's solution.npz, stage 1 has no start state: the stored result is
     # named, not read back; without only the last stage's, it is read back.
@@ -74,8 +89,14 @@ def test_single_baseline_uses_only_the_final_goal(task, tmp_path):
     s = run_task(task, "single", None, SolveConfig(iters=2, n_samples=32, progress=False))
     assert len(s["stages"]) == 1  # one optimisation over the summed horizon
     assert s["config"]["method"] == "single"
-    # The metrics of 'single' are against the last key frame.
-    assert 0.0 <= s["final"]["iou"] <= 1.0
+    # The metrics of 'single' are against the last key frame, from the first.
+    from jaxvl.eval.metrics import scene_iou
+
+    n_grid = task.sim_config().n_grid
+    last, first = task.keyframes[-1].positions(), task.keyframes[0].positions()
+    assert s["stages"][0]["metrics"]["initial_iou"] == scene_iou(first, last, n_grid)
+    assert s["stages"][0]["metrics"]["initial_iou"] != scene_iou(
+        first, task.keyframes[1].positions(), n_grid)  # the middle frame would show
 
 
 @pytest.mark.slow

@@ -411,3 +411,36 @@ def test_a_run_killed_before_its_last_actions_were_evaluated_resumes_with_them(t
     full13 = optimize_actions(quad, 4, 3, cfg13)
     assert (longer.best_iter, longer.best_loss) == (full13.best_iter, full13.best_loss)
     np.testing.assert_array_equal(longer.losses, full13.losses)
+
+
+def test_a_nan_gradient_under_a_finite_loss_is_skipped_and_leaves_the_actions_as_they_were():
+    """A loss can be finite where its gradient is not (sqrt at 0, a norm of a zero vector):
+    that step must be skipped as a NaN loss is, or Adam's moments turn NaN and every later
+    step with them. And a skipped step moves nothing: not even by Adam's momentum."""
+    import jax
+
+    from jaxvl.solve.optimize import make_update_fn
+
+    def lf(a, it):
+        d = jnp.sum((a - TARGET) ** 2)
+        # On every third iteration (a counter passed as data) sqrt(|a - a|) adds 0 to the
+        # loss and inf to its gradient; lax.cond differentiates only the branch taken.
+        kink = jax.lax.cond(it % 3 == 1, lambda: jnp.sqrt(jnp.abs(a[0, 0] - a[0, 0])),
+                            lambda: jnp.float32(0.0))
+        return d + kink, {"d": d}
+
+    opt, update = make_update_fn(lf, 0.05)
+    a = jnp.zeros((4, 3), jnp.float32)
+    state = opt.init(a)
+    oks = []
+    for it in range(12):
+        before = np.asarray(a)
+        a, state, loss, _, ok = update(a, state, 1.0, jnp.int32(it))
+        oks.append(bool(ok))
+        assert np.isfinite(float(loss))
+        if not ok:  # skipped: the actions are those from before the step
+            np.testing.assert_array_equal(np.asarray(a), before)
+        assert np.all(np.isfinite(np.asarray(a)))
+        assert all(np.all(np.isfinite(np.asarray(v))) for v in jax.tree.leaves(state))
+    assert oks == [it % 3 != 1 for it in range(12)]
+    assert float(jnp.sum((a - TARGET) ** 2)) < 0.5 * float(jnp.sum(TARGET ** 2))  # descends
