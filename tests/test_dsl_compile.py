@@ -145,6 +145,18 @@ def test_tool_angles_relative_to_frame_zero_and_wrapped():
     assert value("lt(yaw(), 0)", traj) == pytest.approx(2 * np.pi - 6, rel=1e-4)
 
 
+def test_the_double_pushers_angles_are_the_mean_of_their_plates():
+    """A pair tool's roll/pitch/yaw are the mean of its two plates' (each a 6-D pose):
+    plates turned by 0.3 and 0.1 in roll read 0.2, which either plate alone does not."""
+    q0 = np.array([0.3, 0.3, 0.5, 0, 0, 0, 0.7, 0.3, 0.5, 0, 0, 0], np.float32)
+    q1 = q0.copy()
+    q1[3:6], q1[9:12] = (0.3, -0.2, 0.05), (0.1, -0.4, 0.15)
+    traj = _traj([SCENE.positions()] * 2, [q0, q1])
+    assert value("lt(roll(), 0)", traj, tool="double_pushers") == pytest.approx(0.2, rel=RTOL)
+    assert value("lt(pitch(), 0)", traj, tool="double_pushers") == pytest.approx(0.3, rel=RTOL)
+    assert value("lt(yaw(), 0)", traj, tool="double_pushers") == pytest.approx(0.1, rel=RTOL)
+
+
 @pytest.mark.parametrize("roll,vertical", [(0.0, 0.0), (np.pi / 2, 1.0), (np.pi / 3, 0.75),
                                            (np.pi, 0.0)])
 def test_vertical_horizontal(roll, vertical):

@@ -268,10 +268,13 @@ def test_contact_sdf_and_normal_match_geom_autodiff():
 
 
 @pytest.mark.slow
-def test_windowed_contact_equals_contact_on_every_node():
+@pytest.mark.parametrize("n", [24, 32])
+def test_windowed_contact_equals_contact_on_every_node(n):
+    """The window of nodes each body's contact is evaluated on covers every node the body
+    can reach. 32 is the task set's CPU grid: at 24 alone, a window 4 nodes too small
+    lost no node only because the lattice missed the gripper's edge."""
     from jaxvl.sim.contact import collide_body, collide_tool
 
-    n = 24
     rng = np.random.default_rng(5)
     v = jnp.asarray(rng.normal(size=(n, n, n, 3)), jnp.float32)
     ii = np.stack(np.meshgrid(*[np.arange(n)] * 3, indexing="ij"), -1).reshape(-1, 3)
@@ -279,6 +282,8 @@ def test_windowed_contact_equals_contact_on_every_node():
     for name, q in [
         ("gripper", [0.5, 0.3, 0.5, 0.3, 0.2, 0.1, 0.2]),
         ("gripper", [0.1, 0.9, 0.05, 0.0, 0.0, 0.0, 0.4]),  # window clamped at the walls
+        ("gripper", list(sim.get_tool("gripper").default_pose)),
+        ("knife", list(sim.get_tool("knife").default_pose)),
         ("double_pushers", [0.3, 0.3, 0.5, 0.1, 0.0, 0.0, 0.7, 0.3, 0.5, 0.0, 0.0, 0.0]),
         ("rolling_pin", [0.5, 0.2, 0.5, 0.0, 0.0, 1.5]),
     ]:

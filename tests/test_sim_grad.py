@@ -53,6 +53,40 @@ def test_check_grads_wrt_actions_and_E_float64():
         check_grads(f, (acts, 5.0), order=1, modes=("rev",), eps=1e-6, atol=1e-6, rtol=1e-5)
 
 
+def test_check_grads_through_the_plastic_return_mapping_float64():
+    """The elastic check above never yields. Here every particle starts deformed well past
+    its yield surface (log-strain deviator ~0.1 against ys / 2 mu ~ 0.005), so the return
+    mapping's plastic branch is taken by all of them, away from its kink, for one substep
+    (after it they sit on the surface, where a finite difference would straddle the kink).
+    Gradients with respect to E, the yield stress and the actions against FD."""
+    with jax.enable_x64(True):
+        cfg, spec, st = _tiny_scene(jnp.float64)
+        cfg = cfg.replace(substeps=1)
+        n = st.n
+        rng = np.random.default_rng(1)
+        st = st.replace(F=jnp.asarray(np.eye(3) + 0.1 * rng.normal(size=(n, 3, 3))))
+        w = jnp.asarray(rng.normal(size=(n, 3)))
+
+        def loss(actions, e, ys):
+            mat = sim.Materials(E=jnp.full((n,), e * 1000.0), nu=jnp.full((n,), 0.2),
+                                yield_stress=jnp.full((n,), ys * 10.0))
+            final, _ = sim.rollout(cfg, spec, mat, st, actions)
+            return jnp.sum(final.x * w) + jnp.sum(final.v * w) * 1e-2 + jnp.sum(final.F) * 1e-2
+
+        f = jax.jit(loss)
+        acts = jnp.asarray([[1.0, -0.3, 0.2, 0.1, 0.0, -0.2]])
+        # plastic: the same step with a yield stress out of reach ends elsewhere
+        plastic = jax.jit(lambda ys: sim.rollout(cfg, spec, sim.Materials(
+            E=jnp.full((n,), 5000.0), nu=jnp.full((n,), 0.2),
+            yield_stress=jnp.full((n,), ys)), st, acts)[0].F)
+        assert float(jnp.abs(plastic(20.0) - plastic(1e9)).max()) > 1e-2
+        # the loss reacts to the yield stress itself (it is only felt while yielding)
+        assert abs(float(f(acts, 5.0, 2.0)) - float(f(acts, 5.0, 2.001))) > 1e-9
+        # float64, FD step 1e-6 on O(1) inputs, as above
+        check_grads(f, (acts, 5.0, 2.0), order=1, modes=("rev",), eps=1e-6, atol=1e-6,
+                    rtol=1e-5)
+
+
 @pytest.mark.slow
 def test_gradients_finite_through_80_step_rollout():
     cfg = sim.SimConfig.reduced()

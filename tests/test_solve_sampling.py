@@ -53,6 +53,10 @@ def test_above_puts_the_tool_over_the_top():
     top = X[:, 1].max()
     assert r.collision_free
     assert r.q[1] - 0.03 > top  # board half height 0.03 (preset): its bottom above the cube
+    # The box itself starts there (collision-free alone would also hold for a pose whose
+    # bottom dips beside the cube, or that sits lower but off to the side).
+    box = pose_box(spec, (Constraint("above", ALL),), X)
+    assert box.lo[1] >= top + spec.bodies[0].size[1] - 1e-6
 
 
 def test_fixed_angles_and_set_center():
@@ -222,3 +226,21 @@ def test_a_drawn_gripper_gap_never_starts_below_the_fingers_stop():
     for k in range(6):  # a few streams, as "- Sample" draws them
         q, _ = random_pose(spec, X, stream_key(0, f"t{k}/stage 0"), n=64)
         assert q[6] >= np.float32(spec.min_gap)
+
+
+def test_a_score_that_pays_for_going_in_never_buys_a_collision():
+    """Collision-free is a hard rule of the sampler (ANCHORS.md), not one more soft term:
+    a program's score that rewards depth (500 per unit of SDF, five times the depth
+    penalty's slope) must still get a pose outside the particles by the clearance, where
+    a penalty of 100 x depth alone would sell it a pose just inside."""
+    spec = get_tool("pusher")
+
+    def deeper_is_better(x0, q):
+        return 500.0 * jnp.min(tool_sdf(spec, q, x0))
+
+    cons = (Constraint("set_center", ALL, axis=0), Constraint("set_center", ALL, axis=2))
+    r = sample_pose(spec, Spec("pusher", cons, deeper_is_better), X, jax.random.PRNGKey(3),
+                    n=2000)
+    assert r.collision_free and r.min_sdf >= 0.005
+    # ... and the draw did offer poses just inside: the score pulled the pick to the edge
+    assert r.min_sdf < 0.02
