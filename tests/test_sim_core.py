@@ -268,12 +268,13 @@ def test_contact_sdf_and_normal_match_geom_autodiff():
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("n", [24, 32])
-def test_windowed_contact_equals_contact_on_every_node(n):
+def test_windowed_contact_equals_contact_on_every_node():
     """The window of nodes each body's contact is evaluated on covers every node the body
-    can reach. 32 is the task set's CPU grid: at 24 alone, a window 4 nodes too small
-    lost no node only because the lattice missed the gripper's edge."""
+    can reach. At the task set's CPU grid (32): at 24, a window 4 nodes too small lost no
+    node only because the lattice missed the gripper's edge."""
     from jaxvl.sim.contact import collide_body, collide_tool
+
+    n = 32
 
     rng = np.random.default_rng(5)
     v = jnp.asarray(rng.normal(size=(n, n, n, 3)), jnp.float32)

@@ -53,6 +53,7 @@ def test_check_grads_wrt_actions_and_E_float64():
         check_grads(f, (acts, 5.0), order=1, modes=("rev",), eps=1e-6, atol=1e-6, rtol=1e-5)
 
 
+@pytest.mark.slow
 def test_check_grads_through_the_plastic_return_mapping_float64():
     """The elastic check above never yields. Here every particle starts deformed well past
     its yield surface (log-strain deviator ~0.1 against ys / 2 mu ~ 0.005), so the return

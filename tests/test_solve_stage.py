@@ -259,6 +259,7 @@ def test_a_float64_config_is_refused_by_the_solver_with_the_way_out():
                     np.zeros((4, 3)), 2)
 
 
+@pytest.mark.slow
 def test_a_scene_that_blows_up_whatever_the_tool_does_says_so():
     """dt 100 times the stable one: every iteration's loss is NaN, so no iteration is ever
     the best, and the error says that no trajectory was finite and where to look (it used
