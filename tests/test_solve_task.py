@@ -33,10 +33,16 @@ def solved(tiny_push, tmp_path_factory):
 
 
 @pytest.mark.slow
-def test_summary_and_files(solved):
+def test_summary_and_files(solved, tiny_push):
+    from jaxvl.eval.metrics import scene_iou
+
     out, s = solved
     st = s["stages"][0]
-    assert st["tool"] == ["pusher"] and 0.0 <= st["metrics"]["iou"] <= 1.0
+    task = load_task(tiny_push)
+    # the stage's IoU is its final state's against the next key frame, as stored
+    x_final = read_npz(out / "stage_00" / "solution.npz")["x_final"]
+    assert st["tool"] == ["pusher"] and st["metrics"]["iou"] == scene_iou(
+        x_final, task.keyframes[1].positions(), task.sim_config().n_grid)
     assert np.isfinite(st["best_loss"][0])
     for f in ("summary.json", "final_state.npz", "stage_00/result.json",
               "stage_00/solution.npz", "stage_00/checkpoint_0.npz"):
