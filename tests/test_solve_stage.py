@@ -121,6 +121,28 @@ def test_probe_picks_the_start_that_can_reach_the_goal():
     assert np.all(np.isfinite(best)) and best[1] < best[0]
 
 
+def test_the_probe_ranks_starts_by_their_best_loss_not_their_last():
+    """The probe keeps each start's lowest loss over its iterations. The tool alone,
+    high above the block: the loss is (x_end - 0.33)^2. From x 0.30 Adam at lr 1 overshoots
+    (losses x 1e4: 9, 36, 7.3, 3.3, 17, 12); from 0.21 the actions saturate and the loss
+    settles at (0.33 - 0.21 - 6 x 0.015)^2 = 9e-4. By best, 0.30 wins (3.3e-4); by last,
+    0.21 would (9e-4 < 12e-4)."""
+    cfg = dataclasses.replace(CFG, gravity=(0.0, 0.0, 0.0))
+
+    def objective(traj):
+        e = traj.tool_q[-1, 0] - 0.33
+        return e * e, {}
+
+    poses = np.float32([[0.21, 0.8, 0.5, 0, 0, 0], [0.30, 0.8, 0.5, 0, 0, 0]])
+    q, info = probe_starts(cfg, get_tool("pusher"), MAT, X0, poses, objective, horizon=6,
+                           iters=6, lr=1.0)
+    best = np.asarray(info["probe_best_loss"])
+    assert info["chosen"] == 1 and np.allclose(q, poses[1])
+    # the settled start's best is its plateau; the other's best is well below it
+    np.testing.assert_allclose(best[0], 9e-4, rtol=1e-3)  # float32 positions
+    assert best[1] < 0.5 * best[0]
+
+
 @pytest.mark.slow
 def test_a_probe_that_keeps_the_sampler_best_is_the_single_start_solve():
     # The multi-start adds a choice and nothing else: where the probe keeps the sampler's
