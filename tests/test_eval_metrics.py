@@ -61,13 +61,14 @@ def test_padded_break_check_is_the_plain_one():
         assert M.object_broken(x0, x, mask) is broken
 
 
-def test_success_needs_threshold_no_break_and_split():
-    @dataclasses.dataclass
-    class Stage:
-        threshold: float
-        check_no_break: bool = False
-        check_split: int | None = None
+@dataclasses.dataclass
+class Stage:  # the fields of a task's Stage that the metrics read
+    threshold: float
+    check_no_break: bool = False
+    check_split: int | None = None
 
+
+def test_success_needs_threshold_no_break_and_split():
     rng = np.random.default_rng(2)
     x0 = _blob(rng, 600, (0.5, 0.3, 0.5), half=0.06)
     two = x0 + np.where(x0[:, :1] > 0.5, np.float32([0.15, 0, 0]), 0.0).astype(np.float32)
@@ -83,12 +84,6 @@ def test_success_needs_threshold_no_break_and_split():
 def test_success_is_at_least_the_threshold_and_initial_iou_is_the_start_s():
     """A stage passes at IoU >= threshold (an IoU equal to it passes), and `initial_iou` is
     the start's IoU with the goal, not the end's."""
-    @dataclasses.dataclass
-    class Stage:
-        threshold: float
-        check_no_break: bool = False
-        check_split: int | None = None
-
     rng = np.random.default_rng(5)
     x0 = _blob(rng, 600, (0.45, 0.3, 0.5), half=0.06)
     goal = x0 + np.float32([0.06, 0, 0])
