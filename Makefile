@@ -21,16 +21,18 @@ demo: $(STAMP)
 
 # The browser tests use Debian's chromium (installed here when missing and root).
 # One test process per core, at most 4 (each holds a few GB); a file's tests share one
-# process, so module fixtures are built once. The processes share one compile cache.
+# process, so module fixtures are built once, and the files that solve the same small
+# tasks share one too (tests/conftest.py orders and groups them). The processes share
+# one compile cache.
 # Quick run without the tests marked slow: make test-quick.
 test: $(STAMP)
 	bash scripts/ensure_browser.sh
-	JAX_PLATFORMS=cpu $(VPY) -m pytest tests -q --durations=25 -n auto --maxprocesses=4 --dist loadfile
+	JAX_PLATFORMS=cpu $(VPY) -m pytest tests -q --durations=25 -n auto --maxprocesses=4 --dist loadgroup --no-loadscope-reorder
 
 # The same without the tests marked slow (a few minutes less; not what CI runs).
 test-quick: $(STAMP)
 	bash scripts/ensure_browser.sh
-	JAX_PLATFORMS=cpu $(VPY) -m pytest tests -q -m "not slow" -n auto --maxprocesses=4 --dist loadfile
+	JAX_PLATFORMS=cpu $(VPY) -m pytest tests -q -m "not slow" -n auto --maxprocesses=4 --dist loadgroup --no-loadscope-reorder
 
 lint: $(STAMP)
 	$(VPY) -m ruff check src tests benchmarks dataset

@@ -85,3 +85,37 @@ def push_press(tiny_push, tmp_path_factory):
                                  "board", horizon=2, threshold=0.1)]
     task = Task("push_press", "multistage", [*t.keyframes, pressed], stages, t.sim)
     return save_task(task, tmp_path_factory.mktemp("push_press") / "push_press")
+
+
+# ---------------------------------------------------------------- scheduling (make test)
+# `make test` runs `pytest -n auto --dist loadgroup --no-loadscope-reorder`: each group of
+# tests below goes whole to one test process, and groups are handed out in this order.
+#
+# - The files that solve tiny_push or push_press with the shared settings form one group,
+#   so that their programs are compiled once, in one process, and loaded from the cache by
+#   the rest. As separate files, two processes often compiled the same update at once
+#   (about 25 s each on the 2-core CI machine).
+# - Every other file is a group of its own, as with --dist loadfile (module fixtures are
+#   built once).
+# - The longest groups go first and the many short files fill in behind them, so that
+#   the processes finish together. xdist's default order (most tests first) left the
+#   single-test, minute-long files for last, one process running them while the other idled.
+TINY_SOLVES = ("test_solve_task", "test_replay", "test_solve_multistage",
+               "test_unreadable_results", "test_results_lock", "test_guide_examples")
+LONGEST_FIRST = ("tiny_solves", "test_examples", "test_solve_stage", "test_dataset",
+                 "test_geom_emd", "test_sim_grad", "test_compile_cache", "test_sim_core",
+                 "test_dsl_compile", "test_annotator_browser", "test_geom_grid",
+                 "test_solve_warmstart", "test_eval_metrics", "test_sim_physics")
+
+
+def _group(item) -> str:
+    stem = item.path.stem
+    return "tiny_solves" if stem in TINY_SOLVES else stem
+
+
+def pytest_collection_modifyitems(config, items):
+    rank = {g: i for i, g in enumerate(LONGEST_FIRST)}
+    for item in items:
+        item.add_marker(pytest.mark.xdist_group(_group(item)))
+    # a stable sort: tests keep their order within a group, the other files theirs
+    items.sort(key=lambda item: rank.get(_group(item), len(rank)))

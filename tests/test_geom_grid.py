@@ -61,7 +61,7 @@ def test_splat_conserves_mass_and_differentiates():
         ws = jnp.asarray(rng.uniform(0.5, 2.0, 5))
         probe = jnp.asarray(rng.normal(size=(16, 16, 16)))
         # piecewise quadratic in x, smooth away from cell borders (random points miss them)
-        check_grads(lambda x, w: jnp.sum(probe * splat(x, w, 16)), (xs, ws), order=1,
+        check_grads(jax.jit(lambda x, w: jnp.sum(probe * splat(x, w, 16))), (xs, ws), order=1,
                     modes=("rev",), atol=1e-6, rtol=1e-6, eps=1e-6)
 
 

@@ -1,5 +1,7 @@
 """jaxvl.sim kernels: SVD, tools, config, materials, transfers, error flags."""
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -39,6 +41,7 @@ def test_svd_grad_finite_at_identity_and_matches_fd():
         R = U @ jnp.swapaxes(V, -1, -2)
         return jnp.sum(R * jnp.arange(9.0).reshape(3, 3)) + jnp.sum(jnp.log(jnp.abs(s)) ** 2)
 
+    rot_and_log = jax.jit(rot_and_log)  # op by op its Jacobi sweeps compile for seconds
     g = jax.grad(rot_and_log)(jnp.eye(3))
     assert np.all(np.isfinite(np.asarray(g)))
     # d/dF of tr(W^T polar(F)) at F = I is the skew part of W (known in closed form).
@@ -260,8 +263,9 @@ def test_contact_sdf_and_normal_match_geom_autodiff():
         sim.BodySpec("sphere", (0.1,)),
         sim.BodySpec("cylinder", (0.08, 0.1)),
     ):
-        d, n = sdf_and_normal(body, p)
-        ref_d, ref_g = jax.vmap(jax.value_and_grad(lambda x, b=body: body_sdf_local(b, x)))(p)
+        d, n = jax.jit(sdf_and_normal, static_argnums=0)(body, p)
+        ref_d, ref_g = jax.jit(jax.vmap(jax.value_and_grad(
+            lambda x, b=body: body_sdf_local(b, x))))(p)
         np.testing.assert_allclose(d, ref_d, atol=1e-6, err_msg=body.kind)  # float32 ulps
         ref_n = ref_g / np.linalg.norm(ref_g, axis=-1, keepdims=True)
         np.testing.assert_allclose(n, ref_n, atol=1e-5, err_msg=body.kind)
@@ -280,6 +284,24 @@ def test_windowed_contact_equals_contact_on_every_node():
     v = jnp.asarray(rng.normal(size=(n, n, n, 3)), jnp.float32)
     ii = np.stack(np.meshgrid(*[np.arange(n)] * 3, indexing="ij"), -1).reshape(-1, 3)
     p = jnp.asarray(ii / n, jnp.float32)
+
+    # Both evaluations jitted, once per tool (op by op they compiled some 20 s of kernels).
+    @functools.partial(jax.jit, static_argnums=0)
+    def windowed(name, q0, q1):
+        return collide_tool(sim.get_tool(name), q0, q1, 666.0, 1e-4, v)
+
+    @functools.partial(jax.jit, static_argnums=0)
+    def every_node(name, q0, q1):
+        spec = sim.get_tool(name)
+        pos0, rot0 = sim.tool_body_poses(spec, q0)
+        pos1, rot1 = sim.tool_body_poses(spec, q1)
+        ref = v.reshape(-1, 3)
+        for b, body in enumerate(spec.bodies):
+            ref = collide_body(
+                body, pos0[b], rot0[b], pos1[b], rot1[b], spec.friction, 666.0, 1e-4, p, ref
+            )
+        return ref
+
     for name, q in [
         ("gripper", [0.5, 0.3, 0.5, 0.3, 0.2, 0.1, 0.2]),
         ("gripper", [0.1, 0.9, 0.05, 0.0, 0.0, 0.0, 0.4]),  # window clamped at the walls
@@ -288,19 +310,12 @@ def test_windowed_contact_equals_contact_on_every_node():
         ("double_pushers", [0.3, 0.3, 0.5, 0.1, 0.0, 0.0, 0.7, 0.3, 0.5, 0.0, 0.0, 0.0]),
         ("rolling_pin", [0.5, 0.2, 0.5, 0.0, 0.0, 1.5]),
     ]:
-        spec = sim.get_tool(name)
         # Off-lattice poses: on the lattice, nodes sit exactly on the box's face-tie planes,
         # where the two evaluations may round to different faces.
         q0 = jnp.asarray(q, jnp.float32) + 0.00123
         q1 = q0 + 0.002
-        got = collide_tool(spec, q0, q1, 666.0, 1e-4, v)
-        pos0, rot0 = sim.tool_body_poses(spec, q0)
-        pos1, rot1 = sim.tool_body_poses(spec, q1)
-        ref = v.reshape(-1, 3)
-        for b, body in enumerate(spec.bodies):
-            ref = collide_body(
-                body, pos0[b], rot0[b], pos1[b], rot1[b], spec.friction, 666.0, 1e-4, p, ref
-            )
+        got = windowed(name, q0, q1)
+        ref = every_node(name, q0, q1)
         changed = np.abs(np.asarray(ref) - np.asarray(v).reshape(-1, 3)).max(-1) > 0
         assert changed.sum() > 10, name  # the scene has contact
         # Same arithmetic on the same nodes, but node positions are formed differently

@@ -43,8 +43,10 @@ def test_grasp_centres_the_gripper_and_is_collision_free():
     # grasp narrows x, z to within 15 % of the object's size around its centre
     assert abs(r.q[0] - 0.5) <= 0.15 * 0.1 + 1e-6 and abs(r.q[2] - 0.5) <= 0.15 * 0.1 + 1e-6
     d = np.asarray(tool_sdf(spec, jnp.asarray(r.q), jnp.asarray(X))).min(axis=1)
-    # Both fingers close to the cube (soft score pulls them in) but outside it.
-    assert np.all(d > 0) and np.all(d < 0.07)
+    # Both fingers outside the cube and pulled in by the soft score to the clearance the
+    # sampler keeps (0.005-0.006 from it here). The pose box lets a finger be up to 0.045
+    # away (half the gap's 0.05 range plus 0.015 off centre), so 0.012 is the pull's doing.
+    assert np.all(d > 0) and np.all(d < 0.012)
 
 
 def test_above_puts_the_tool_over_the_top():
