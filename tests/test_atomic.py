@@ -133,3 +133,42 @@ def test_a_write_past_a_file_size_limit_names_the_file_and_leaves_nothing(tmp_pa
     code, name, reason = run.stdout.strip().split("|")
     assert int(code) == errno.EFBIG and name == str(p) and reason == os.strerror(errno.EFBIG)
     assert p.read_text() == "old" and [q.name for q in tmp_path.iterdir()] == ["result.json"]
+
+
+KILLED_SCRIPT = """
+import os, signal, sys
+from jaxvl import atomic
+os.fsync = lambda fd: os.kill(os.getpid(), signal.SIGKILL)  # killed between write and rename
+atomic.write_bytes(sys.argv[1], b"new")
+"""
+
+
+def test_the_scratch_file_of_a_killed_write_is_removed_once_stale_and_nothing_else(tmp_path):
+    """A write killed before its rename leaves `.<name>.XXXXXXXX.tmp` (a SIGKILL runs no
+    cleanup). `remove_stale_scratch` removes it once it is older than a live write could
+    be, and leaves a fresh one (a write in flight) and every other file alone."""
+    import subprocess
+    import sys
+
+    d = tmp_path / "stage_00"
+    d.mkdir()
+    p = d / "result.json"
+    p.write_text("old")
+    for _ in range(2):  # two killed writes: one long ago, one just now
+        run = subprocess.run([sys.executable, "-c", KILLED_SCRIPT, str(p)], check=False,
+                             timeout=60)
+        assert run.returncode == -9
+    scratch = sorted((q for q in d.iterdir() if q.name != "result.json"),
+                     key=lambda q: q.stat().st_mtime_ns)  # the first killed write first
+    assert len(scratch) == 2 and all(q.name.startswith(".result.json.") for q in scratch)
+    assert p.read_text() == "old"
+    old, fresh = scratch
+    os.utime(old, (os.path.getatime(old) - 3600, os.path.getmtime(old) - 3600))
+    others = [tmp_path / ".notes.tmp", tmp_path / "keep.tmp", tmp_path / ".a.b.tmp"]
+    for q in others:
+        q.write_text("mine")
+        os.utime(q, (0, 0))
+    assert atomic.remove_stale_scratch(tmp_path) == [old]
+    assert not old.exists() and fresh.exists() and p.read_text() == "old"
+    assert all(q.read_text() == "mine" for q in others)
+    assert atomic.remove_stale_scratch(tmp_path, older_than=-1) == [fresh]

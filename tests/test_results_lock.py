@@ -75,3 +75,19 @@ def test_a_file_system_without_locks_only_warns(tmp_path, monkeypatch):
                                          "without the guard"), exclusive(tmp_path / "r"):
         ran.append(True)
     assert ran == [True]
+
+
+def test_a_solve_clears_what_killed_writes_left_in_its_directory(tiny_push, tmp_path):
+    """A solve holds its results directory, so a stale scratch file there (a write that was
+    killed before its rename) is no one's: the solve removes it, and only it."""
+    out = tmp_path / "r"
+    (out / "stage_00").mkdir(parents=True)
+    stale = out / "stage_00" / ".result.json.abcd_123.tmp"
+    mine = out / "notes.txt"
+    for f in (stale, mine):
+        f.write_text("x")
+        os.utime(f, (0, 0))
+    run_task(load_task(tiny_push), "ours", out, SolveConfig(iters=3, n_samples=64,
+                                                             progress=False))
+    assert not stale.exists() and mine.read_text() == "x"
+    assert (out / "stage_00" / "result.json").exists()

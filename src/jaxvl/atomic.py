@@ -19,8 +19,10 @@ from __future__ import annotations
 
 import errno
 import os
+import re
 import stat
 import tempfile
+import time
 from pathlib import Path
 
 
@@ -85,6 +87,31 @@ def write_bytes(path: Path, data: bytes) -> Path:
         raise
     fsync_dir(path.parent)
     return path
+
+
+# `write_bytes`'s scratch files: "." + the file's name + "." + mkstemp's 8 characters + ".tmp".
+_SCRATCH = re.compile(r"\..+\.[a-z0-9_]{8}\.tmp")
+
+
+def remove_stale_scratch(root: Path, older_than: float = 300.0) -> list[Path]:
+    """Remove the scratch files of `write_bytes` calls that died mid-write (a SIGKILL, a
+    power cut) under `root`, and return their paths. Only the ones untouched for
+    `older_than` seconds go: a live write's scratch file looks the same, and the largest
+    file jaxvl writes takes seconds. For a directory whose writers hold its lock (a results
+    directory under `jaxvl.solve.io.exclusive`), where no one else's file has that name."""
+    removed = []
+    now = time.time()
+    for p in Path(root).rglob(".*.tmp"):
+        if not _SCRATCH.fullmatch(p.name):
+            continue
+        try:
+            st = p.lstat()
+            if stat.S_ISREG(st.st_mode) and now - st.st_mtime > older_than:
+                p.unlink()
+                removed.append(p)
+        except FileNotFoundError:  # removed meanwhile
+            continue
+    return removed
 
 
 def write_text(path: Path, text: str) -> Path:

@@ -36,6 +36,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
+from jaxvl import atomic
 from jaxvl.compile_cache import cpu_model, in_use
 from jaxvl.eval.metrics import stage_metrics
 from jaxvl.sim import TOOLS, SimConfig, get_tool
@@ -401,6 +402,8 @@ def run_task(task, method: str = "ours", out: Path | None = None, scfg: SolveCon
     # One solve at a time per results directory: a second one (another terminal, a bench
     # shard given the same task) would interleave its checkpoints and results with ours.
     with exclusive(out):
+        # what killed writes left here (no live writer's: we hold the directory)
+        atomic.remove_stale_scratch(out)
         return _run_stages(task, method, out, scfg, cfg, todo, reuse_only)
 
 
