@@ -84,7 +84,10 @@ def test_stage_solve_moves_towards_the_goal():
     assert np.isfinite(sol.best_loss) and sol.skipped == 0
     first = sol.losses[0]
     assert sol.best_loss < first  # Adam improved on the zero-action trajectory
-    # The block's centre moved right, towards the goal.
+    # The block's centre moved right, towards the goal: by 0.025 in these 15 iterations
+    # (this EPYC, 2026-12-21), against 2e-6 for the zero actions (gravity off, nothing else
+    # moves it). 0.005, a fifth of the solve's move, leaves room for another processor's
+    # rounding and still fails a solve that barely pushes.
     assert sol.x_final[:, 0].mean() > X0[:, 0].mean() + 0.005
     assert scene_iou(sol.x_final, GOAL, 16) >= scene_iou(X0, GOAL, 16)
 
