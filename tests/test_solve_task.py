@@ -592,3 +592,28 @@ def test_cli_video_draws_each_stage_with_its_tool(solved, tmp_path, tiny_push, c
 
     assert _trajectory_title(out / "stage_00" / "trajectory.npz") == "tiny_push stage 0 (ours)"
     assert _trajectory_title(tmp_path / "loose.npz") == "loose"
+
+
+def test_a_resumed_stage_counts_the_time_its_earlier_calls_spent(solved, tiny_push, tmp_path):
+    """A stage resumed from its checkpoint reports in `wall_s` (and so in the summary's
+    seconds, which the bench's time-left estimate reads) the optimisation time of the
+    calls before, as `seconds` does; it used to count only the last call."""
+    import shutil
+
+    from jaxvl.solve.io import atomic_write_npz
+
+    out = tmp_path / "resumed"
+    shutil.copytree(solved[0], out)
+    for f in ("stage_00/result.json", "stage_00/solution.npz", "summary.json"):
+        (out / f).unlink()  # killed after its last checkpoint, before its result
+    ck = read_npz(out / "stage_00" / "checkpoint_0.npz")
+    assert int(ck["iteration"]) == 3 and bool(ck["final_checked"])  # the whole run is in it
+    ck["seconds"] = np.float64(500.0)  # as if the first call had optimised for 500 s
+    atomic_write_npz(out / "stage_00" / "checkpoint_0.npz", **ck)
+    s = run_task(load_task(tiny_push), "ours", out, SolveConfig(iters=3, n_samples=64,
+                                                                  progress=False))
+    st = s["stages"][0]
+    assert st["seconds"] == pytest.approx(500.0, abs=1.0)  # no iteration ran again
+    # this call's own time (sampling, the final rollout, metrics) on top of the 500 s
+    assert 500.0 < st["wall_s"] < 500.0 + 120.0
+    assert s["final"]["seconds"] == pytest.approx(st["wall_s"])

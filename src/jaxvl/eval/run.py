@@ -523,8 +523,9 @@ def _run_stages(task, method: str, out: Path | None, scfg: SolveConfig, cfg: Sim
             "tool": [s.tool for s in sols], "tool_q0": [s.tool_q0 for s in sols],
             "best_loss": [s.best_loss for s in sols], "skipped": sum(s.skipped for s in sols),
             "seconds": sum(s.seconds for s in sols),
-            # the stage's whole time: sampling, optimisation (compile included), metrics
-            "wall_s": time.perf_counter() - t_stage,
+            # the stage's whole time: sampling, optimisation (compile included), metrics;
+            # a resumed stage adds what its earlier calls spent optimising
+            "wall_s": time.perf_counter() - t_stage + sum(s.seconds_earlier for s in sols),
             "iters_run": [s.iters_run for s in sols],
             "stopped": [s.stopped for s in sols],
             "restarts": [s.restarts for s in sols],

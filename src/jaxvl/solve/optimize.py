@@ -120,6 +120,8 @@ class OptimResult:
         restarts: the iterations at which the run went back to the best actions with a
             smaller step (`cfg.patience`); empty without it.
         lrs: (iters_run,) the step size used at each iteration.
+        seconds_earlier: the part of `seconds` spent by earlier runs of a resumed
+            optimisation (read from its checkpoint); 0 for a run from the start.
     """
 
     actions: np.ndarray
@@ -135,6 +137,7 @@ class OptimResult:
     lrs: np.ndarray | None = None
     best_feasible: bool | None = None
     feasible_curve: np.ndarray | None = None
+    seconds_earlier: float = 0.0
 
 
 def _better(feasible: bool | None, loss: float, best_feasible: bool | None,
@@ -487,4 +490,5 @@ def optimize_actions(
         lrs=lrs[:n_run],
         best_feasible=best_feasible,
         feasible_curve=feas_curve[:n_run] if ranked else None,
+        seconds_earlier=seconds_before,
     )

@@ -165,6 +165,8 @@ class StageSolution:
     feasible: bool | None = None
     # (iters_run,) per iteration 1 (kept them) / 0 / NaN (skipped); None as above
     feasible_curve: np.ndarray | None = None
+    # the part of `seconds` that earlier calls of a resumed solve spent optimising
+    seconds_earlier: float = 0.0
 
 
 def emd_objective(goal_x: np.ndarray, blur: float = 0.01) -> Callable:
@@ -435,6 +437,7 @@ def solve_stage(
     rounds = scfg.cpdeform_rounds if scfg.method == "cpdeform" else 1
     x_cur, q_cur = x_start, np.asarray(q0, np.float32)
     all_losses, all_terms, seconds, skipped = [], {}, 0.0, 0
+    seconds_earlier = 0.0
     actions_all, best_total, traj_x, traj_q = [], 0.0, [], []
     best_feasible, feas_curves = None, []
     per_round = max(1, scfg.iters // rounds)
@@ -470,6 +473,7 @@ def solve_stage(
         for k, v in o.terms.items():
             all_terms.setdefault(k, []).append(v)
         seconds += o.seconds
+        seconds_earlier += o.seconds_earlier
         skipped += o.skipped
         final, traj = _rollout_jit(cfg, spec, mat, state0, jnp.asarray(o.actions))
         _check_final(final, label, none_finite=not np.isfinite(o.best_loss))
@@ -509,6 +513,7 @@ def solve_stage(
         restarts=restarts,
         feasible=best_feasible,
         feasible_curve=np.concatenate(feas_curves) if feas_curves else None,
+        seconds_earlier=seconds_earlier,
     )
 
 
