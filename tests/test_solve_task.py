@@ -617,3 +617,37 @@ def test_a_resumed_stage_counts_the_time_its_earlier_calls_spent(solved, tiny_pu
     # this call's own time (sampling, the final rollout, metrics) on top of the 500 s
     assert 500.0 < st["wall_s"] < 500.0 + 120.0
     assert s["final"]["seconds"] == pytest.approx(st["wall_s"])
+
+
+def test_the_checkpoint_interval_is_the_users_and_no_part_of_the_key(tiny_push, tmp_path,
+                                                                      monkeypatch, capsys):
+    """`--checkpoint-every N` (SolveConfig.checkpoint_every) sets how often a stage writes
+    its checkpoint; it changes nothing solved, so results keyed without it are reused."""
+    from jaxvl.eval.run import solve_record
+    from jaxvl.solve import optimize as opt_mod
+
+    assert solve_record(SolveConfig(checkpoint_every=1)) == solve_record(SolveConfig())
+    written = []
+    real = opt_mod.atomic_write_npz
+
+    def spy(path, **arrays):
+        written.append(int(arrays["iteration"]))
+        return real(path, **arrays)
+
+    monkeypatch.setattr(opt_mod, "atomic_write_npz", spy)
+    task = load_task(tiny_push)
+    # 25: only the run's end, of 3; the end is written twice, the second time once its
+    # best actions have been evaluated (final_checked)
+    for every, want in ((1, [1, 2, 3, 3]), (25, [3, 3])):
+        written.clear()
+        run_task(task, "ours", tmp_path / f"every{every}",
+                 SolveConfig(iters=3, n_samples=64, progress=False, checkpoint_every=every))
+        assert written == want, every
+    # a stored result solved with another interval is the same result: read back, not solved
+    written.clear()
+    run_task(task, "ours", tmp_path / "every1", SolveConfig(iters=3, n_samples=64,
+                                                            progress=False), reuse_only=True)
+    assert written == []
+    err = cli_refuses(capsys, ["solve", str(tiny_push), "--checkpoint-every", "0",
+                               "--out", str(tmp_path / "x")])
+    assert "--checkpoint-every must be >= 1, got 0" in err

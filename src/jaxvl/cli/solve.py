@@ -91,7 +91,7 @@ def with_program(task, arg: str, stage: int | None):
 _FLAGS = {"max_iters": "--max-iters", "probe_iters": "--probe-iters",
           "check_every": "--check-every", "hinge_width": "--hinge-width",
           "n_samples": "--samples", "patience": "--patience", "starts": "--starts",
-          "iters": "--iters"}
+          "checkpoint_every": "--checkpoint-every", "iters": "--iters"}
 _FLAG_RE = re.compile(r"(?<![\w-])(" + "|".join(_FLAGS) + r")\b")
 
 
@@ -127,7 +127,8 @@ def run(args) -> int:
                            starts=args.starts, probe_iters=args.probe_iters, init=args.init,
                            max_iters=args.max_iters, check_every=args.check_every,
                            patience=args.patience, select=args.select,
-                           hinge_width=args.hinge_width)
+                           hinge_width=args.hinge_width,
+                           checkpoint_every=args.checkpoint_every)
     except ValueError as e:  # SolveConfig's field names, said as this command's options
         raise SystemExit(f"jaxvl solve: {_FLAG_RE.sub(lambda m: _FLAGS[m[0]], str(e))}") \
             from None
@@ -194,6 +195,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "gripper stages that sample a grasp, a scripted pick-and-place")
     p.add_argument("--teleport", action="store_true", help="skip the approach path")
     p.add_argument("--out", default=None, help="results directory (default runs/TASK/METHOD)")
+    p.add_argument("--checkpoint-every", type=int, default=25, metavar="N",
+                   help="write each stage's checkpoint every N iterations (a killed run "
+                        "resumes from the last one; no part of the result's key)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--no-picture", action="store_true", help="do not render final vs goal")
     p.add_argument("--video", action="store_true",

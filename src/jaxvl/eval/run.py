@@ -161,6 +161,8 @@ def solve_record(scfg: SolveConfig) -> dict:
     # another problem's); it is recorded as False for every run, the value of every stored
     # benchmark result, whose keys are thus unchanged.
     d["progress"] = False
+    # Nor does the checkpoint interval (added later: absent from every stored result).
+    d.pop("checkpoint_every", None)
     # Likewise the settings that the run does not use: the probes' length with one start,
     # CPDeform's rounds for another method, the check interval without early stopping.
     plain = SolveConfig()

@@ -108,6 +108,10 @@ class SolveConfig:
     # The comparisons' hinges (lt/le/gt/ge of the program): 0 is the original's relu; a
     # width w > 0 rounds each one's kink over w (`jaxvl.dsl.CompileConfig.hinge_width`).
     hinge_width: float = 0.0
+    # How often (in iterations) a stage's optimisation writes its checkpoint. It changes
+    # nothing that is solved (a resumed run is the uninterrupted one, bit for bit), so it is
+    # not part of a result's key.
+    checkpoint_every: int = 25
 
     def __post_init__(self):
         if self.method not in METHODS:
@@ -127,6 +131,8 @@ class SolveConfig:
             raise ValueError(f"max_iters ({self.max_iters}) must be >= iters ({self.iters})")
         if self.check_every < 1:
             raise ValueError(f"check_every must be >= 1, got {self.check_every}")
+        if self.checkpoint_every < 1:
+            raise ValueError(f"checkpoint_every must be >= 1, got {self.checkpoint_every}")
         if self.patience is not None and self.patience < 1:
             raise ValueError(f"patience must be >= 1 or None, got {self.patience}")
         if self.select not in SELECTS:
@@ -433,6 +439,7 @@ def solve_stage(
     if init_info:
         info["init"] = init_info
     ocfg = OptimConfig(iters=scfg.iters, lr=scfg.lr, progress=scfg.progress,
+                       checkpoint_every=scfg.checkpoint_every,
                        patience=scfg.patience)
     rounds = scfg.cpdeform_rounds if scfg.method == "cpdeform" else 1
     x_cur, q_cur = x_start, np.asarray(q0, np.float32)
