@@ -12,7 +12,14 @@ import pytest
 
 import jaxvl.solve.stage as stage_mod
 from jaxvl.eval.metrics import scene_iou
-from jaxvl.eval.run import _RECORD_IF_SET, _compile, _config_hash, sim_config_of, solve_record
+from jaxvl.eval.run import (
+    _RECORD_IF_SET,
+    NEVER_RECORDED,
+    _compile,
+    _config_hash,
+    sim_config_of,
+    solve_record,
+)
 from jaxvl.sim import get_tool, init_state, rollout
 from jaxvl.solve.sampling import sample_pose
 from jaxvl.solve.stage import SolveConfig, solve_stage
@@ -275,7 +282,8 @@ def test_stored_results_keep_their_keys():
         s = json.loads(f.read_text())
         rec = s["config"]["solve"]
         # Fields recorded only when set (init, max_iters, ...) may be absent.
-        if set(SolveConfig.__dataclass_fields__) - set(rec) - set(_RECORD_IF_SET):
+        if (set(SolveConfig.__dataclass_fields__) - set(rec) - set(_RECORD_IF_SET)
+                - set(NEVER_RECORDED)):
             continue  # stored before `starts` existed: keyed differently anyway
         fields = {k: v for k, v in rec.items() if k not in ("init_version", "plateau")}
         assert solve_record(SolveConfig(**fields)) == rec, f

@@ -137,6 +137,8 @@ def sim_config_of(task, override: dict | None = None) -> SimConfig:
 # same result wherever the lowest-loss iterate keeps the program's no_break conditions
 # and the run neither stops early nor restarts on a plateau (`stale_selection` finds the
 # stored results where it may not).
+# SolveConfig fields that change nothing solved and are never recorded (nor keyed).
+NEVER_RECORDED = ("checkpoint_every",)
 _RECORD_IF_SET = {"init": "zero", "max_iters": None, "check_every": 20, "patience": None,
                   "select": "feasible", "hinge_width": 0.0}
 
@@ -161,8 +163,9 @@ def solve_record(scfg: SolveConfig) -> dict:
     # another problem's); it is recorded as False for every run, the value of every stored
     # benchmark result, whose keys are thus unchanged.
     d["progress"] = False
-    # Nor does the checkpoint interval (added later: absent from every stored result).
-    d.pop("checkpoint_every", None)
+    # Nor do the settings never recorded (added later: absent from every stored result).
+    for k in NEVER_RECORDED:
+        d.pop(k, None)
     # Likewise the settings that the run does not use: the probes' length with one start,
     # CPDeform's rounds for another method, the check interval without early stopping.
     plain = SolveConfig()
