@@ -5,7 +5,8 @@
 Rebuilds the stage's loss (the task's program, compiled from key frame 0 towards key
 frame 1, the stored sampled tool pose) and prints `jaxvl.solve.diagnose.descent_profile`
 at the stored best actions as JSON: whether the adjoint gradient is a descent direction,
-and for how far. The README's account of cut_left's 500-iteration miss comes from it.
+and for how far. The account of cut_left's 500-iteration miss in benchmarks/RESULTS.md
+comes from it.
 """
 
 from __future__ import annotations

@@ -1,9 +1,10 @@
 """Keep the README's copies of the stored solve tables in step with the stored results.
 
-    python benchmarks/readme_tables.py           # rewrite the marked blocks in README.md
+    python benchmarks/readme_tables.py           # rewrite the marked blocks of the docs
     python benchmarks/readme_tables.py --check   # exit 1 and name each block that is stale
 
-The README quotes parts of `benchmarks/results/solve_table_<tag>.{md,json}`, which
+The documents (README.md, with the headline tables, and benchmarks/RESULTS.md, with every
+table and its account; `DOCS`) quote parts of `benchmarks/results/solve_table_<tag>.{md,json}`, which
 `bench_solve.py --table-only` rebuilds from the stored results. Each quoted part sits
 between two HTML comments, invisible on a rendered page:
 
@@ -43,6 +44,8 @@ from jaxvl import atomic
 
 RESULTS = ROOT / "benchmarks" / "results"
 README = ROOT / "README.md"
+# the documents that quote stored tables, each synced on its own
+DOCS = (README, ROOT / "benchmarks" / "RESULTS.md")
 # in bench_solve.SINGLE_METHODS's order
 BASELINE_NAMES = {"no-sample": '"- Sample"', "no-optimize": '"- Optimize"',
                   "cpdeform": "CPDeform"}
@@ -177,7 +180,7 @@ def sync(text: str, results: Path = RESULTS) -> tuple[str, list[str]]:
         try:
             body = render(m["tag"], m["kind"], results)
         except StaleError as e:
-            raise StaleError(f"README line {line}, block {m['tag']} {m['kind']}: {e}") from None
+            raise StaleError(f"line {line}, block {m['tag']} {m['kind']}: {e}") from None
         if body != m["body"]:
             changed.append(f"line {line}: {m['tag']} {m['kind']}")
         return m.group(1) + body + m.group(5)
@@ -189,27 +192,35 @@ def sync(text: str, results: Path = RESULTS) -> tuple[str, list[str]]:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--check", action="store_true", help="change nothing; exit 1 if stale")
-    ap.add_argument("--readme", type=Path, default=README)
+    ap.add_argument("--readme", type=Path, nargs="+", default=list(DOCS), metavar="DOC",
+                    help="the documents to sync (default: README.md benchmarks/RESULTS.md)")
     ap.add_argument("--results", type=Path, default=RESULTS,
                     help="where the solve_table_<tag>.{md,json} files are")
     args = ap.parse_args(argv)
-    text = args.readme.read_text()
+    status = 0
+    for doc in args.readme:
+        status = max(status, _sync_file(doc, args.results, args.check))
+    return status
+
+
+def _sync_file(doc: Path, results: Path, check: bool) -> int:
+    text = doc.read_text()
     if not BLOCK.search(text):
-        print(f"{args.readme}: no '<!-- readme_tables: TAG KIND -->' blocks", file=sys.stderr)
+        print(f"{doc}: no '<!-- readme_tables: TAG KIND -->' blocks", file=sys.stderr)
         return 1
     try:
-        out, changed = sync(text, args.results)
+        out, changed = sync(text, results)
     except StaleError as e:
-        print(f"{args.readme}: {e}", file=sys.stderr)
+        print(f"{doc}: {e}", file=sys.stderr)
         return 1
-    if args.check:
+    if check:
         for c in changed:
-            print(f"{args.readme} {c} differs from the stored results; run "
+            print(f"{doc} {c} differs from the stored results; run "
                   f"python benchmarks/readme_tables.py", file=sys.stderr)
         return 1 if changed else 0
     if changed:
-        atomic.write_text(args.readme, out)
-    print("\n".join(changed) or "README tables already current")
+        atomic.write_text(doc, out)
+    print("\n".join(f"{doc.name} {c}" for c in changed) or f"{doc.name}: tables already current")
     return 0
 
 

@@ -27,13 +27,16 @@ def bench():
     return _load("bench_solve")
 
 
-def test_the_committed_readme_matches_the_stored_results(rt):
+@pytest.mark.parametrize("doc", ["README.md", "benchmarks/RESULTS.md"])
+def test_the_committed_docs_match_the_stored_results(rt, doc):
     """The guard itself: a result committed without `python benchmarks/readme_tables.py`
-    (or a figure edited by hand between the markers) fails here."""
-    text = (REPO / "README.md").read_text()
-    assert rt.BLOCK.search(text), "README.md has no readme_tables blocks"
+    (or a figure edited by hand between the markers) fails here, in the README's headline
+    tables and in RESULTS.md's full account alike."""
+    assert REPO / doc in rt.DOCS  # the script syncs what this test checks
+    text = (REPO / doc).read_text()
+    assert rt.BLOCK.search(text), f"{doc} has no readme_tables blocks"
     out, changed = rt.sync(text)
-    assert changed == [], f"stale README blocks: {changed}"
+    assert changed == [], f"stale blocks in {doc}: {changed}"
     assert out == text
 
 
@@ -103,9 +106,20 @@ def test_check_mode_exits_1_and_names_the_block(rt, bench, tmp_path, capsys):
     assert rt.main(args) == 0
     assert rt.main(["--check", *args]) == 0
 
+    # several documents: each is synced on its own, and --check names the stale one
+    results = tmp_path / "RESULTS.md"
+    results.write_text(README)
+    args = ["--readme", str(readme), str(results), "--results", str(tmp_path)]
+    assert rt.main(["--check", *args]) == 1
+    err = capsys.readouterr().err
+    assert f"{results} line 3: t tasks differs" in err and str(readme) not in err
+    assert rt.main(args) == 0
+    assert results.read_text() == readme.read_text() != README
+    assert rt.main(["--check", *args]) == 0
+
 
 def test_a_missing_table_or_unknown_block_says_where(rt, tmp_path):
-    with pytest.raises(rt.StaleError, match=r"README line 3, block t tasks: .*solve_table_t.md"
+    with pytest.raises(rt.StaleError, match=r"line 3, block t tasks: .*solve_table_t.md"
                                             r" does not exist"):
         rt.sync(README, tmp_path)
     bad = "x\n<!-- readme_tables: t totals -->\n<!-- /readme_tables -->\n"

@@ -25,7 +25,7 @@ stopped above it and dropped the end from 0.14). Version 3 answers both: every
 clearance counts the grid (a body within 1.5 cells of a finger shares grid nodes with it,
 so in MPM it is touched), the lift clears the fingers' bottoms as well as the part's,
 and a script that cannot bring the part within `RELEASE_MAX` of its goal height is not
-used at all (zeros, with the reason in the info). The README has the table.
+used at all (zeros, with the reason in the info). benchmarks/RESULTS.md has the table.
 """
 
 from __future__ import annotations
