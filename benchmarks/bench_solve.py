@@ -50,6 +50,7 @@ from jaxvl.solve.io import (
     held_by,
     read_json,
 )
+from jaxvl.solve.optimize import OptimConfig
 from jaxvl.solve.stage import RANDOM_POSE_VERSION, SolveConfig
 from jaxvl.solve.warmstart import INITS
 from jaxvl.tasks import load_task
@@ -324,6 +325,7 @@ def collect(tasks, methods) -> list[dict]:
                      "patience": s["config"]["solve"].get("patience"),
                      "starts": int(s["config"]["solve"].get("starts", 1)),
                      "hinge_width": float(s["config"]["solve"].get("hinge_width", 0.0)),
+                     "lr_schedule": s["config"]["solve"].get("lr_schedule", "constant"),
                      # Iterations actually run, summed over stages (None for results
                      # stored before they were recorded).
                      "iters_run": (sum(sum(st["iters_run"]) for st in s.get("stages", []))
@@ -357,7 +359,8 @@ def budget_tag(iters: int, max_iters: int | None = None) -> str:
 
 def result_dir(task: str, method: str, iters: int, init: str = "zero",
                max_iters: int | None = None, seed: int = 0,
-               patience: int | None = None, starts: int = 1, hinge_width: float = 0.0) -> Path:
+               patience: int | None = None, starts: int = 1, hinge_width: float = 0.0,
+               lr_schedule: str = "constant") -> Path:
     """Where one (task, method, budget, warm start) solve keeps its results.
 
     The quick budget (60 iterations) keeps the plain <task>/<method> directory; every
@@ -368,11 +371,12 @@ def result_dir(task: str, method: str, iters: int, init: str = "zero",
     the key frame is <method>_<iters>to<max_iters>it. Restarts on a plateau of P
     iterations (`SolveConfig.patience`) add _p<P>, K > 1 probed starts
     (`SolveConfig.starts`) _k<K>, rounded hinges of width W (`SolveConfig.hinge_width`)
-    _h<W>, and a seed k other than 0 _s<k>.
+    _h<W>, a step schedule other than the constant one (`SolveConfig.lr_schedule`) _<name>
+    (_cosine), and a seed k other than 0 _s<k>.
     """
     name = method if init == "zero" else f"{method}-{init}"
     plain = (iters == 60 and max_iters is None and patience is None and starts == 1
-             and not hinge_width)
+             and not hinge_width and lr_schedule == "constant")
     d = name if plain else f"{name}_{budget_tag(iters, max_iters)}"
     if patience is not None:
         d += f"_p{int(patience)}"
@@ -380,6 +384,8 @@ def result_dir(task: str, method: str, iters: int, init: str = "zero",
         d += f"_k{int(starts)}"
     if hinge_width:
         d += f"_h{float(hinge_width):g}"
+    if lr_schedule != "constant":
+        d += f"_{lr_schedule}"
     return RESULTS / "solve" / task / (d if seed == 0 else f"{d}_s{int(seed)}")
 
 
@@ -669,16 +675,18 @@ def _exit_with_parent(parent: int, every: float = 1.0) -> None:
 
 def _run_job(job) -> str:
     """One (task, method) solve in a worker process (results go to disk)."""
-    path, method, iters, init, max_iters, seed, patience, starts, hinge_width = job
+    (path, method, iters, init, max_iters, seed, patience, starts, hinge_width,
+     lr_schedule) = job
     task = load_task(path)
     out = result_dir(task.name, method, iters, init, max_iters, seed, patience, starts,
-                     hinge_width)
+                     hinge_width, lr_schedule)
     t0 = time.perf_counter()
     try:
         s = run_task(task, method, out, SolveConfig(iters=iters, progress=False, init=init,
                                                     max_iters=max_iters, seed=seed,
                                                     patience=patience, starts=starts,
-                                                    hinge_width=hinge_width))
+                                                    hinge_width=hinge_width,
+                                                    lr_schedule=lr_schedule))
     except ResultsInUseError as e:  # another bench (or shard) is solving it: leave it be
         return f"{task.name:18s} {method:12s} seed {seed} skipped: {e}"
     return (f"{task.name:18s} {method:12s} seed {seed} IoU {s['final']['iou']:.3f} "
@@ -706,6 +714,9 @@ def main(argv=None) -> int:
                     help="round the kink of the programs' comparisons over this width "
                          "(SolveConfig.hinge_width; 0: the original's relu); own "
                          "results/table")
+    ap.add_argument("--lr-schedule", choices=("constant", "cosine"), default="constant",
+                    help="the step over each stage's iterations (SolveConfig.lr_schedule; "
+                         "'constant': the original's); own results/table")
     ap.add_argument("--shard", default="1/1", help="i/n: run every n-th (task, method) from i")
     ap.add_argument("--table-only", action="store_true")
     ap.add_argument("--verify", action="store_true",
@@ -799,13 +810,15 @@ def main(argv=None) -> int:
     i, n = (int(v) for v in args.shard.split("/"))
     jobs = jobs[i - 1 :: n]
     cells = [(t.name, m, k, result_dir(t.name, m, iters, args.init, args.max_iters, k,
-                                       args.patience, args.starts, args.hinge_width),
+                                       args.patience, args.starts, args.hinge_width,
+                                       args.lr_schedule),
               len(t.stages))
              for t, m in jobs for k in seeds]
     # today's solver settings per cell, so a result stored with others shows as outdated
     records = {d: solve_record(task_solve_config(m, SolveConfig(
         iters=iters, progress=False, init=args.init, max_iters=args.max_iters, seed=k,
-        patience=args.patience, starts=args.starts, hinge_width=args.hinge_width)))
+        patience=args.patience, starts=args.starts, hinge_width=args.hinge_width,
+        lr_schedule=args.lr_schedule)))
         for _, m, k, d, _ in cells}
     if args.status:
         print(status_report(cells, iters, args.max_iters, records))
@@ -813,7 +826,8 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     if not args.table_only:
         work = [(str(TASKS / t.name), m, iters, args.init, args.max_iters, k, args.patience,
-                 args.starts, args.hinge_width) for t, m in jobs for k in seeds]
+                 args.starts, args.hinge_width, args.lr_schedule)
+                for t, m in jobs for k in seeds]
         report = status_report(cells, iters, args.max_iters, records).splitlines()
         # what is stored is read back, not solved again; say so, and what is left
         print(f"{report[0]}; {args.jobs} process(es)"
@@ -840,12 +854,12 @@ def main(argv=None) -> int:
     rows = [r for r in collect(tasks, set(SINGLE_METHODS + MULTI_METHODS))
             if r["task"] in names and r["iters"] == iters and r["max_iters"] == args.max_iters
             and r["patience"] == args.patience and r["starts"] == args.starts
-            and r["hinge_width"] == args.hinge_width
+            and r["hinge_width"] == args.hinge_width and r["lr_schedule"] == args.lr_schedule
             and r["seed"] in seeds]
     table, md = build_table(rows)
     info = {"machine": machine_info(), "mode": "full" if full else "quick", "iters": iters,
             "max_iters": args.max_iters, "patience": args.patience, "starts": args.starts,
-            "hinge_width": args.hinge_width,
+            "hinge_width": args.hinge_width, "lr_schedule": args.lr_schedule,
             "seeds": seeds,
             "tasks": sorted(names), "rows": rows, "table": table,
             "jax_devices": str(jax.devices())}
@@ -855,7 +869,8 @@ def main(argv=None) -> int:
     # A run at another budget than its mode's default gets its own table, so a reduced
     # full-set run never overwrites (or is mistaken for) the full-budget one.
     default_budget = (args.iters in (None, 500 if full else 60) and args.max_iters is None
-                      and args.patience is None and args.starts == 1 and not args.hinge_width)
+                      and args.patience is None and args.starts == 1 and not args.hinge_width
+                      and args.lr_schedule == "constant")
     tag = ("full" if full else "quick") + ("" if default_budget
                                            else f"_{budget_tag(iters, args.max_iters)}")
     if args.patience is not None:
@@ -864,6 +879,8 @@ def main(argv=None) -> int:
         tag += f"_k{args.starts}"
     if args.hinge_width:
         tag += f"_h{args.hinge_width:g}"
+    if args.lr_schedule != "constant":
+        tag += f"_{args.lr_schedule}"
     if seeds != [0]:  # several draws (or another one): never the one-draw table's files
         tag += "_seeds" + "-".join(str(k) for k in seeds)
     budget = (f"{iters} Adam iterations per stage" if args.max_iters is None else
@@ -876,6 +893,9 @@ def main(argv=None) -> int:
                    f"{SolveConfig().probe_iters} probe iterations each")
     if args.hinge_width:
         budget += f", comparisons' hinges rounded over {args.hinge_width:g}"
+    if args.lr_schedule != "constant":
+        budget += (f", a {args.lr_schedule} step from {SolveConfig().lr:g} down to "
+                   f"{OptimConfig().min_lr:g}")
     header = (f"Solve quality ({tag}: {len(names)} tasks, {budget}, "
               f"task-set CPU scale) on {info['machine']['device']} "
               f"({info['machine']['cpu_count']} cores); solved on {solved_on(rows)}; "

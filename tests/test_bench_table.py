@@ -90,6 +90,11 @@ def test_budgets_and_warm_starts_never_share_a_directory(bench):
     # And rounded hinges; width 0 (the relu) is the plain directory.
     assert bench.result_dir("t", "ours", 100, hinge_width=0.02).name == "ours_100it_h0.02"
     assert bench.result_dir("t", "ours", 500, hinge_width=0.0) == bench.result_dir("t", "ours", 500)
+    # And a step schedule; the constant one is the plain directory.
+    assert bench.result_dir("t", "ours", 100, lr_schedule="cosine").name == "ours_100it_cosine"
+    assert bench.result_dir("t", "ours", 60, lr_schedule="cosine").name == "ours_60it_cosine"
+    assert (bench.result_dir("t", "ours", 500, lr_schedule="constant")
+            == bench.result_dir("t", "ours", 500))
 
 
 def test_solve_time_rows_merge_by_scale_and_device():
@@ -331,6 +336,29 @@ def test_plateau_runs_have_their_own_table(bench, tmp_path, monkeypatch, capsys)
     with pytest.raises(SystemExit):
         bench.main(args + ["--patience", "0"])
     assert "--patience must be >= 1" in capsys.readouterr().err
+
+
+def test_cosine_step_runs_have_their_own_table(bench, tmp_path, monkeypatch):
+    """Results solved with the cosine step (--lr-schedule cosine) make their own table, and
+    the constant step's keeps its own (older summaries, which did not record a schedule,
+    are of the constant step)."""
+    for schedule, iou in ((None, 0.64), ("cosine", 0.75)):
+        d = bench.result_dir("cut_left", "ours", 100, lr_schedule=schedule or "constant")
+        d = tmp_path / d.relative_to(bench.RESULTS)
+        d.mkdir(parents=True)
+        solve = {"iters": 100, **({} if schedule is None else {"lr_schedule": schedule})}
+        (d / "summary.json").write_text(json.dumps({
+            "task": "cut_left", "method": "ours", "config": {"solve": solve},
+            "final": {"success": iou > 0.72, "iou": iou, "seconds": 1.0}}))
+    monkeypatch.setattr(bench, "RESULTS", tmp_path)
+    args = ["--full", "--iters", "100", "--stages", "single", "--table-only"]
+    assert bench.main(args + ["--lr-schedule", "cosine"]) == 0 and bench.main(args) == 0
+    cos = json.loads((tmp_path / "solve_table_full_100it_cosine.json").read_text())
+    assert cos["lr_schedule"] == "cosine" and cos["table"]["ours"]["Cut"]["iou"] == 0.75
+    assert "a cosine step from 0.02 down to 0.001" in (
+        tmp_path / "solve_table_full_100it_cosine.md").read_text()
+    const = json.loads((tmp_path / "solve_table_full_100it.json").read_text())
+    assert const["table"]["ours"]["Cut"]["iou"] == 0.64
 
 
 def test_multi_start_runs_have_their_own_table(bench, tmp_path, monkeypatch, capsys):

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from jaxvl.solve.io import atomic_write_json, read_json, read_npz
-from jaxvl.solve.optimize import FEASIBLE_KEY, OptimConfig, optimize_actions
+from jaxvl.solve.optimize import FEASIBLE_KEY, OptimConfig, optimize_actions, schedule_factor
 
 TARGET = jnp.asarray(np.linspace(-0.5, 0.5, 12).reshape(4, 3), jnp.float32)
 
@@ -184,6 +184,89 @@ def test_plateau_restarts_resume_from_a_checkpoint(tmp_path):
 def test_plateau_settings_are_checked(kw, what):
     with pytest.raises(ValueError, match=what):
         OptimConfig(**kw)
+
+
+# ----- the cosine schedule -----------------------------------------------------------------
+def _cosine(t, n, lr, min_lr):
+    """The half-cosine from lr (t = 0) to min_lr (t = n - 1), written out independently."""
+    return min_lr + (lr - min_lr) * (1 + np.cos(np.pi * t / (n - 1))) / 2
+
+
+SIGNS = jnp.asarray(np.where(np.arange(12) % 2, 1.0, -1.0).reshape(4, 3), jnp.float32)
+
+
+def linear(a):
+    # A constant gradient: Adam's bias-corrected step is then lr * g / (|g| + eps), i.e.
+    # lr_t * sign(g) to 1e-8, so after n steps every action has moved by the sum of the
+    # steps taken, the closed form this checks the schedule against.
+    d = jnp.sum(SIGNS * a)
+    return d, {"d": d}
+
+
+@pytest.mark.parametrize("schedule", ["constant", "cosine"])
+def test_the_scheduled_steps_are_the_ones_the_update_takes(schedule):
+    n, lr, min_lr = 20, 0.02, 1e-3
+    r = optimize_actions(linear, 4, 3, OptimConfig(iters=n, lr=lr, min_lr=min_lr,
+                                                   schedule=schedule, progress=False))
+    want = (_cosine(np.arange(n), n, lr, min_lr) if schedule == "cosine"
+            else np.full(n, lr))
+    np.testing.assert_allclose(r.lrs, want, rtol=1e-12)
+    assert [schedule_factor(schedule, k, n, lr, min_lr) * lr for k in range(n)] == \
+        pytest.approx(want, rel=1e-12)
+    # The loss falls at every step, so the best actions are the last ones: each coordinate
+    # has moved against its gradient's sign by the sum of the steps (at most 0.4, inside
+    # the box). Adam's bias corrections are float32: 1 - 0.999^t ~ 1e-3 carries a relative
+    # error up to ~6e-5, ~3e-5 after the square root, so 20 steps near 0.02 may be off by
+    # ~1e-5 in all (measured 1.6e-6); 2e-5 allows that and is far below the 0.19 between
+    # the two schedules' sums.
+    np.testing.assert_allclose(r.actions, -np.asarray(SIGNS) * want.sum(), atol=2e-5)
+    assert r.best_iter == n
+
+
+def test_the_cosine_step_settles_where_the_constant_step_circles():
+    """On an L1 minimum a constant step keeps circling at about lr; the cosine step ends at
+    min_lr and settles there."""
+    const = optimize_actions(l1, 4, 3, OptimConfig(iters=200, lr=0.1, progress=False))
+    cos = optimize_actions(l1, 4, 3, OptimConfig(iters=200, lr=0.1, schedule="cosine",
+                                                 progress=False))
+    # Measured: 0.049 at the constant step against 0.0017 with the cosine one (0.0014 with
+    # restarts at patience 10, the test above); a factor of
+    # 10 leaves room for another XLA build's rounding and fails if the step never shrinks.
+    assert cos.best_loss < const.best_loss / 10
+    assert cos.lrs[0] == 0.1 and cos.lrs[-1] == pytest.approx(1e-3) and np.all(np.diff(cos.lrs) <= 0)
+
+
+def test_a_cosine_run_resumes_from_its_checkpoint_and_only_its_own(tmp_path):
+    cfg = OptimConfig(iters=60, lr=0.1, checkpoint_every=10, progress=False, schedule="cosine")
+    full = optimize_actions(l1, 4, 3, cfg)
+    ck = tmp_path / "ck.npz"
+
+    def killed(actions):  # the process dies when first asked, after iteration 35
+        raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        optimize_actions(l1, 4, 3, cfg, checkpoint=ck, stop=killed, min_iters=35)
+    # the same budget's schedule, cut at its last checkpoint before the kill
+    assert int(read_npz(ck)["iteration"]) == 30 and str(read_npz(ck)["schedule"]) == "cosine"
+    resumed = optimize_actions(l1, 4, 3, cfg, checkpoint=ck)
+    np.testing.assert_allclose(resumed.lrs, full.lrs)
+    np.testing.assert_allclose(resumed.losses, full.losses, rtol=1e-5)
+    np.testing.assert_allclose(resumed.actions, full.actions, atol=1e-6)
+    # Another schedule, or the same schedule over another budget (another step at every
+    # iteration), is another problem: the checkpoint is not resumed.
+    for other in (dataclasses.replace(cfg, schedule="constant"),
+                  dataclasses.replace(cfg, iters=80)):
+        ck2 = tmp_path / "ck2.npz"
+        optimize_actions(l1, 4, 3, dataclasses.replace(cfg, iters=20), checkpoint=ck2)
+        with pytest.warns(UserWarning, match="another problem"):
+            optimize_actions(l1, 4, 3, other, checkpoint=ck2)
+        ck2.unlink()
+
+
+def test_an_unknown_schedule_is_refused():
+    with pytest.raises(ValueError, match=r"schedule 'linear' is unknown; expected one of "
+                                         r"\['constant', 'cosine'\]"):
+        OptimConfig(schedule="linear")
 
 
 # ----- feasible first ----------------------------------------------------------------------

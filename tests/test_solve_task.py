@@ -326,6 +326,44 @@ def test_hinge_width_reaches_the_compiled_program_and_keys_only_where_set(tiny_p
         capsys, ["solve", str(tiny_push), "--hinge-width", "-0.1"])
 
 
+def test_the_lr_schedule_reaches_each_stage_optimiser_and_keys_only_where_set(
+        tiny_push, tmp_path, monkeypatch, capsys):
+    """`jaxvl solve --lr-schedule cosine` is the schedule each stage's Adam runs with
+    (its steps fall from lr to min_lr over the stage's iterations), it is recorded with its
+    last step, and the constant step's record has neither, so stored results keep their
+    keys."""
+    from jaxvl.solve import stage as stage_mod
+
+    seen = []
+    real = stage_mod.optimize_actions
+
+    def spy(loss_fn, horizon, action_dim, cfg, **kw):
+        r = real(loss_fn, horizon, action_dim, cfg, **kw)
+        seen.append((cfg.schedule, r.lrs))
+        return r
+
+    monkeypatch.setattr(stage_mod, "optimize_actions", spy)
+    rc = cli_main(["solve", str(tiny_push), "--iters", "3", "--samples", "64",
+                   "--lr-schedule", "cosine", "--out", str(tmp_path / "o"), "--quiet",
+                   "--no-picture"])
+    assert rc == 0
+    (schedule, lrs), = seen
+    assert schedule == "cosine"
+    np.testing.assert_allclose(lrs, [0.02, (0.02 + 1e-3) / 2, 1e-3], rtol=1e-12)
+    rec = json.loads((tmp_path / "o" / "summary.json").read_text())["config"]["solve"]
+    assert rec["lr_schedule"] == "cosine" and rec["schedule_min_lr"] == 1e-3
+    plain = run_mod.solve_record(SolveConfig(iters=3))
+    assert "lr_schedule" not in plain and "schedule_min_lr" not in plain
+    assert run_mod.solve_record(SolveConfig(iters=3, lr_schedule="cosine")) != plain
+    with pytest.raises(ValueError, match="lr_schedule 'linear' is unknown"):
+        SolveConfig(lr_schedule="linear")
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as e:  # argparse's refusal names the choices
+        cli_main(["solve", str(tiny_push), "--lr-schedule", "linear"])
+    assert e.value.code == 2
+    assert "invalid choice: 'linear' (choose from 'constant', 'cosine')" in capsys.readouterr().err
+
+
 def test_max_iters_below_iters_is_a_clear_error(tiny_push, capsys):
     with pytest.raises(ValueError, match="max_iters"):
         SolveConfig(iters=10, max_iters=5)

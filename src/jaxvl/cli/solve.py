@@ -127,7 +127,7 @@ def run(args) -> int:
                            starts=args.starts, probe_iters=args.probe_iters, init=args.init,
                            max_iters=args.max_iters, check_every=args.check_every,
                            patience=args.patience, select=args.select,
-                           hinge_width=args.hinge_width,
+                           hinge_width=args.hinge_width, lr_schedule=args.lr_schedule,
                            checkpoint_every=args.checkpoint_every)
     except ValueError as e:  # SolveConfig's field names, said as this command's options
         raise SystemExit(f"jaxvl solve: {_FLAG_RE.sub(lambda m: _FLAGS[m[0]], str(e))}") \
@@ -184,6 +184,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="round the kink of the program's comparisons (lt/gt ...) over this "
                         "width (a Huber hinge, still 0 where they hold); default 0: the "
                         "original's relu")
+    p.add_argument("--lr-schedule", choices=("constant", "cosine"), default="constant",
+                   help="the step over each stage's iterations: 'constant' (the original's "
+                        "0.02 throughout) or 'cosine' (from 0.02 down to 1e-3 at the last "
+                        "iteration)")
     p.add_argument("--samples", type=int, default=1000, help="tool-pose candidates")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--starts", type=int, default=1,

@@ -140,7 +140,7 @@ def sim_config_of(task, override: dict | None = None) -> SimConfig:
 # SolveConfig fields that change nothing solved and are never recorded (nor keyed).
 NEVER_RECORDED = ("checkpoint_every",)
 _RECORD_IF_SET = {"init": "zero", "max_iters": None, "check_every": 20, "patience": None,
-                  "select": "feasible", "hinge_width": 0.0}
+                  "select": "feasible", "hinge_width": 0.0, "lr_schedule": "constant"}
 
 
 def task_solve_config(method: str, scfg: SolveConfig | None = None,
@@ -185,6 +185,8 @@ def solve_record(scfg: SolveConfig) -> dict:
     if "patience" in d:  # the restarts' fixed settings, so that a change to them is seen
         o = OptimConfig()
         d["plateau"] = {"decay": o.decay, "min_lr": o.min_lr}
+    if "lr_schedule" in d:  # likewise the schedule's last step
+        d["schedule_min_lr"] = OptimConfig().min_lr
     return d
 
 

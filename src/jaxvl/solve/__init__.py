@@ -1,7 +1,14 @@
 """Solving stages: tool-pose sampling, Adam trajectory optimisation, baselines."""
 
 from jaxvl.solve.diagnose import descent_profile
-from jaxvl.solve.optimize import OptimConfig, OptimResult, make_update_fn, optimize_actions
+from jaxvl.solve.optimize import (
+    SCHEDULES,
+    OptimConfig,
+    OptimResult,
+    make_update_fn,
+    optimize_actions,
+    schedule_factor,
+)
 from jaxvl.solve.sampling import (
     PoseBox,
     SampleResult,
@@ -26,6 +33,7 @@ from jaxvl.solve.stage import (
 __all__ = [
     "METHODS",
     "RANDOM_POSE_VERSION",
+    "SCHEDULES",
     "OptimConfig",
     "OptimResult",
     "PoseBox",
@@ -42,6 +50,7 @@ __all__ = [
     "pose_box",
     "random_pose",
     "sample_pose",
+    "schedule_factor",
     "solve_stage",
     "start_pose",
     "stream_key",

@@ -39,12 +39,21 @@ the step size is multiplied by `cfg.decay`, down to `cfg.min_lr`; at that floor 
 goes on without further restarts. A contact-rich stage often passes its best loss early
 (the knife cuts, then Adam's momentum carries it through and out of the goal) and never
 finds it again at the same step size; this returns to it and searches it more finely.
+
+A decaying step (not in the original either): `cfg.schedule="cosine"` lowers the step from
+`cfg.lr` at the first iteration to `cfg.min_lr` at the last (`cfg.iters`) along a half
+cosine, `min_lr + (lr - min_lr) (1 + cos(pi t / (iters - 1))) / 2`, so a run takes large
+steps while it is far from a minimum and small ones at the end, where the constant step
+wanders. The step is the compiled update's `scale` argument, so the schedule compiles
+nothing new; with `patience` too, a restart's halving multiplies the scheduled step.
+"constant" (the default) is the original's step, bit for bit.
 """
 
 from __future__ import annotations
 
 import contextlib
 import dataclasses
+import math
 import signal
 import sys
 import threading
@@ -70,6 +79,20 @@ FEASIBLE_KEY = "@feasible"
 _CHECKPOINT_KEYS = ("actions", "iteration", "lr", "losses", "best_loss", "best_iter",
                     "best_actions", "skipped")
 
+# The step-size schedules over a run's iterations (see the module docstring).
+SCHEDULES = ("constant", "cosine")
+
+
+def schedule_factor(schedule: str, it: int, iters: int, lr: float, min_lr: float) -> float:
+    """The scheduled step at iteration `it` of `iters`, as a multiple of `lr`: 1 throughout
+    for "constant"; for "cosine", from 1 at it = 0 down to min_lr / lr at it = iters - 1."""
+    if schedule == "constant":
+        return 1.0
+    if schedule == "cosine":
+        frac = min(max(it, 0), iters - 1) / max(iters - 1, 1)
+        return (min_lr + (lr - min_lr) * 0.5 * (1.0 + math.cos(math.pi * frac))) / lr
+    raise ValueError(f"schedule {schedule!r} is unknown; expected one of {list(SCHEDULES)}")
+
 
 @dataclasses.dataclass(frozen=True)
 class OptimConfig:
@@ -84,9 +107,15 @@ class OptimConfig:
     # a new best (None: the original's constant step); see the module docstring.
     patience: int | None = None
     decay: float = 0.5
+    # The restarts' floor, and the last step of the "cosine" schedule.
     min_lr: float = 1e-3
+    # The step over the run: "constant" (the original's) or "cosine" (lr down to min_lr).
+    schedule: str = "constant"
 
     def __post_init__(self):
+        if self.schedule not in SCHEDULES:
+            raise ValueError(f"schedule {self.schedule!r} is unknown; expected one of "
+                             f"{list(SCHEDULES)}")
         if self.patience is not None and self.patience < 1:
             raise ValueError(f"patience must be >= 1 or None, got {self.patience}")
         if not 0.0 < self.decay < 1.0:
@@ -353,9 +382,13 @@ def optimize_actions(
     if ck is not None:
         ck_patience = int(ck["patience"]) if "patience" in ck else -1
         ck_ranked = bool(ck["ranked"]) if "ranked" in ck else False  # older: loss alone
+        ck_schedule = str(ck["schedule"]) if "schedule" in ck else "constant"  # older
         if (tuple(ck["actions"].shape) == shape and float(ck["lr"]) == cfg.lr
                 and ck_patience == (-1 if cfg.patience is None else cfg.patience)
-                and ck_ranked == ranked):
+                and ck_ranked == ranked and ck_schedule == cfg.schedule
+                and (cfg.schedule == "constant"
+                     or (int(ck["losses"].shape[0]) == cfg.iters
+                         and float(ck["min_lr"]) == cfg.min_lr))):
             actions = jnp.asarray(ck["actions"])
             opt_state = jax.tree.unflatten(
                 treedef, [jnp.asarray(ck[f"opt_{i}"]) for i in range(len(leaves))]
@@ -397,6 +430,7 @@ def optimize_actions(
             skipped=skipped, seconds=seconds_before + time.perf_counter() - t0, stopped=stopped,
             final_checked=final_checked,
             patience=-1 if cfg.patience is None else cfg.patience, scale=scale, since=since, restarts=np.asarray(restarts, np.int64), lrs=lrs,
+            schedule=np.asarray(cfg.schedule), min_lr=cfg.min_lr,
             **{f"opt_{i}": np.asarray(v) for i, v in enumerate(jax.tree.leaves(opt_state))},
             **{f"term_{k}": v for k, v in terms.items()},
         )
@@ -417,8 +451,9 @@ def optimize_actions(
                 break
             final_checked = False  # the iterations go on past the evaluated last one
             evaluated = np.asarray(actions)
-            lrs[it] = cfg.lr * scale
-            actions, opt_state, loss, tvals, ok = update(actions, opt_state, np.float32(scale), data)
+            step = scale * schedule_factor(cfg.schedule, it, cfg.iters, cfg.lr, cfg.min_lr)
+            lrs[it] = cfg.lr * step
+            actions, opt_state, loss, tvals, ok = update(actions, opt_state, np.float32(step), data)
             loss = float(loss)
             tvals = {k: float(v) for k, v in tvals.items()}
             feas = tvals.pop(FEASIBLE_KEY, None)

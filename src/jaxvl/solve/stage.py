@@ -50,7 +50,13 @@ from jaxvl.sim import (
     rollout,
     tool_sdf,
 )
-from jaxvl.solve.optimize import FEASIBLE_KEY, OptimConfig, make_update_fn, optimize_actions
+from jaxvl.solve.optimize import (
+    FEASIBLE_KEY,
+    SCHEDULES,
+    OptimConfig,
+    make_update_fn,
+    optimize_actions,
+)
 from jaxvl.solve.sampling import (
     approach_path,
     default_params,
@@ -108,6 +114,10 @@ class SolveConfig:
     # The comparisons' hinges (lt/le/gt/ge of the program): 0 is the original's relu; a
     # width w > 0 rounds each one's kink over w (`jaxvl.dsl.CompileConfig.hinge_width`).
     hinge_width: float = 0.0
+    # The step over each stage's iterations: "constant" (the original's lr throughout) or
+    # "cosine" (not in the original: from lr down to 1e-3 at the last iteration; see
+    # `jaxvl.solve.optimize`). The probes of `starts` > 1 keep the constant step.
+    lr_schedule: str = "constant"
     # How often (in iterations) a stage's optimisation writes its checkpoint. It changes
     # nothing that is solved (a resumed run is the uninterrupted one, bit for bit), so it is
     # not part of a result's key.
@@ -139,6 +149,9 @@ class SolveConfig:
             raise ValueError(f"select {self.select!r} is unknown; expected one of {list(SELECTS)}")
         if self.init not in INITS:
             raise ValueError(f"init {self.init!r} is unknown; expected one of {list(INITS)}")
+        if self.lr_schedule not in SCHEDULES:
+            raise ValueError(f"lr_schedule {self.lr_schedule!r} is unknown; expected one of "
+                             f"{list(SCHEDULES)}")
         if not (math.isfinite(self.hinge_width) and self.hinge_width >= 0):
             raise ValueError(f"hinge_width must be a length >= 0 (0: relu), got "
                              f"{self.hinge_width}")
@@ -440,7 +453,7 @@ def solve_stage(
         info["init"] = init_info
     ocfg = OptimConfig(iters=scfg.iters, lr=scfg.lr, progress=scfg.progress,
                        checkpoint_every=scfg.checkpoint_every,
-                       patience=scfg.patience)
+                       patience=scfg.patience, schedule=scfg.lr_schedule)
     rounds = scfg.cpdeform_rounds if scfg.method == "cpdeform" else 1
     x_cur, q_cur = x_start, np.asarray(q0, np.float32)
     all_losses, all_terms, seconds, skipped = [], {}, 0.0, 0
