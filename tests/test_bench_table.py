@@ -314,76 +314,47 @@ def test_a_seeded_table_has_its_own_files(bench, tmp_path, monkeypatch):
     assert one["table"]["ours"]["Cut"] == {"success": 1.0, "iou": 0.8, "n": 1}
 
 
-def test_plateau_runs_have_their_own_table(bench, tmp_path, monkeypatch, capsys):
-    """Results with restarts on a plateau (--patience) make their own table and stay out
-    of the constant step's, at the same budget."""
-    for patience, iou in ((None, 0.64), (20, 0.80)):
-        d = bench.result_dir("cut_left", "ours", 200, patience=patience)
-        d = tmp_path / d.relative_to(bench.RESULTS)
+# A solver setting other than the plain one: (its option, the field it records, the
+# budget, its own table's tag, words of that table's header, a refused value, the refusal)
+VARIANTS = {
+    "plateau restarts": (["--patience", "20"], {"patience": 20}, 200, "full_200it_p20",
+                         "half the step after 20", "0", "--patience must be >= 1"),
+    "cosine step": (["--lr-schedule", "cosine"], {"lr_schedule": "cosine"}, 100,
+                    "full_100it_cosine", "a cosine step from 0.02 down to 0.001", "linear",
+                    "invalid choice: 'linear'"),
+    "probed starts": (["--starts", "4"], {"starts": 4}, 500, "full_500it_k4",
+                      "best of 4 sampled poses", "0", "--starts must be >= 1"),
+}
+
+
+@pytest.mark.parametrize("variant", VARIANTS)
+def test_solver_variants_have_their_own_table(bench, tmp_path, monkeypatch, capsys, variant):
+    """Results solved with another solver setting (restarts on a plateau, the cosine step,
+    the best of K probed starts) make their own table, and the plain setting's table at the
+    same budget keeps only its own results (older summaries, which did not record the
+    setting, are of the plain one)."""
+    option, field, iters, tag, words, bad, refusal = VARIANTS[variant]
+    for rec, iou in (({}, 0.64), (field, 0.80)):
+        d = tmp_path / bench.result_dir("cut_left", "ours", iters, **rec).relative_to(
+            bench.RESULTS)
         d.mkdir(parents=True)
-        solve = {"iters": 200, **({} if patience is None else {"patience": patience})}
         (d / "summary.json").write_text(json.dumps({
-            "task": "cut_left", "method": "ours", "config": {"solve": solve},
+            "task": "cut_left", "method": "ours", "config": {"solve": {"iters": iters, **rec}},
             "final": {"success": iou > 0.72, "iou": iou, "seconds": 1.0}}))
     monkeypatch.setattr(bench, "RESULTS", tmp_path)
-    args = ["--full", "--iters", "200", "--stages", "single", "--table-only"]
-    assert bench.main(args + ["--patience", "20"]) == 0 and bench.main(args) == 0
-    plateau = json.loads((tmp_path / "solve_table_full_200it_p20.json").read_text())
-    assert plateau["patience"] == 20 and plateau["table"]["ours"]["Cut"]["iou"] == 0.8
-    assert "half the step after 20" in (tmp_path / "solve_table_full_200it_p20.md").read_text()
-    const = json.loads((tmp_path / "solve_table_full_200it.json").read_text())
-    assert const["table"]["ours"]["Cut"]["iou"] == 0.64
+    args = ["--full", "--stages", "single", "--table-only"] + (
+        [] if iters == 500 else ["--iters", str(iters)])
+    assert bench.main(args + option) == 0 and bench.main(args) == 0
+    own = json.loads((tmp_path / f"solve_table_{tag}.json").read_text())
+    ((key, value),) = field.items()
+    assert own[key] == value and own["table"]["ours"]["Cut"]["iou"] == 0.8
+    assert words in (tmp_path / f"solve_table_{tag}.md").read_text()
+    plain = json.loads((tmp_path / ("solve_table_full.json" if iters == 500 else
+                                    f"solve_table_full_{iters}it.json")).read_text())
+    assert plain["table"]["ours"]["Cut"]["iou"] == 0.64
     with pytest.raises(SystemExit):
-        bench.main(args + ["--patience", "0"])
-    assert "--patience must be >= 1" in capsys.readouterr().err
-
-
-def test_cosine_step_runs_have_their_own_table(bench, tmp_path, monkeypatch):
-    """Results solved with the cosine step (--lr-schedule cosine) make their own table, and
-    the constant step's keeps its own (older summaries, which did not record a schedule,
-    are of the constant step)."""
-    for schedule, iou in ((None, 0.64), ("cosine", 0.75)):
-        d = bench.result_dir("cut_left", "ours", 100, lr_schedule=schedule or "constant")
-        d = tmp_path / d.relative_to(bench.RESULTS)
-        d.mkdir(parents=True)
-        solve = {"iters": 100, **({} if schedule is None else {"lr_schedule": schedule})}
-        (d / "summary.json").write_text(json.dumps({
-            "task": "cut_left", "method": "ours", "config": {"solve": solve},
-            "final": {"success": iou > 0.72, "iou": iou, "seconds": 1.0}}))
-    monkeypatch.setattr(bench, "RESULTS", tmp_path)
-    args = ["--full", "--iters", "100", "--stages", "single", "--table-only"]
-    assert bench.main(args + ["--lr-schedule", "cosine"]) == 0 and bench.main(args) == 0
-    cos = json.loads((tmp_path / "solve_table_full_100it_cosine.json").read_text())
-    assert cos["lr_schedule"] == "cosine" and cos["table"]["ours"]["Cut"]["iou"] == 0.75
-    assert "a cosine step from 0.02 down to 0.001" in (
-        tmp_path / "solve_table_full_100it_cosine.md").read_text()
-    const = json.loads((tmp_path / "solve_table_full_100it.json").read_text())
-    assert const["table"]["ours"]["Cut"]["iou"] == 0.64
-
-
-def test_multi_start_runs_have_their_own_table(bench, tmp_path, monkeypatch, capsys):
-    """Results solved from the best of K probed starts (--starts K) make their own table,
-    and the single start's table keeps only its own results (older summaries, which did
-    not record starts, count as one start)."""
-    for starts, iou in ((None, 0.64), (4, 0.88)):
-        d = bench.result_dir("cut_left", "ours", 500, starts=starts or 1)
-        d = tmp_path / d.relative_to(bench.RESULTS)
-        d.mkdir(parents=True)
-        solve = {"iters": 500, **({} if starts is None else {"starts": starts})}
-        (d / "summary.json").write_text(json.dumps({
-            "task": "cut_left", "method": "ours", "config": {"solve": solve},
-            "final": {"success": iou > 0.72, "iou": iou, "seconds": 1.0}}))
-    monkeypatch.setattr(bench, "RESULTS", tmp_path)
-    args = ["--full", "--stages", "single", "--table-only"]
-    assert bench.main(args + ["--starts", "4"]) == 0 and bench.main(args) == 0
-    multi = json.loads((tmp_path / "solve_table_full_500it_k4.json").read_text())
-    assert multi["starts"] == 4 and multi["table"]["ours"]["Cut"]["iou"] == 0.88
-    assert "best of 4 sampled poses" in (tmp_path / "solve_table_full_500it_k4.md").read_text()
-    one = json.loads((tmp_path / "solve_table_full.json").read_text())
-    assert one["table"]["ours"]["Cut"]["iou"] == 0.64
-    with pytest.raises(SystemExit):
-        bench.main(args + ["--starts", "0"])
-    assert "--starts must be >= 1" in capsys.readouterr().err
+        bench.main(args + [option[0], bad])
+    assert refusal in capsys.readouterr().err
 
 
 def test_paired_rows_compare_on_the_tasks_both_were_solved_on(bench):
