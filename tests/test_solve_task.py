@@ -352,6 +352,8 @@ def test_the_lr_schedule_reaches_each_stage_optimiser_and_keys_only_where_set(
     np.testing.assert_allclose(lrs, [0.02, (0.02 + 1e-3) / 2, 1e-3], rtol=1e-12)
     rec = json.loads((tmp_path / "o" / "summary.json").read_text())["config"]["solve"]
     assert rec["lr_schedule"] == "cosine" and rec["schedule_min_lr"] == 1e-3
+    # and `bench_solve.py --verify`'s check rebuilds the config from that record
+    assert run_mod.check_stored(load_task(tiny_push), tmp_path / "o") is None
     plain = run_mod.solve_record(SolveConfig(iters=3))
     assert "lr_schedule" not in plain and "schedule_min_lr" not in plain
     assert run_mod.solve_record(SolveConfig(iters=3, lr_schedule="cosine")) != plain

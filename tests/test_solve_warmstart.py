@@ -14,6 +14,7 @@ import jaxvl.solve.stage as stage_mod
 from jaxvl.eval.metrics import scene_iou
 from jaxvl.eval.run import (
     _RECORD_IF_SET,
+    DERIVED_RECORD,
     NEVER_RECORDED,
     _compile,
     _config_hash,
@@ -285,7 +286,7 @@ def test_stored_results_keep_their_keys():
         if (set(SolveConfig.__dataclass_fields__) - set(rec) - set(_RECORD_IF_SET)
                 - set(NEVER_RECORDED)):
             continue  # stored before `starts` existed: keyed differently anyway
-        fields = {k: v for k, v in rec.items() if k not in ("init_version", "plateau", "schedule_min_lr")}
+        fields = {k: v for k, v in rec.items() if k not in DERIVED_RECORD}
         assert solve_record(SolveConfig(**fields)) == rec, f
         assert _config_hash(s["config"]) == s["config_hash"], f
         checked += 1

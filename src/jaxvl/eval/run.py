@@ -139,6 +139,9 @@ def sim_config_of(task, override: dict | None = None) -> SimConfig:
 # stored results where it may not).
 # SolveConfig fields that change nothing solved and are never recorded (nor keyed).
 NEVER_RECORDED = ("checkpoint_every",)
+# What a record holds besides SolveConfig's fields: the versions and fixed settings that
+# `solve_record` adds so that a change to them is seen (left out to rebuild the config).
+DERIVED_RECORD = ("init_version", "sample_version", "plateau", "schedule_min_lr")
 _RECORD_IF_SET = {"init": "zero", "max_iters": None, "check_every": 20, "patience": None,
                   "select": "feasible", "hinge_width": 0.0, "lr_schedule": "constant"}
 
@@ -632,7 +635,7 @@ def check_stored(task, results_dir: Path) -> str | None:
         if s["task"] != task.name:
             return f"it is a result of task {s['task']!r}, not {task.name!r}"
         rec = {k: v for k, v in s["config"]["solve"].items()
-               if k not in ("init_version", "sample_version", "method", "plateau")}
+               if k not in DERIVED_RECORD + ("method",)}
         again = run_task(task, s["method"], results_dir, SolveConfig(**rec),
                          stages=s["config"].get("stages"), reuse_only=True)
     except (StaleResultError, TypeError, ValueError, KeyError) as e:
