@@ -59,7 +59,7 @@ RESULTS = ROOT / "benchmarks" / "results"
 TASKS = ROOT / "dataset" / "tasks"
 CATEGORIES = ("Deform", "Move", "Wind", "Fold", "Cut")
 SINGLE_METHODS = ("ours", "no-sample", "no-optimize", "cpdeform")
-MULTI_METHODS = ("ours", "single", "final-only", "no-sample")
+MULTI_METHODS = ("ours", "single", "final-only", "no-sample", "no-actuator-sample")
 GRASP_LABEL = "+grasp"  # rows solved with SolveConfig(init="grasp"): "ours+grasp"
 # A "- Sample" result drawn with an earlier version of its random pose (one key on every
 # task, so the same rotation everywhere; see jaxvl.solve.stage.RANDOM_POSE_VERSION) is
@@ -225,7 +225,8 @@ def build_task_table(rows: list[dict], tasks) -> tuple[dict, str]:
     return table, "\n".join(lines) if table else ""
 
 
-MULTI_ORDER = ("ours", "ours" + GRASP_LABEL, "final-only", "no-sample", "single")
+MULTI_ORDER = ("ours", "ours" + GRASP_LABEL, "final-only", "no-sample", "no-actuator-sample",
+               "single")
 
 
 def build_multi_table(rows: list[dict], tasks) -> tuple[dict, str]:

@@ -463,8 +463,8 @@ def test_status_says_what_is_done_running_stopped_and_left(bench, tmp_path, monk
         assert bench.main(argv) == 0
     out = capsys.readouterr().out
     lines = out.splitlines()
-    assert lines[0] == ("12 solves (100it each): 1 done, 1 outdated, 1 running, 2 stopped, "
-                        "6 missing, 1 unreadable")
+    assert lines[0] == ("13 solves (100it each): 1 done, 1 outdated, 1 running, 2 stopped, "
+                        "7 missing, 1 unreadable")
     assert any(ln.split()[:3] == ["outdated", "wind_arc", "no-sample"]
                and "(sample_version: stored none, now 2)" in ln
                and ln.endswith("the next run solves it again") for ln in lines)
@@ -478,14 +478,14 @@ def test_status_says_what_is_done_running_stopped_and_left(bench, tmp_path, monk
     assert "unreadable move_push no-sample" in out and "not valid JSON" in out
     # 100 s a stage (both stored solves, the outdated one too): wind_arc 4 x 100 (its
     # outdated no-sample whole), move_push's cpdeform 100/3, no-optimize 75 and no-sample
-    # 100, multi_rope_u's ours 150 and its three other methods 300 each: 1658 s
-    assert "about 28 min of solve time left" in out
+    # 100, multi_rope_u's ours 150 and its four other methods 300 each: 1958 s
+    assert "about 33 min of solve time left" in out
     assert sorted(p.name for p in (res / "wind_arc").iterdir()) == ["no-sample_100it"]
     # an outdated result being solved again shows as running, not as outdated
     with exclusive(res / "wind_arc" / "no-sample_100it"):
         assert bench.main(argv) == 0
     lines = capsys.readouterr().out.splitlines()
-    assert lines[0] == ("12 solves (100it each): 1 done, 1 running, 3 stopped, 6 missing, "
+    assert lines[0] == ("13 solves (100it each): 1 done, 1 running, 3 stopped, 7 missing, "
                         "1 unreadable")  # no-optimize is no longer held
     assert any(ln.split()[:3] == ["running", "wind_arc", "no-sample"]
                and "solved again with today's settings (sample_version" in ln for ln in lines)

@@ -163,3 +163,40 @@ def test_stage_key_follows_the_tool(task, monkeypatch):
     assert stage_key("c", push, x0, goal) != k_push
     assert stage_key("c", press, x0, goal) == k_press  # the board is unchanged
     assert stage_key("c", push, x0 + 1e-3, goal) != stage_key("c", push, x0, goal)
+
+
+@pytest.mark.slow
+def test_no_actuator_sample_keeps_the_first_tool_where_it_was(task, solved, tmp_path,
+                                                             monkeypatch):
+    """The paper's "no actuator sample": stage 0 is ours' stage 0 (same program, same
+    sample, so the same result bit for bit in one process); stage 1 keeps stage 0's pusher
+    where stage 0 left it (no board, no sample, no approach) and optimises the EMD to its
+    own key frame. The result reads back without a solve and replays bit for bit."""
+    from jaxvl.eval import run as run_mod
+    from jaxvl.eval.replay import replay_result
+    from jaxvl.solve.io import read_npz
+
+    ours = solved[1]
+    out = tmp_path / "nas"
+    s = run_task(task, "no-actuator-sample", out, SCFG)
+    assert s["config"]["method"] == "no-actuator-sample"
+    st0, st1 = s["stages"]
+    for field in ("tool", "tool_q0", "best_loss", "metrics"):
+        assert st0[field] == ours["stages"][0][field], field
+    assert st1["tool"] == ["pusher"]  # the program of stage 1 samples the board
+    sol0 = read_npz(out / "stage_00" / "solution.npz")
+    np.testing.assert_array_equal(np.float32(st1["tool_q0"][0]), sol0["tool_q_final"])
+    assert st1["approach"] == [[st1["tool_q0"][0]]] and st1["sample"][0]["kept"]
+    terms = [k for k in read_npz(out / "stage_01" / "solution.npz") if k.startswith("term_")]
+    assert terms == ["term_0_emd"]  # the EMD alone, not the press program's touch term
+    # its key names the pusher, so it is not ours' stage 1 key with another config alone
+    assert st1["stage_key"] != run_mod.stage_key(s["config_hash"], task.stages[1],
+                                                 sol0["x_final"], task.keyframes[2].positions())
+
+    calls = []
+    monkeypatch.setattr(run_mod, "solve_stage", lambda *a, **k: calls.append(k) or 1 / 0)
+    again = run_task(task, "no-actuator-sample", out, SCFG)  # both stages read back
+    assert calls == [] and again["final"] == s["final"]
+    rep = replay_result(task, out)
+    assert [r.tools for r in rep.stages] == [["pusher"], ["pusher"]]
+    assert rep.reproduces(iou_tol=0.0) and all(r.max_dx == 0.0 for r in rep.stages)

@@ -17,8 +17,13 @@ is never answered with a stale result.
 
 Task-level methods beside the stage-level ones of `jaxvl.solve`: "single" (one
 optimisation with the final key frame as the only goal, no intermediate key frames,
-over the summed horizon with the first stage's tool) and "final-only" (every stage
-is sampled as the program says but optimised towards the final key frame).
+over the summed horizon with the first stage's tool), "final-only" (every stage
+is sampled as the program says but optimised towards the final key frame) and
+"no-actuator-sample" (the paper's "no actuator sample": the run's first stage is
+solved as "ours"; every later stage, and every later sub-stage of a program with
+several, keeps that stage's tool where the previous one left it, with no new sample
+and no approach, and optimises the EMD to its own key frame: it is told the key
+frames but not which actuator to switch to nor which object to handle).
 """
 
 from __future__ import annotations
@@ -59,7 +64,7 @@ from jaxvl.solve.stage import (
 )
 from jaxvl.solve.warmstart import GRASP_VERSION
 
-TASK_METHODS = METHODS + ("single", "final-only")
+TASK_METHODS = METHODS + ("single", "final-only", "no-actuator-sample")
 
 
 def machine_info() -> dict:
@@ -149,12 +154,14 @@ _RECORD_IF_SET = {"init": "zero", "max_iters": None, "check_every": 20, "patienc
 def task_solve_config(method: str, scfg: SolveConfig | None = None,
                       iters: int | None = None) -> SolveConfig:
     """The settings each stage of `run_task(task, method, ..., scfg, iters=iters)` is solved
-    with: the multi-stage baselines "single" and "final-only" solve their stages as "ours"
-    (they differ in the stages and goals they are given), the others as themselves."""
+    with: the multi-stage baselines "single", "final-only" and "no-actuator-sample" solve
+    their stages as "ours" (they differ in the stages, goals and tools they are given; the
+    kept-tool stages of "no-actuator-sample" optimise the EMD), the others as themselves."""
     if method not in TASK_METHODS:
         raise ValueError(f"method {method!r} is unknown; expected one of {list(TASK_METHODS)}")
     scfg = scfg or SolveConfig()
-    stage_method = {"single": "ours", "final-only": "ours"}.get(method, method)
+    stage_method = {"single": "ours", "final-only": "ours",
+                    "no-actuator-sample": "ours"}.get(method, method)
     return dataclasses.replace(scfg, method=stage_method, **({"iters": iters} if iters else {}))
 
 
@@ -239,6 +246,16 @@ def _stale_checkpoints(sdir: Path, key: str) -> None:
         for f in cks:
             f.unlink()
         atomic_write_json(kfile, {"stage_key": key})
+
+
+def _stored_tool(prev: dict, sdir: Path) -> str:
+    """The first tool a stored stage result used (what "no-actuator-sample" keeps);
+    `UnreadableFileError` if it names none."""
+    tools = prev.get("tool")
+    if not isinstance(tools, list) or not tools or tools[0] not in TOOLS:
+        raise UnreadableFileError(sdir / "result.json", f"its 'tool' is {tools!r}, not a "
+                                                        f"list of tool names")
+    return tools[0]
 
 
 def _read_stored_stage(sdir: Path, has_sol: bool) -> tuple[dict, dict | None]:
@@ -432,6 +449,9 @@ def _run_stages(task, method: str, out: Path | None, scfg: SolveConfig, cfg: Sim
     x_cur = frames[todo[0]].positions()
     prev_q = None
     solved_now = False  # whether this call solved any stage (or only read stored ones back)
+    # "no-actuator-sample": the tool of the run's first (sub-)stage, which every later one
+    # keeps (None until that stage is solved or read back)
+    kept_tool = None
 
     if method == "single":
         todo_eff = [todo[0]]
@@ -442,7 +462,8 @@ def _run_stages(task, method: str, out: Path | None, scfg: SolveConfig, cfg: Sim
         final_k = todo[-1] + 1 if method == "single" else k + 1
         goal_frame = frames[final_k]
         skey = stage_key(chash, st, x_cur,
-                         frames[-1].positions() if method == "final-only" else goal_frame.positions())
+                         frames[-1].positions() if method == "final-only" else goal_frame.positions(),
+                         tools=None if kept_tool is None else [kept_tool])
         sdir = None if out is None else out / f"stage_{k:02d}"
         why = "no stored result"
         has_json = sdir is not None and (sdir / "result.json").exists()
@@ -458,6 +479,8 @@ def _run_stages(task, method: str, out: Path | None, scfg: SolveConfig, cfg: Sim
         if has_json and (has_sol or is_last):
             try:
                 prev, sol = _read_stored_stage(sdir, has_sol)
+                stored_tool = (_stored_tool(prev, sdir) if method == "no-actuator-sample"
+                               else None)
             except UnreadableFileError as e:
                 unreadable, prev = e, None
                 why = f"its {e.path.name} cannot be read: {e.reason}"
@@ -468,6 +491,8 @@ def _run_stages(task, method: str, out: Path | None, scfg: SolveConfig, cfg: Sim
                     x_cur, prev_q = sol["x_final"], sol["tool_q_final"]
                 else:
                     x_cur = None  # not kept; no later stage needs it
+                if method == "no-actuator-sample" and kept_tool is None:
+                    kept_tool = stored_tool
                 summary["stages"].append(prev)
                 if scfg.progress and not reuse_only:
                     print(f"{task.name} stage {k}: solved before, read back from {sdir}",
@@ -515,6 +540,11 @@ def _run_stages(task, method: str, out: Path | None, scfg: SolveConfig, cfg: Sim
                 cs = _recompile(program, j, frames[k].with_positions(x_cur), goal_frame, scfg)
             if method in ("single", "final-only"):
                 cs = dataclasses.replace(cs, objective=emd_objective(goal_x), feasible=None)
+            keep_q = None
+            if kept_tool is not None:  # "no-actuator-sample" after its first (sub-)stage
+                cs = dataclasses.replace(cs, tool=kept_tool, objective=emd_objective(goal_x),
+                                         feasible=None)
+                keep_q = prev_q
             # Only the last sub-stage ends where the key frame is judged; earlier ones run
             # their `iters` as before.
             sol = solve_stage(
@@ -523,8 +553,11 @@ def _run_stages(task, method: str, out: Path | None, scfg: SolveConfig, cfg: Sim
                 label=f"{task.name} stage {k}" + (f".{j}" if len(compiled) > 1 else ""),
                 reached=reached if j == len(compiled) - 1 else None,
                 stream=f"{task.name}/stage {k}" + (f".{j}" if len(compiled) > 1 else ""),
+                start_q=keep_q,
             )
             x_cur, prev_q = sol.x_final, sol.tool_q_final
+            if method == "no-actuator-sample" and kept_tool is None:
+                kept_tool = sol.tool
             sols.append(sol)
         m = stage_metrics(x_stage0, x_cur, goal_frame.positions(), object_ids, metric_stage,
                           n_grid=cfg.n_grid)

@@ -411,6 +411,7 @@ def solve_stage(
     label: str = "stage",
     reached: Callable[[np.ndarray], bool] | None = None,
     stream: str | None = None,
+    start_q: np.ndarray | None = None,
 ) -> StageSolution:
     """Solve one compiled stage from x_start towards goal_x (both (n, 3)).
 
@@ -419,6 +420,9 @@ def solve_stage(
     after `scfg.iters` iterations) and goes on to `scfg.max_iters` while they do not.
     `stream` (default: `label`) names the random stream "- Sample" draws its pose from
     (`stream_key(scfg.seed, stream)`); `run_task` passes the task's name and the stage.
+    `start_q` (the tool's pose, of `compiled_stage.tool`) starts the stage there instead of
+    at a pose the method chooses, with no approach path: the tool stays where it is
+    (`run_task`'s "no-actuator-sample" passes the previous stage's last pose).
     """
     if cfg.dtype != "float32":  # the sampler, the EMD objective and the probes are float32
         raise ValueError(f"solve_stage solves in float32, got SimConfig.dtype {cfg.dtype!r}; "
@@ -426,24 +430,33 @@ def solve_stage(
                          "..., dtype='float64'))")
     spec = get_tool(compiled_stage.tool)
     x_start = np.asarray(x_start, np.float32)
-    q0, info = start_pose(cfg, mat, x_start, compiled_stage, goal_x, horizon, scfg,
-                          label if stream is None else stream)
+    if start_q is None:
+        q0, info = start_pose(cfg, mat, x_start, compiled_stage, goal_x, horizon, scfg,
+                              label if stream is None else stream)
+    else:
+        q0 = np.asarray(start_q, np.float32)
+        if q0.shape != (spec.pose_dim,):
+            raise ValueError(f"start_q has shape {q0.shape}; the {spec.name}'s pose has "
+                             f"{spec.pose_dim} entries")
+        info = {"kept": "the tool stays where the previous stage left it"}
     objective = compiled_stage.objective if scfg.method in ("ours", "no-sample") \
         else emd_objective(goal_x)
     # the program's hard conditions go with its objective (the EMD-only one has none)
     feasible = (getattr(compiled_stage, "feasible", None)
                 if scfg.method in ("ours", "no-sample") and scfg.select == "feasible" else None)
 
-    if scfg.teleport:
+    if scfg.teleport or start_q is not None:
         approach, approach_ok = [np.asarray(q0)], True
     else:
         approach, approach_ok = approach_path(spec, prev_tool_q, q0, x_start)
 
     # The grasp script starts where the program's sample(...) put the fingers, so only the
     # methods that use that pose get it; the others start from zeros as before.
-    if scfg.init != "zero" and scfg.method not in ("ours", "no-optimize"):
-        init, init_info = None, {"init": "zero", "why": f"{scfg.method} does not start at the "
-                                                        f"program's sampled pose"}
+    if scfg.init != "zero" and (scfg.method not in ("ours", "no-optimize")
+                                or start_q is not None):
+        init, init_info = None, {"init": "zero", "why": (
+            f"{scfg.method} does not start at the program's sampled pose" if start_q is None
+            else "the tool starts where the previous stage left it, not at a sampled grasp")}
     else:
         init, init_info = initial_actions(scfg.init, spec, compiled_stage.sample, q0, x_start,
                                           goal_x, horizon,
