@@ -60,6 +60,12 @@ TASKS = ROOT / "dataset" / "tasks"
 CATEGORIES = ("Deform", "Move", "Wind", "Fold", "Cut")
 SINGLE_METHODS = ("ours", "no-sample", "no-optimize", "cpdeform")
 MULTI_METHODS = ("ours", "single", "final-only", "no-sample", "no-actuator-sample")
+# Solved only where --methods names them: "- Sample" with a random tool too, the paper's
+# variant as written (`jaxvl.solve.random_tool`); without it in the defaults, `make
+# bench`'s quick table keeps to its 30 minutes.
+ON_REQUEST = ("no-sample-tool",)
+SINGLE_ORDER = ("ours", "no-sample", "no-sample-tool", "no-optimize", "cpdeform")  # tables
+ALL_METHODS = SINGLE_METHODS + MULTI_METHODS + ON_REQUEST
 GRASP_LABEL = "+grasp"  # rows solved with SolveConfig(init="grasp"): "ours+grasp"
 # A "- Sample" result drawn with an earlier version of its random pose (one key on every
 # task, so the same rotation everywhere; see jaxvl.solve.stage.RANDOM_POSE_VERSION) is
@@ -131,7 +137,7 @@ def build_table(rows: list[dict]) -> tuple[dict, str]:
     cats = [c for c in CATEGORIES if any(c.lower() == r["category"].lower() for r in rows)]
     if any(r["stages"] > 1 for r in rows):
         cats.append("Multi-stage")
-    order = [v for m in SINGLE_METHODS + MULTI_METHODS for v in (m, m + GRASP_LABEL)]
+    order = [v for m in SINGLE_ORDER + MULTI_METHODS for v in (m, m + GRASP_LABEL)]
     methods = list(dict.fromkeys(m for m in order if m in agg))
     table = {}
     lines = ["| method | " + " | ".join(cats) + " | overall |", "|---" * (len(cats) + 2) + "|"]
@@ -162,7 +168,7 @@ def build_paired_table(rows: list[dict]) -> tuple[dict, str]:
     table: dict = {}
     lines = [("| ours against | tasks | ours: success / mean IoU | baseline: success / mean IoU "
               "| ours higher / lower IoU | baseline ahead on |"), "|---" * 6 + "|"]
-    for b in [m for m in SINGLE_METHODS if m != "ours"]:
+    for b in [m for m in SINGLE_ORDER if m != "ours"]:
         both = sorted(t for (t, m) in first if m == b and t in ours)
         if not both:
             continue
@@ -196,7 +202,7 @@ def build_task_table(rows: list[dict], tasks) -> tuple[dict, str]:
     first = {}
     for r in sorted((r for r in rows if r["stages"] == 1), key=lambda r: r.get("seed", 0)):
         first.setdefault((r["task"], r["method"]), r)
-    order = [v for m in SINGLE_METHODS for v in (m, m + GRASP_LABEL)]
+    order = [v for m in SINGLE_ORDER for v in (m, m + GRASP_LABEL)]
     methods = [m for m in order if any(mm == m for (_, mm) in first)]
     cat_rank = {c.lower(): i for i, c in enumerate(CATEGORIES)}
     task_rank = {t.name: i for i, t in enumerate(tasks)}
@@ -225,8 +231,8 @@ def build_task_table(rows: list[dict], tasks) -> tuple[dict, str]:
     return table, "\n".join(lines) if table else ""
 
 
-MULTI_ORDER = ("ours", "ours" + GRASP_LABEL, "final-only", "no-sample", "no-actuator-sample",
-               "single")
+MULTI_ORDER = ("ours", "ours" + GRASP_LABEL, "final-only", "no-sample", "no-sample-tool",
+               "no-actuator-sample", "single")
 
 
 def build_multi_table(rows: list[dict], tasks) -> tuple[dict, str]:
@@ -799,14 +805,13 @@ def main(argv=None) -> int:
                 and (args.stages == "all" or (len(t.stages) == 1) == (args.stages == "single"))]
         table_tasks += [t for t in todo if t.name not in {u.name for u in table_tasks}]
     wanted = None if args.methods is None else set(args.methods.split(","))
-    unknown = (wanted or set()) - set(SINGLE_METHODS + MULTI_METHODS)
+    unknown = (wanted or set()) - set(ALL_METHODS)
     if unknown:
-        ap.error(f"unknown method(s) {sorted(unknown)}; "
-                 f"known: {sorted(set(SINGLE_METHODS + MULTI_METHODS))}")
+        ap.error(f"unknown method(s) {sorted(unknown)}; known: {sorted(set(ALL_METHODS))}")
     jobs = []
     for t in todo:
-        for m in (SINGLE_METHODS if len(t.stages) == 1 else MULTI_METHODS):
-            if wanted is None or m in wanted:
+        for m in (SINGLE_METHODS if len(t.stages) == 1 else MULTI_METHODS) + ON_REQUEST:
+            if (wanted is None and m not in ON_REQUEST) or (wanted and m in wanted):
                 jobs.append((t, m))
     i, n = (int(v) for v in args.shard.split("/"))
     jobs = jobs[i - 1 :: n]
@@ -852,7 +857,7 @@ def main(argv=None) -> int:
     # Like --tasks, --methods picks what to solve now, not what the table shows: the table
     # keeps every method's stored results, so re-solving one method updates its row only.
     names = {t.name for t in table_tasks}
-    rows = [r for r in collect(tasks, set(SINGLE_METHODS + MULTI_METHODS))
+    rows = [r for r in collect(tasks, set(ALL_METHODS))
             if r["task"] in names and r["iters"] == iters and r["max_iters"] == args.max_iters
             and r["patience"] == args.patience and r["starts"] == args.starts
             and r["hinge_width"] == args.hinge_width and r["lr_schedule"] == args.lr_schedule

@@ -46,8 +46,9 @@ RESULTS = ROOT / "benchmarks" / "results"
 README = ROOT / "README.md"
 # the documents that quote stored tables, each synced on its own
 DOCS = (README, ROOT / "benchmarks" / "RESULTS.md")
-# in bench_solve.SINGLE_METHODS's order
-BASELINE_NAMES = {"no-sample": '"- Sample"', "no-optimize": '"- Optimize"',
+# in bench_solve.SINGLE_ORDER's order
+BASELINE_NAMES = {"no-sample": '"- Sample"', "no-sample-tool": '"- Sample" (random tool)',
+                  "no-optimize": '"- Optimize"',
                   "cpdeform": "CPDeform"}
 WIDTH = 90  # the README's prose wraps here
 MARKS = "\u2020"  # bench_solve's cell marks (OLD_DRAW), each explained in a note of the .md

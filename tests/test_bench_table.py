@@ -412,6 +412,31 @@ def test_every_task_row_shows_each_method_its_misses_and_its_best(bench):
                                   tasks) == ({}, "")
 
 
+def test_the_random_tool_sample_is_solved_when_asked_and_shown_beside_sample(
+        bench, tmp_path, monkeypatch, capsys):
+    """"no-sample-tool" is out of the default methods (make bench's quick table keeps to
+    its 30 minutes), is solved on single- and multi-stage tasks where --methods names it,
+    and sits beside "- Sample" in the tables."""
+    monkeypatch.setattr(bench, "RESULTS", tmp_path)
+    argv = ["--full", "--iters", "100", "--tasks", "move_push,multi_rope_u", "--status"]
+    assert bench.main(argv) == 0
+    out = capsys.readouterr().out
+    assert out.startswith("9 solves (100it each)") and "no-sample-tool" not in out
+    assert bench.main(argv + ["--methods", "no-sample-tool,ours"]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith("4 solves (100it each): 4 missing")
+    assert "not started, no-sample-tool (2): move_push, multi_rope_u" in out
+
+    class T:
+        name, category, stages = "a", "deform", [type("S", (), {"threshold": 0.5})()]
+
+    rows = [_row("a", "deform", m, True, iou) for m, iou in
+            (("cpdeform", 0.6), ("no-sample-tool", 0.7), ("ours", 0.9), ("no-sample", 0.8))]
+    assert bench.build_task_table(rows, [T()])[1].splitlines()[0] == (
+        "| task (threshold) | ours | no-sample | no-sample-tool | cpdeform |")
+    assert list(bench.build_paired_table(rows)[0]) == ["no-sample", "no-sample-tool", "cpdeform"]
+
+
 def test_status_says_what_is_done_running_stopped_and_left(bench, tmp_path, monkeypatch, capsys):
     """--status solves nothing and reads each selected solve's state from its files: a
     summary (done), a summary stored with other solver settings than today's (outdated:

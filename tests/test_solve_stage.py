@@ -246,6 +246,25 @@ def test_random_pose_draws_its_own_pose_per_stream():
         assert float(jnp.min(tool_sdf(spec, jnp.asarray(q), jnp.asarray(X0)))) >= 0.005 - 1e-6
 
 
+def test_random_tool_draws_every_preset_evenly_and_again_per_stream():
+    # "no-sample-tool" draws each stage's tool from its own stream: the same stream gives
+    # the same tool, and over many streams every preset comes up about equally often. 800
+    # streams, 8 presets: 100 expected each, standard deviation 9.4 (binomial); the bounds
+    # 60-140 are more than 4 of them away, so only a biased draw fails.
+    from collections import Counter
+
+    from jaxvl.sim import TOOLS
+    from jaxvl.solve.stage import random_tool
+
+    streams = [f"task{i}/stage {i % 3}" for i in range(800)]
+    counts = Counter(random_tool(0, s) for s in streams)
+    assert set(counts) == set(TOOLS) and len(TOOLS) == 8
+    assert all(60 <= c <= 140 for c in counts.values()), counts
+    assert [random_tool(0, s) for s in streams[:20]] == [random_tool(0, s) for s in streams[:20]]
+    # another seed draws again, independently of the stream's pose (a key of its own)
+    assert sum(random_tool(0, s) != random_tool(1, s) for s in streams) > 600
+
+
 def test_no_sample_records_its_draw_version():
     # A result drawn with another version of "- Sample"'s draw must not be reused: the
     # version goes into the stored (hashed) settings of "- Sample" runs, and only theirs.

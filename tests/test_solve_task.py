@@ -33,6 +33,36 @@ def solved(tiny_push, tmp_path_factory):
 
 
 @pytest.mark.slow
+def test_no_sample_tool_solves_the_program_with_a_drawn_tool(tiny_push, tmp_path, monkeypatch):
+    """The paper's "- Sample" as written: a random tool (here the rolling pin, where the
+    program samples the pusher) at a random pose, optimising the stage's program compiled
+    for that tool. The result names the drawn tool, reads back, and replays bit for bit."""
+    from jaxvl.eval.replay import replay_result
+    from jaxvl.sim import get_tool
+    from jaxvl.solve.stage import random_pose, random_tool, stream_key
+
+    task = load_task(tiny_push)
+    drawn = random_tool(0, "tiny_push/stage 0")
+    assert drawn == "rolling_pin" != task.stages[0].tool
+    scfg = SolveConfig(iters=2, n_samples=64, progress=False)
+    s = run_task(task, "no-sample-tool", tmp_path, scfg)
+    st = s["stages"][0]
+    assert s["config"]["solve"]["method"] == "no-sample" and st["tool"] == [drawn]
+    want, _ = random_pose(get_tool(drawn), task.keyframes[0].positions(),
+                          stream_key(0, "tiny_push/stage 0"), n=64)
+    np.testing.assert_allclose(st["tool_q0"][0], want, rtol=0, atol=0)
+    sol = read_npz(tmp_path / "stage_00" / "solution.npz")
+    # the program's own terms (its touch keeps its name), not the EMD-only objective
+    assert {k for k in sol if k.startswith("term_0_")} == {
+        "term_0_keep(touch)", "term_0_require(similar)"}
+    calls = []
+    monkeypatch.setattr(run_mod, "solve_stage", lambda *a, **k: calls.append(k) or 1 / 0)
+    assert run_task(task, "no-sample-tool", tmp_path, scfg)["final"] == s["final"]
+    assert calls == []
+    rep = replay_result(task, tmp_path)
+    assert rep.stages[0].tools == [drawn] and rep.reproduces(iou_tol=0.0)
+
+
 def test_summary_and_files(solved, tiny_push):
     from jaxvl.eval.metrics import scene_iou
 

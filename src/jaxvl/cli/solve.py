@@ -164,7 +164,13 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="solve with this program in place of the stage's reference program: "
                         "a file, '-' for standard input, or the program's text (checked "
                         "first; default results directory runs/TASK/METHOD_program-HASH)")
-    p.add_argument("--method", default="ours", choices=TASK_METHODS)
+    p.add_argument("--method", default="ours", choices=TASK_METHODS,
+                   help="ours; the paper's baselines: no-sample ('- Sample': a random pose of "
+                        "the stage's tool), no-sample-tool ('- Sample' as the paper words it: "
+                        "a random tool too), no-optimize ('- Optimize': the EMD alone), "
+                        "cpdeform; multi-stage: single (the last key frame only), final-only, "
+                        "no-actuator-sample (the first stage's tool kept throughout, the EMD "
+                        "to each key frame)")
     p.add_argument("--iters", type=int, default=300, help="Adam iterations per stage")
     p.add_argument("--max-iters", type=int, default=None,
                    help="keep optimising a stage that has not reached its key frame after "

@@ -23,7 +23,10 @@ is sampled as the program says but optimised towards the final key frame) and
 solved as "ours"; every later stage, and every later sub-stage of a program with
 several, keeps that stage's tool where the previous one left it, with no new sample
 and no approach, and optimises the EMD to its own key frame: it is told the key
-frames but not which actuator to switch to nor which object to handle).
+frames but not which actuator to switch to nor which object to handle). And
+"no-sample-tool", the paper's "- Sample" as written: every (sub-)stage draws a random
+tool (`jaxvl.solve.random_tool`) and a random pose for it, and optimises the stage's
+program compiled for that tool ("no-sample" keeps the stage's tool).
 """
 
 from __future__ import annotations
@@ -60,11 +63,12 @@ from jaxvl.solve.stage import (
     RANDOM_POSE_VERSION,
     SolveConfig,
     emd_objective,
+    random_tool,
     solve_stage,
 )
 from jaxvl.solve.warmstart import GRASP_VERSION
 
-TASK_METHODS = METHODS + ("single", "final-only", "no-actuator-sample")
+TASK_METHODS = METHODS + ("single", "final-only", "no-actuator-sample", "no-sample-tool")
 
 
 def machine_info() -> dict:
@@ -156,12 +160,13 @@ def task_solve_config(method: str, scfg: SolveConfig | None = None,
     """The settings each stage of `run_task(task, method, ..., scfg, iters=iters)` is solved
     with: the multi-stage baselines "single", "final-only" and "no-actuator-sample" solve
     their stages as "ours" (they differ in the stages, goals and tools they are given; the
-    kept-tool stages of "no-actuator-sample" optimise the EMD), the others as themselves."""
+    kept-tool stages of "no-actuator-sample" optimise the EMD), "no-sample-tool" as
+    "no-sample" (with a drawn tool), the others as themselves."""
     if method not in TASK_METHODS:
         raise ValueError(f"method {method!r} is unknown; expected one of {list(TASK_METHODS)}")
     scfg = scfg or SolveConfig()
-    stage_method = {"single": "ours", "final-only": "ours",
-                    "no-actuator-sample": "ours"}.get(method, method)
+    stage_method = {"single": "ours", "final-only": "ours", "no-actuator-sample": "ours",
+                    "no-sample-tool": "no-sample"}.get(method, method)
     return dataclasses.replace(scfg, method=stage_method, **({"iters": iters} if iters else {}))
 
 
@@ -325,11 +330,18 @@ def _compile(stage, scene, goal_scene, scfg: SolveConfig | None = None):
     return compile_program(stage.program, scene, goal_scene, config=_compile_config(scfg))
 
 
-def _recompile(program, j, scene, goal_scene, scfg: SolveConfig | None = None):
-    """Sub-stage j of a program, compiled from where the previous sub-stage ended."""
+def _recompile(program, j, scene, goal_scene, scfg: SolveConfig | None = None,
+               tool: str | None = None):
+    """Sub-stage j of a program, compiled from where the previous sub-stage ended; with
+    `tool`, for that tool in place of the one its sample(...) names."""
     from jaxvl.dsl.compiler import compile_stage
 
-    return compile_stage(program.checked, j, scene, goal_scene, config=_compile_config(scfg))
+    checked = program.checked
+    if tool is not None:
+        checked = dataclasses.replace(checked, stages=tuple(
+            dataclasses.replace(s, tool=tool) if i == j else s
+            for i, s in enumerate(checked.stages)))
+    return compile_stage(checked, j, scene, goal_scene, config=_compile_config(scfg))
 
 
 def read_summary(path: Path) -> dict:
@@ -463,7 +475,8 @@ def _run_stages(task, method: str, out: Path | None, scfg: SolveConfig, cfg: Sim
         goal_frame = frames[final_k]
         skey = stage_key(chash, st, x_cur,
                          frames[-1].positions() if method == "final-only" else goal_frame.positions(),
-                         tools=None if kept_tool is None else [kept_tool])
+                         tools=(sorted(TOOLS) if method == "no-sample-tool" else
+                                None if kept_tool is None else [kept_tool]))
         sdir = None if out is None else out / f"stage_{k:02d}"
         why = "no stored result"
         has_json = sdir is not None and (sdir / "result.json").exists()
@@ -536,7 +549,11 @@ def _run_stages(task, method: str, out: Path | None, scfg: SolveConfig, cfg: Sim
 
         sols = []
         for j, cs in enumerate(compiled):
-            if j > 0:
+            stream = f"{task.name}/stage {k}" + (f".{j}" if len(compiled) > 1 else "")
+            if method == "no-sample-tool":
+                cs = _recompile(program, j, frames[k].with_positions(x_cur), goal_frame, scfg,
+                                tool=random_tool(scfg.seed, stream))
+            elif j > 0:
                 cs = _recompile(program, j, frames[k].with_positions(x_cur), goal_frame, scfg)
             if method in ("single", "final-only"):
                 cs = dataclasses.replace(cs, objective=emd_objective(goal_x), feasible=None)
@@ -552,7 +569,7 @@ def _run_stages(task, method: str, out: Path | None, scfg: SolveConfig, cfg: Sim
                 checkpoint_dir=sdir if j == 0 else (None if sdir is None else sdir / f"sub{j}"),
                 label=f"{task.name} stage {k}" + (f".{j}" if len(compiled) > 1 else ""),
                 reached=reached if j == len(compiled) - 1 else None,
-                stream=f"{task.name}/stage {k}" + (f".{j}" if len(compiled) > 1 else ""),
+                stream=stream,
                 start_q=keep_q,
             )
             x_cur, prev_q = sol.x_final, sol.tool_q_final

@@ -17,7 +17,9 @@ pose, but an EMD-only objective against the goal); "cpdeform" (OT-potential cont
 point + Adam on the EMD, re-placing the tool while the OT loss improves).
 The "- Sample" ablation keeps the stage's tool rather than drawing a random one: a
 program's `touch` and tool-angle terms are written for its tool, and a random tool
-makes the comparison one of tool choice rather than of pose sampling.
+makes the comparison one of tool choice rather than of pose sampling. The paper's
+variant as written, a random tool too, is `jaxvl.eval.run_task`'s "no-sample-tool"
+(`random_tool`; the stage's objective is compiled for the drawn tool).
 """
 
 from __future__ import annotations
@@ -233,6 +235,19 @@ def random_pose(spec: ToolSpec, x0: np.ndarray, key, n: int = 1000, clearance: f
     ok = np.flatnonzero(d >= clearance)
     i = int(ok[0]) if len(ok) else int(np.argmax(d))
     return np.asarray(cand[i]), {"n_feasible": len(ok), "min_sdf": float(d[i])}
+
+
+def random_tool(seed: int, stream: str) -> str:
+    """The tool of the paper's "- Sample" as written ("sample random tools without using
+    hints from the language instructions"): one preset drawn uniformly (`jaxvl.sim.TOOLS`
+    by name) from `stream`'s own key, so it is reproducible and independent of the pose
+    that `random_pose` then draws for it. `run_task`'s "no-sample-tool" compiles the
+    stage's objective for it."""
+    from jaxvl.sim import TOOLS
+
+    names = sorted(TOOLS)
+    key = stream_key(seed, f"{stream} tool")
+    return names[int(jax.random.randint(key, (), 0, len(names)))]
 
 
 def cpdeform_pose(spec: ToolSpec, x0: np.ndarray, goal_x: np.ndarray, grid: int = 20,
@@ -551,5 +566,6 @@ def solve_stage(
 
 
 __all__ = ["METHODS", "RANDOM_POSE_VERSION", "SELECTS", "SolveConfig", "StageSolution",
-           "cpdeform_pose", "emd_objective", "random_pose", "solve_stage", "start_pose",
+           "cpdeform_pose", "emd_objective", "random_pose", "random_tool", "solve_stage",
+           "start_pose",
            "stream_key"]
