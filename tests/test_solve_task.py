@@ -34,25 +34,28 @@ def solved(tiny_push, tmp_path_factory):
 
 @pytest.mark.slow
 def test_no_sample_tool_solves_the_program_with_a_drawn_tool(tiny_push, tmp_path, monkeypatch):
-    """The paper's "- Sample" as written: a random tool (here the rolling pin, where the
-    program samples the pusher) at a random pose, optimising the stage's program compiled
-    for that tool. The result names the drawn tool, reads back, and replays bit for bit."""
+    """The paper's "- Sample" as written: a random tool at a random pose, optimising the
+    stage's program compiled for that tool. Seed 5 draws the finger where the program
+    samples the pusher (a box of the same size and friction, so its update is the pusher's
+    and comes from the compile cache). The result names the drawn tool, reads back, and
+    replays bit for bit; a drawn tool of another shape gets the program compiled for it."""
+    from jaxvl.dsl import compile_program
     from jaxvl.eval.replay import replay_result
     from jaxvl.sim import get_tool
     from jaxvl.solve.stage import random_pose, random_tool, stream_key
 
     task = load_task(tiny_push)
-    drawn = random_tool(0, "tiny_push/stage 0")
-    assert drawn == "rolling_pin" != task.stages[0].tool
-    scfg = SolveConfig(iters=2, n_samples=64, progress=False)
+    drawn = random_tool(5, "tiny_push/stage 0")
+    assert drawn == "finger" != task.stages[0].tool
+    scfg = SolveConfig(iters=2, n_samples=64, progress=False, seed=5)
     s = run_task(task, "no-sample-tool", tmp_path, scfg)
     st = s["stages"][0]
     assert s["config"]["solve"]["method"] == "no-sample" and st["tool"] == [drawn]
     want, _ = random_pose(get_tool(drawn), task.keyframes[0].positions(),
-                          stream_key(0, "tiny_push/stage 0"), n=64)
-    np.testing.assert_allclose(st["tool_q0"][0], want, rtol=0, atol=0)
+                          stream_key(5, "tiny_push/stage 0"), n=64)
+    np.testing.assert_array_equal(np.float32(st["tool_q0"][0]), want)
     sol = read_npz(tmp_path / "stage_00" / "solution.npz")
-    # the program's own terms (its touch keeps its name), not the EMD-only objective
+    # the program's own terms, not the EMD-only objective
     assert {k for k in sol if k.startswith("term_0_")} == {
         "term_0_keep(touch)", "term_0_require(similar)"}
     calls = []
@@ -61,6 +64,16 @@ def test_no_sample_tool_solves_the_program_with_a_drawn_tool(tiny_push, tmp_path
     assert calls == []
     rep = replay_result(task, tmp_path)
     assert rep.stages[0].tools == [drawn] and rep.reproduces(iou_tol=0.0)
+
+    # the gripper (seed 4's draw): the program compiled for it reads its 7-entry pose
+    frames = task.keyframes
+    prog = compile_program(task.stages[0].program, frames[0], frames[1])
+    cs = run_mod._recompile(prog, 0, frames[0], frames[1], tool=random_tool(4, "tiny_push/stage 0"))
+    assert cs.tool == "gripper" and prog.stages[0].tool == "pusher"
+    traj = type("T", (), {"x": np.stack([frames[0].positions()] * 5),
+                          "tool_q": np.zeros((5, 6), np.float32)})
+    with pytest.raises(ValueError, match="stage's tool 'gripper'"):
+        cs.objective(traj)
 
 
 def test_summary_and_files(solved, tiny_push):
