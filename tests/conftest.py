@@ -71,9 +71,8 @@ PRESS_PROGRAM = ("c = get('red cube')\n"
 @pytest.fixture(scope="session")
 def push_press(tiny_push, tmp_path_factory):
     """A saved two-stage task: tiny_push, then a board pressing the pushed cube 0.01 down in
-    two env steps. The multi-stage and the replay tests solve it with the same settings
-    (SolveConfig(iters=2, n_samples=64)), so whichever file solves it second loads both
-    stages' programs from the compile cache; the tool changes between its stages."""
+    two env steps; the tool changes between its stages. `push_press_ours` solves it once
+    for the multi-stage and the replay tests."""
     import numpy as np
 
     from jaxvl.tasks import Stage, Task, load_task, save_task
@@ -85,6 +84,33 @@ def push_press(tiny_push, tmp_path_factory):
                                  "board", horizon=2, threshold=0.1)]
     task = Task("push_press", "multistage", [*t.keyframes, pressed], stages, t.sim)
     return save_task(task, tmp_path_factory.mktemp("push_press") / "push_press")
+
+
+@pytest.fixture(scope="session")
+def push_press_ours(push_press, tmp_path_factory):
+    """push_press solved once with "ours" and SolveConfig(iters=2, n_samples=64) for the
+    multi-stage and the replay tests (one group, so one process): (results directory,
+    summary, the start state each stage's solve was given). Tests copy the directory
+    before changing anything in it."""
+    import numpy as np
+
+    from jaxvl.eval import run as run_mod
+    from jaxvl.solve.stage import SolveConfig
+    from jaxvl.tasks import load_task
+
+    starts = []
+    real = run_mod.solve_stage
+
+    def spy(cfg, mat, x_start, *a, **k):
+        starts.append(np.array(x_start))
+        return real(cfg, mat, x_start, *a, **k)
+
+    out = tmp_path_factory.mktemp("push_press_ours") / "ours"
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(run_mod, "solve_stage", spy)
+        s = run_mod.run_task(load_task(push_press), "ours", out,
+                             SolveConfig(iters=2, n_samples=64, progress=False))
+    return out, s, starts
 
 
 # ---------------------------------------------------------------- scheduling (make test)

@@ -16,21 +16,20 @@ from jaxvl.solve.stage import SolveConfig
 from jaxvl.tasks import load_task, save_task
 
 REPO = Path(__file__).resolve().parents[1]
-SCFG = {"iters": 2, "n_samples": 64, "progress": False}  # test_solve_multistage's settings
 
 
 @pytest.fixture(scope="module")
 def two_stage(push_press):
-    """conftest's two-stage task: a push, then a board press from where the push ended. The
-    multi-stage tests solve it with the same settings, so the compile cache serves its
-    programs to whichever file solves it second."""
+    """conftest's two-stage task: a push, then a board press from where the push ended."""
     return load_task(push_press)
 
 
 @pytest.fixture(scope="module")
-def solved(two_stage, tmp_path_factory):
-    out = tmp_path_factory.mktemp("out") / "ours"
-    return out, run_task(two_stage, "ours", out, SolveConfig(**SCFG))
+def solved(push_press_ours):
+    """conftest's solve of the two-stage task (the multi-stage tests read it too):
+    (results directory, summary)."""
+    out, summary, _ = push_press_ours
+    return out, summary
 
 
 @pytest.mark.slow

@@ -15,8 +15,7 @@ from jaxvl.tasks import load_task
 @pytest.fixture(scope="module")
 def task(push_press):
     """conftest's two-stage task: tiny_push, then a board press. Its first stage is the one
-    other files solve too, and the replay tests solve the whole task with these settings,
-    so the compile cache serves its programs to whichever solves it second."""
+    other files solve too, so the compile cache serves its program."""
     return load_task(push_press)
 
 
@@ -24,23 +23,11 @@ SCFG = SolveConfig(iters=2, n_samples=64, progress=False)  # tiny_push's samples
 
 
 @pytest.fixture(scope="module")
-def solved(task, tmp_path_factory):
-    """The two-stage task solved once for the module: (results directory, summary, the
-    start state each stage's solve was given). Tests copy the directory before changing it."""
-    from jaxvl.eval import run as run_mod
-
-    starts = []
-    real = run_mod.solve_stage
-
-    def spy(cfg, mat, x_start, *a, **k):
-        starts.append(np.array(x_start))
-        return real(cfg, mat, x_start, *a, **k)
-
-    out = tmp_path_factory.mktemp("two") / "ours"
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(run_mod, "solve_stage", spy)
-        s = run_task(task, "ours", out, SCFG)
-    return out, s, starts
+def solved(push_press_ours):
+    """The two-stage task solved once (conftest, shared with the replay tests): (results
+    directory, summary, the start state each stage's solve was given). Tests copy the
+    directory before changing it."""
+    return push_press_ours
 
 
 @pytest.mark.slow
