@@ -536,14 +536,34 @@ def record_changes(stored: dict, record: dict) -> list[str]:
             for k in sorted(set(stored) | set(now)) if stored.get(k) != now.get(k)]
 
 
+def _stored_why(task, d: Path) -> str | None:
+    """Why today's run of `task` would solve the stored result in `d` again although its
+    solver settings are today's (`check_stored`, which solves nothing), or None."""
+    from jaxvl.eval.run import check_stored
+
+    why = check_stored(task, d)
+    if why is None:
+        return None
+    # "task (method): stage 0 would be solved again: why (d/stage_00)" -> "stage 0: why"
+    # (the line that shows it names the task, the method and that it is solved again)
+    if why.startswith(f"{task.name} (") and "): " in why:
+        why = why.split("): ", 1)[1].replace(" would be solved again: ", ": ", 1)
+        rest, _, where = why.rpartition(" (")
+        why = rest if rest and where.startswith(f"{d}/") and where.endswith(")") else why
+    return why
+
+
 def cell_progress(d: Path, n_stages: int, method: str, iters: int,
-                  record: dict | None = None) -> dict:
+                  record: dict | None = None, task=None) -> dict:
     """How far the solve that writes results directory `d` has come, from its files alone.
 
     Returns {"state": ...}: "done" (with iou, success, seconds from its summary.json),
     "outdated" (done, but stored with other solver settings than `record`, today's for
     the cell, so the next run solves it again: `why` names them; e.g. a "- Sample" result
-    of an earlier random-pose version),
+    of an earlier random-pose version; or, given today's `task`, a stage that the run
+    would solve again although the settings agree, `check_stored`'s reason: an edited
+    program, a changed start or goal, a stage without the solution.npz the next one
+    starts from),
     "unreadable" (a summary.json that does not parse: `why`), "running" (a process holds
     the directory now: `holder`), "stopped" (stage results or checkpoints, and nobody at
     work on them: the next run resumes there) or "missing". The two unfinished states
@@ -557,14 +577,18 @@ def cell_progress(d: Path, n_stages: int, method: str, iters: int,
             got = {"state": "done", "iou": float(s["final"]["iou"]),
                    "success": bool(s["final"]["success"]),
                    "seconds": float(s["final"]["seconds"])}
+            why = None
             if record is not None:
                 why = record_changes(s["config"]["solve"], record)
-                if why:
-                    got.update(state="outdated", why="; ".join(why))
-                    holder = held_by(d)
-                    if holder:  # being solved again now; its old stage files still count
-                        return {"state": "running", "holder": holder, "again": got["why"],
-                                "stages_done": 0, "stage_frac": 0.0}
+                why = "stored with other settings (" + "; ".join(why) + ")" if why else None
+            if why is None and task is not None:
+                why = _stored_why(task, d)
+            if why:
+                got.update(state="outdated", why=why)
+                holder = held_by(d)
+                if holder:  # being solved again now; its old stage files still count
+                    return {"state": "running", "holder": holder, "again": why,
+                            "stages_done": 0, "stage_frac": 0.0}
             return got
         except UnreadableFileError as e:
             return {"state": "unreadable", "why": f"{e.path.name}: {e.reason}"}
@@ -583,14 +607,17 @@ def _duration(seconds: float) -> str:
 
 
 def status_report(cells: list[tuple[str, str, int, Path, int]], iters: int,
-                  max_iters: int | None = None, records: dict | None = None) -> str:
-    """What `--status` prints: every (task, method, seed) of the selection as done, done
-    with outdated settings (`records`: results dir -> today's solve record; the next run
-    solves those again), being solved (and how far), stopped part-way, or not started,
+                  max_iters: int | None = None, records: dict | None = None,
+                  tasks: dict | None = None) -> str:
+    """What `--status` prints: every (task, method, seed) of the selection as done,
+    outdated (the next run solves it again: stored with other settings than `records`,
+    results dir -> today's solve record, or a stage that today's task, from `tasks`, name
+    -> Task, would solve again), being solved (and how far), stopped part-way, or not started,
     and an estimate of the solve time left from the stored results' time per stage (the
     same method's median, else every method's; an outdated result's time counts too)."""
     records = records or {}
-    prog = [(t, m, k, d, n, cell_progress(d, n, m, iters, records.get(d)))
+    tasks = tasks or {}
+    prog = [(t, m, k, d, n, cell_progress(d, n, m, iters, records.get(d), tasks.get(t)))
             for t, m, k, d, n in cells]
     by_state = defaultdict(list)
     for c in prog:
@@ -614,7 +641,7 @@ def status_report(cells: list[tuple[str, str, int, Path, int]], iters: int,
         at = (f"stage {p['stages_done'] + 1} of {n}, " if n > 1 else "") + \
             f"{100 * p['stage_frac']:.0f} % of its iterations"
         if p.get("again"):
-            at = f"solved again with today's settings ({p['again']})"
+            at = f"being solved again: {p['again']}"
         return f"  {state:8s} {t:24s} {m:12s}{seed} {at}"
 
     for t, m, k, d, n, p in by_state["running"]:
@@ -622,8 +649,8 @@ def status_report(cells: list[tuple[str, str, int, Path, int]], iters: int,
     for t, m, k, d, n, p in by_state["stopped"]:
         lines.append(where("stopped", t, m, k, p, n) + "; the next run resumes it")
     for t, m, k, d, n, p in by_state["outdated"]:
-        lines.append(f"  outdated {t:24s} {m:12s}{f' seed {k}' if k else ''} stored with "
-                     f"other settings ({p['why']}); the next run solves it again")
+        lines.append(f"  outdated {t:24s} {m:12s}{f' seed {k}' if k else ''} {p['why']}; "
+                     "the next run solves it again")
     for t, m, k, d, n, p in by_state["unreadable"]:
         lines.append(f"  unreadable {t} {m}: {d}: {p['why']}")
     missing = defaultdict(list)
@@ -820,21 +847,23 @@ def main(argv=None) -> int:
                                        args.lr_schedule),
               len(t.stages))
              for t, m in jobs for k in seeds]
-    # today's solver settings per cell, so a result stored with others shows as outdated
+    # today's solver settings per cell, so a result stored with others shows as outdated,
+    # and today's tasks, so does one whose stages the run would solve again
+    by_name = {t.name: t for t, _ in jobs}
     records = {d: solve_record(task_solve_config(m, SolveConfig(
         iters=iters, progress=False, init=args.init, max_iters=args.max_iters, seed=k,
         patience=args.patience, starts=args.starts, hinge_width=args.hinge_width,
         lr_schedule=args.lr_schedule)))
         for _, m, k, d, _ in cells}
     if args.status:
-        print(status_report(cells, iters, args.max_iters, records))
+        print(status_report(cells, iters, args.max_iters, records, by_name))
         return 0
     t0 = time.perf_counter()
     if not args.table_only:
         work = [(str(TASKS / t.name), m, iters, args.init, args.max_iters, k, args.patience,
                  args.starts, args.hinge_width, args.lr_schedule)
                 for t, m in jobs for k in seeds]
-        report = status_report(cells, iters, args.max_iters, records).splitlines()
+        report = status_report(cells, iters, args.max_iters, records, by_name).splitlines()
         # what is stored is read back, not solved again; say so, and what is left
         print(f"{report[0]}; {args.jobs} process(es)"
               + (f"\n{report[-1]}" if report[-1].startswith(("about", "no stored")) else ""),

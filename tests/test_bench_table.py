@@ -439,8 +439,10 @@ def test_the_random_tool_sample_is_solved_when_asked_and_shown_beside_sample(
 
 def test_status_says_what_is_done_running_stopped_and_left(bench, tmp_path, monkeypatch, capsys):
     """--status solves nothing and reads each selected solve's state from its files: a
-    summary (done), a summary stored with other solver settings than today's (outdated:
-    the next run solves it again), a held directory (running, how far its checkpoint is),
+    summary (done), a summary stored with other solver settings than today's or one whose
+    stage the run would solve again (outdated: the next run solves it again; `make bench`
+    once said "done" of results it then spent hours solving again), a held directory
+    (running, how far its checkpoint is),
     checkpoints nobody holds (stopped), a torn summary (unreadable), nothing (not
     started), and the time left at the stored solves' pace per stage."""
     import numpy as np
@@ -458,8 +460,23 @@ def test_status_says_what_is_done_running_stopped_and_left(bench, tmp_path, monk
         return json.loads(json.dumps(bench.solve_record(bench.task_solve_config(
             method, bench.SolveConfig(iters=100, progress=False)))))
 
-    summary("move_push", "ours", json.dumps({
-        "task": "move_push", "method": "ours", "config": {"solve": record("ours")},
+    import shutil
+
+    def stored(task, method):  # a committed result, current by --verify, with 100 s
+        d = res / task / f"{method}_100it"
+        shutil.copytree(bench.RESULTS / "solve" / task / f"{method}_100it", d)
+        s = json.loads((d / "summary.json").read_text())
+        s["final"]["seconds"] = 100.0  # (the pace below; the stage keys ignore it)
+        (d / "summary.json").write_text(json.dumps(s))
+        return d
+
+    stored("move_push", "ours")
+    # today's settings, but its stage 0 was stored for another start, goal or program
+    edited = stored("wind_arc", "ours") / "stage_00" / "result.json"
+    edited.write_text(json.dumps({**json.loads(edited.read_text()), "stage_key": "0" * 16}))
+    # a summary alone: the run would solve its stage 0 (a "done" that nothing backs)
+    summary("wind_arc", "cpdeform", json.dumps({
+        "task": "wind_arc", "method": "cpdeform", "config": {"solve": record("cpdeform")},
         "final": {"success": True, "iou": 0.9, "seconds": 100.0}}))
     # drawn before "- Sample"'s random pose had a version (as the 56 stored in 2026)
     old = {k: v for k, v in record("no-sample").items() if k != "sample_version"}
@@ -488,32 +505,38 @@ def test_status_says_what_is_done_running_stopped_and_left(bench, tmp_path, monk
         assert bench.main(argv) == 0
     out = capsys.readouterr().out
     lines = out.splitlines()
-    assert lines[0] == ("13 solves (100it each): 1 done, 1 outdated, 1 running, 2 stopped, "
-                        "7 missing, 1 unreadable")
+    assert lines[0] == ("13 solves (100it each): 1 done, 3 outdated, 1 running, 2 stopped, "
+                        "5 missing, 1 unreadable")
     assert any(ln.split()[:3] == ["outdated", "wind_arc", "no-sample"]
-               and "(sample_version: stored none, now 2)" in ln
+               and "stored with other settings (sample_version: stored none, now 2)" in ln
                and ln.endswith("the next run solves it again") for ln in lines)
+    assert (f"  outdated {'wind_arc':24s} {'ours':12s} stage 0: its program, tools, start or "
+            "goal changed since it was stored; the next run solves it again") in lines
+    assert (f"  outdated {'wind_arc':24s} {'cpdeform':12s} stage 0: no stored result; the "
+            "next run solves it again") in lines
     assert any(ln.split()[:4] == ["running", "move_push", "no-optimize", "25"]
                and f"by process {os.getpid()} on " in ln for ln in lines)
     assert any(ln.split()[:4] == ["stopped", "move_push", "cpdeform", "67"] for ln in lines)
     assert any(ln.split()[:7] == ["stopped", "multi_rope_u", "ours", "stage", "2", "of", "3,"]
                and "50 % of its iterations" in ln for ln in lines)
-    assert "not started, ours (1): wind_arc" in out
+    assert "not started, ours" not in out and "not started, no-optimize (1): wind_arc" in out
     assert "not started, final-only (1): multi_rope_u" in out
     assert "unreadable move_push no-sample" in out and "not valid JSON" in out
-    # 100 s a stage (both stored solves, the outdated one too): wind_arc 4 x 100 (its
-    # outdated no-sample whole), move_push's cpdeform 100/3, no-optimize 75 and no-sample
+    # 100 s a stage (every stored solve, the outdated ones too): wind_arc 4 x 100 (its
+    # three outdated ones whole), move_push's cpdeform 100/3, no-optimize 75 and no-sample
     # 100, multi_rope_u's ours 150 and its four other methods 300 each: 1958 s
     assert "about 33 min of solve time left" in out
-    assert sorted(p.name for p in (res / "wind_arc").iterdir()) == ["no-sample_100it"]
+    assert sorted(p.name for p in (res / "wind_arc").iterdir()) == [
+        "cpdeform_100it", "no-sample_100it", "ours_100it"]
     # an outdated result being solved again shows as running, not as outdated
     with exclusive(res / "wind_arc" / "no-sample_100it"):
         assert bench.main(argv) == 0
     lines = capsys.readouterr().out.splitlines()
-    assert lines[0] == ("13 solves (100it each): 1 done, 1 running, 3 stopped, 7 missing, "
-                        "1 unreadable")  # no-optimize is no longer held
+    assert lines[0] == ("13 solves (100it each): 1 done, 2 outdated, 1 running, 3 stopped, "
+                        "5 missing, 1 unreadable")  # no-optimize is no longer held
     assert any(ln.split()[:3] == ["running", "wind_arc", "no-sample"]
-               and "solved again with today's settings (sample_version" in ln for ln in lines)
+               and "being solved again: stored with other settings (sample_version" in ln
+               for ln in lines)
 
 
 def test_workers_share_a_gpu_s_memory_unless_the_user_chose(bench, monkeypatch):
