@@ -77,6 +77,39 @@ OLD_DRAW_NOTE = (f"{OLD_DRAW} a \"- Sample\" result drawn before version "
                  f"solving it again replaces it.")
 
 
+# A multi-stage result stored before each stage's final state was kept: its later stages'
+# start cannot be read back, so the next run solves it again from stage 0 and `--replay`
+# cannot check it. Marked in every table until it is solved again.
+NO_STATES = "\u2021"  # a double dagger
+NO_STATES_NOTE = (f"{NO_STATES} a multi-stage result stored before each stage's final state "
+                  "and actions were kept (before 2026-12-17): `--replay` cannot check it, "
+                  "`--verify` lists it as stale, and solving it again replaces it.")
+
+
+def no_states(r: dict) -> bool:
+    """Whether a table row is a multi-stage result without its stages' final states."""
+    return bool(r.get("no_states"))
+
+
+def mark(r: dict) -> str:
+    """The row's footnote mark: an earlier random-pose draw, or no stage states."""
+    return (OLD_DRAW if old_draw(r) else "") + (NO_STATES if no_states(r) else "")
+
+
+def marks(rs) -> str:
+    """The footnote marks of any of rows `rs`."""
+    return ((OLD_DRAW if any(old_draw(r) for r in rs) else "")
+            + (NO_STATES if any(no_states(r) for r in rs) else ""))
+
+
+def missing_states(summary: dict, d: Path) -> bool:
+    """Whether a stored result's stages but the last lack the solution.npz (the final
+    state) that the next stage starts from, so that a run would solve it again."""
+    done = [st.get("stage") for st in summary.get("stages", [])]
+    return any(not isinstance(k, int) or not (d / f"stage_{k:02d}" / "solution.npz").is_file()
+               for k in done[:-1])
+
+
 def old_draw(r: dict) -> bool:
     """Whether a table row is a "- Sample" result of an earlier random-pose version (rows
     without a recorded "draw", such as other methods', are not)."""
@@ -125,15 +158,17 @@ def build_table(rows: list[dict]) -> tuple[dict, str]:
         iou = float(np.mean([r["iou"] for r in rs]))
         sd = spread(rs)
         entry = {"success": sr, "iou": iou, "n": len(rs)}
-        old = sum(old_draw(r) for r in rs)
+        old, bare = sum(old_draw(r) for r in rs), sum(no_states(r) for r in rs)
         if old:
             entry["old_draw"] = old
+        if bare:
+            entry["no_states"] = bare
         if sd is not None:
             entry["iou_sd_across_seeds"] = sd
             entry["seeds"] = len({r.get("seed", 0) for r in rs})
         table.setdefault(m, {})[key] = entry
         return (f"{sr:.2f} / {iou:.3f}" + ("" if sd is None else f" ±{sd:.3f}")
-                + f" ({len(rs)})" + (OLD_DRAW if old else ""))
+                + f" ({len(rs)})" + marks(rs))
     cats = [c for c in CATEGORIES if any(c.lower() == r["category"].lower() for r in rows)]
     if any(r["stages"] > 1 for r in rows):
         cats.append("Multi-stage")
@@ -267,7 +302,7 @@ def build_multi_table(rows: list[dict], tasks) -> tuple[dict, str]:
             r = got.get(m)
             cells.append("-" if r is None else
                          (f"**{r['iou']:.3f}**" if r["iou"] == best else f"{r['iou']:.3f}")
-                         + (OLD_DRAW if old_draw(r) else ""))
+                         + mark(r))
         passed = []
         for m in passing:
             r = got.get(m)
@@ -300,8 +335,7 @@ def build_seed_table(rows: list[dict]) -> str:
         if len(by) < 2:
             continue
         ious = [by[k]["iou"] for k in seeds if k in by]
-        mark = OLD_DRAW if any(old_draw(r) for r in by.values()) else ""
-        lines.append(f"| `{task}` | {method}{mark} | " + " | ".join(
+        lines.append(f"| `{task}` | {method}{marks(by.values())} | " + " | ".join(
             f"{by[k]['iou']:.3f}" if k in by else "-" for k in seeds)
             + f" | {np.mean(ious):.3f} | {sum(by[k]['success'] for k in by)}/{len(by)} |")
     return "\n".join(lines)
@@ -345,7 +379,11 @@ def collect(tasks, methods) -> list[dict]:
                      "commit": (s.get("code") or {}).get("commit"),
                      # "- Sample"'s random-pose version (1: stored before it was recorded)
                      "draw": (int(s["config"]["solve"].get("sample_version", 1))
-                              if s["method"] == "no-sample" else None)})
+                              if s["method"] == "no-sample" else None),
+                     # a multi-stage result without its stages' final states (None: one
+                     # stage, which needs none)
+                     "no_states": (missing_states(s, d.parent) if len(t.stages) > 1
+                                   else None)})
     return rows
 
 
@@ -953,6 +991,8 @@ def main(argv=None) -> int:
         md += "\n\nEvery seed's final IoU:\n\n" + build_seed_table(rows)
     if any(old_draw(r) for r in rows):
         md += "\n\n" + OLD_DRAW_NOTE
+    if any(no_states(r) for r in rows):
+        md += "\n\n" + NO_STATES_NOTE
     atomic.write_text(RESULTS / f"solve_table_{tag}.md", header + md + "\n")
     print(header + md)
     if any(r["stages"] > 1 for r in rows):
@@ -968,6 +1008,8 @@ def main(argv=None) -> int:
                    "(best in bold); no action: the first key frame against the last\n\n")
         if any(old_draw(r) for r in rows_multi if r["stages"] > 1):
             mmd += "\n\n" + OLD_DRAW_NOTE
+        if any(no_states(r) for r in rows_multi):
+            mmd += "\n\n" + NO_STATES_NOTE
         atomic.write_text(RESULTS / f"solve_multi_{tag}.md", mheader + mmd + "\n")
         print("\n" + mheader + mmd)
     return 0

@@ -21,7 +21,8 @@ least one baseline has a result; `paired` is the ours-against-each-baseline tabl
 table of success rate / mean IoU per category and method (the first of the .md);
 `seeds` is every seed's IoU per task and method; `multi` is the multi-stage table of
 `solve_multi_<tag>.md` (final IoU per task and method, stages passed). A block whose table marks a result
-(such as a "- Sample" result of an earlier random-pose draw, †) ends with the table's
+(a "- Sample" result of an earlier random-pose draw, †; a multi-stage result without its
+stages' final states, ‡) ends with the table's
 note on the mark. The text between the
 markers is replaced whole, so a figure typed there by hand does not survive; the prose
 around them is the writer's. `--check` is what the test suite runs: a result added
@@ -51,7 +52,7 @@ BASELINE_NAMES = {"no-sample": '"- Sample"', "no-sample-tool": '"- Sample" (rand
                   "no-optimize": '"- Optimize"',
                   "cpdeform": "CPDeform"}
 WIDTH = 90  # the README's prose wraps here
-MARKS = "\u2020"  # bench_solve's cell marks (OLD_DRAW), each explained in a note of the .md
+MARKS = "\u2020\u2021"  # bench_solve's cell marks (OLD_DRAW, NO_STATES), each with a note in the .md
 NBSP = "\u00a0"  # keeps '"- Sample"' on one line while wrapping
 
 BLOCK = re.compile(r"(<!-- readme_tables: (?P<tag>\S+) (?P<kind>[\w-]+) -->\n)(?P<body>.*?)"

@@ -158,7 +158,9 @@ def test_a_table_is_rebuilt_byte_for_byte(bench, tmp_path, monkeypatch):
 
 def test_multi_stage_table_counts_stages_and_bolds_the_best(bench, tmp_path, monkeypatch):
     """The multi-stage table comes from stored summaries: final IoU per method (best in
-    bold), the stages each passed (single left out: it has one), and the no-action IoU."""
+    bold), the stages each passed (single left out: it has one), and the no-action IoU. A
+    result whose first stage has no solution.npz (stored before the states were kept,
+    as 26 committed ones were) is marked, with the note, and one with it is not."""
     import numpy as np
 
     from jaxvl.scene import Scene
@@ -179,8 +181,11 @@ def test_multi_stage_table_counts_stages_and_bolds_the_best(bench, tmp_path, mon
         d.mkdir(parents=True)
         (d / "summary.json").write_text(json.dumps({
             "task": "multi_t", "method": method, "config": {"solve": {"iters": 60}},
-            "stages": [{"metrics": {"success": p}} for p in passed],
+            "stages": [{"stage": k, "metrics": {"success": p}} for k, p in enumerate(passed)],
             "final": {"success": all(passed), "iou": iou, "seconds": 1.0}}))
+        if method == "ours":  # the final state the last stage started from
+            (d / "stage_00").mkdir()
+            np.savez(d / "stage_00" / "solution.npz", x_final=np.zeros((1, 3)))
     monkeypatch.setattr(bench, "RESULTS", tmp_path / "res")
     monkeypatch.setattr(bench, "TASKS", tasks_dir)
     assert bench.main(["--full", "--iters", "60", "--stages", "multi", "--table-only"]) == 0
@@ -192,6 +197,9 @@ def test_multi_stage_table_counts_stages_and_bolds_the_best(bench, tmp_path, mon
     assert 0.0 < row["no_action"] < 1.0 and row["single"]["iou"] == 0.4
     md = (tmp_path / "res" / "solve_multi_full_60it.md").read_text()
     assert "| `multi_t` |" in md and "**0.800**" in md and "| 1 / 0 of 2 |" in md
+    # final-only's stage 0 kept no state; ours' did, and single has no later stage
+    assert "| 0.700 | **0.800**\u2021 | 0.400 |" in md
+    assert "\n\n\u2021 a multi-stage result stored before each stage's final state" in md
 
 
 def test_verify_lists_results_that_would_be_solved_again(bench, tmp_path, monkeypatch, capsys):
