@@ -44,6 +44,7 @@ from jaxvl.eval.run import (
     task_solve_config,
 )
 from jaxvl.solve.io import (
+    LOCK_NAME,
     ResultsInUseError,
     UnreadableFileError,
     atomic_write_json,
@@ -624,20 +625,31 @@ def cell_progress(d: Path, n_stages: int, method: str, iters: int,
             if why:
                 got.update(state="outdated", why=why)
                 holder = held_by(d)
-                if holder:  # being solved again now; its old stage files still count
+                if holder:  # being solved again now: how far, from the files written since
+                    try:
+                        since = (d / LOCK_NAME).stat().st_mtime  # the holder wrote it then
+                    except OSError:
+                        since = float("inf")
                     return {"state": "running", "holder": holder, "again": why,
-                            "stages_done": 0, "stage_frac": 0.0}
+                            **_how_far(progress(d, since), n_stages, method, iters)}
             return got
         except UnreadableFileError as e:
             return {"state": "unreadable", "why": f"{e.path.name}: {e.reason}"}
         except (KeyError, TypeError, ValueError) as e:
             return {"state": "unreadable", "why": f"summary.json: no final metrics ({e!r})"}
     p = progress(d)
-    done, reached, holder = min(p["stages_done"], n_stages), p["iterations"], p["held_by"]
+    got = _how_far(p, n_stages, method, iters)
+    holder = p["held_by"]
+    state = "running" if holder else ("stopped" if got["stages_done"] or p["iterations"]
+                                      else "missing")
+    return {"state": state, "holder": holder, **got}
+
+
+def _how_far(p: dict, n_stages: int, method: str, iters: int) -> dict:
+    """`progress`'s counts as the stages done and the share of the next one's iterations."""
     rounds = SolveConfig().cpdeform_rounds if method == "cpdeform" else 1
-    frac = min(1.0, reached / max(1, (iters // rounds) * rounds))
-    state = "running" if holder else ("stopped" if done or reached else "missing")
-    return {"state": state, "holder": holder, "stages_done": done, "stage_frac": frac}
+    return {"stages_done": min(p["stages_done"], n_stages),
+            "stage_frac": min(1.0, p["iterations"] / max(1, (iters // rounds) * rounds))}
 
 
 def _duration(seconds: float) -> str:
@@ -679,7 +691,7 @@ def status_report(cells: list[tuple[str, str, int, Path, int]], iters: int,
         at = (f"stage {p['stages_done'] + 1} of {n}, " if n > 1 else "") + \
             f"{100 * p['stage_frac']:.0f} % of its iterations"
         if p.get("again"):
-            at = f"being solved again: {p['again']}"
+            at = f"being solved again ({p['again']}): {at}"
         return f"  {state:8s} {t:24s} {m:12s}{seed} {at}"
 
     for t, m, k, d, n, p in by_state["running"]:

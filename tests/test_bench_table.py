@@ -470,9 +470,11 @@ def test_status_says_what_is_done_running_stopped_and_left(bench, tmp_path, monk
 
     import shutil
 
-    def stored(task, method):  # a committed result, current by --verify, with 100 s
+    committed = bench.RESULTS / "solve"
+
+    def stored(task, method, src=None):  # a committed result (current by --verify), 100 s
         d = res / task / f"{method}_100it"
-        shutil.copytree(bench.RESULTS / "solve" / task / f"{method}_100it", d)
+        shutil.copytree(committed / task / (src or f"{method}_100it"), d)
         s = json.loads((d / "summary.json").read_text())
         s["final"]["seconds"] = 100.0  # (the pace below; the stage keys ignore it)
         (d / "summary.json").write_text(json.dumps(s))
@@ -543,8 +545,19 @@ def test_status_says_what_is_done_running_stopped_and_left(bench, tmp_path, monk
     assert lines[0] == ("13 solves (100it each): 1 done, 2 outdated, 1 running, 3 stopped, "
                         "5 missing, 1 unreadable")  # no-optimize is no longer held
     assert any(ln.split()[:3] == ["running", "wind_arc", "no-sample"]
-               and "being solved again: stored with other settings (sample_version" in ln
-               for ln in lines)
+               and "being solved again (stored with other settings (sample_version" in ln
+               and "): 0 % of its iterations" in ln for ln in lines)
+    # how far a solve of a stored multi-stage result has come: from the files it wrote
+    # since it took the directory, not the old stages' (or it would read as nearly done)
+    again = stored("multi_rope_u", "final-only", src="final-only")  # 60 iterations
+    with exclusive(again):
+        (again / "stage_00" / "result.json").touch()
+        np.savez(again / "stage_01" / "checkpoint_0.npz", iteration=np.int64(30))
+        assert bench.main(argv) == 0
+    line = next(ln for ln in capsys.readouterr().out.splitlines()
+                if ln.split()[:3] == ["running", "multi_rope_u", "final-only"])
+    assert "being solved again (stored with other settings (iters: stored 60, now 100" in line
+    assert line.split(")): ")[-1].startswith("stage 2 of 3, 30 % of its iterations")
 
 
 def test_workers_share_a_gpu_s_memory_unless_the_user_chose(bench, monkeypatch):

@@ -696,7 +696,7 @@ def check_stored(task, results_dir: Path) -> str | None:
     return None
 
 
-def progress(results_dir: Path) -> dict:
+def progress(results_dir: Path, since: float | None = None) -> dict:
     """How far an unfinished solve of `results_dir` has come, from its files alone (it reads
     and writes nothing else, and takes no lock, so it can watch a running solve).
 
@@ -704,13 +704,16 @@ def progress(results_dir: Path) -> dict:
     iterations the next stage's checkpoints have reached (CPDeform's rounds and --max-iters'
     extensions summed; 0 when none has been written), "held_by": the process that holds
     the directory now, or None}. A checkpoint that cannot be read counts nothing; one left
-    by an edited program counts although the solve will drop it.
+    by an edited program counts although the solve will drop it. With `since` (a time
+    stamp: when a solve of a stored result's directory began) only the result.json files
+    written since count, so that a result being solved again is not taken for done.
     """
     from jaxvl.solve.io import held_by
 
     results_dir = Path(results_dir)
     done = 0
-    while (results_dir / f"stage_{done:02d}" / "result.json").is_file():
+    while (f := results_dir / f"stage_{done:02d}" / "result.json").is_file() and (
+            since is None or f.stat().st_mtime >= since):
         done += 1
     sdir = results_dir / f"stage_{done:02d}"
     reached = 0
