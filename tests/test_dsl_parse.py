@@ -196,3 +196,51 @@ def test_the_caret_keeps_the_tabs_before_it():
     src, caret = str(info.value).splitlines()[1:3]
     assert src == "    \toptimize(requre(away())))"
     assert caret == "    \t" + " " * len("optimize(") + "^"
+
+
+def _shape(node):
+    """A tree without its source positions (what the canonical form must keep)."""
+    import dataclasses
+
+    if isinstance(node, tuple):
+        return tuple(_shape(n) for n in node)
+    if dataclasses.is_dataclass(node):
+        return (type(node).__name__,) + tuple(
+            _shape(getattr(node, f.name)) for f in dataclasses.fields(node)
+            if f.name not in ("line", "column", "source", "text"))
+    return node
+
+
+def test_the_canonical_form_parses_back_to_the_same_tree_and_ignores_layout():
+    """`Program.canonical` is what a stage key hashes: layout, comments, quotes and a
+    number's spelling leave it as it is; an argument, a name or an operator change it; it
+    parses back to the same tree (without positions), and to itself, for every program of
+    the task set and for every construct of the grammar."""
+    import json
+
+    text = ("c = get('red cube')  # the cube\n"
+            "stage(sample('pusher', touch(c)),\n"
+            "      optimize(keep(touch(c), end=0.5),\n"
+            "               require(similar(c, goal('red cube'))), keep(pitch() > -1.4 + 2),\n"
+            "               keep(x(com(c)) - 1e-2 <= .3, weight=2)))\n")
+    same = ('\n# laid out anew\nc = get("red cube")\nstage(sample("pusher", touch(c)), '
+            'optimize(keep(touch(c), end=.50), require(similar(c, goal("red cube"))), '
+            'keep(pitch() > -1.40 + 2.0), keep(x(com(c)) - 0.01 <= 0.3, weight=2.0,),),)\n')
+    canon = parse(text).canonical()
+    assert parse(same).canonical() == canon
+    assert "\n" not in canon.split("\n", 1)[1] and "#" not in canon
+    for other in (text.replace("end=0.5", "end=0.6"), text.replace("'pusher'", "'board'"),
+                  text.replace("<=", "<"), text.replace("c = get", "d = get"),
+                  text.replace("-1.4 + 2", "-(1.4 + 2)")):
+        assert parse(other).canonical() != canon, other
+    for t in (text, "x = get('it\\'s \\\\ a \"b\"\\n')\n"):
+        p = parse(t)
+        assert _shape(parse(p.canonical()).statements) == _shape(p.statements)
+        assert parse(p.canonical()).canonical() == p.canonical()
+    tasks = pathlib.Path(__file__).resolve().parents[1] / "dataset" / "tasks"
+    programs = [st["program"] for f in sorted(tasks.glob("*/task.json"))
+                for st in json.loads(f.read_text())["stages"]]
+    assert len(programs) >= 50
+    for prog in programs:
+        p = parse(prog)
+        assert _shape(parse(p.canonical()).statements) == _shape(p.statements), prog

@@ -137,6 +137,58 @@ def test_an_edited_program_re_solves_its_stage_and_every_later_one(task, solved,
     assert s2["stages"][0]["stage_key"] == keys[0] and s2["stages"][1]["stage_key"] != keys[1]
 
 
+@pytest.mark.slow
+def test_a_reworded_stage_is_read_back_and_a_version_1_key_still_answers(task, solved,
+                                                                         tmp_path):
+    """The stage key holds the program's canonical form and not the instruction: a program
+    laid out anew, with a comment and other quotes, and an instruction in other words read
+    the stored result back (version 1 keyed the raw text, so such edits solved it again).
+    A result stored with a version 1 key (every one before 2026-12-21) still answers its
+    unchanged stage, and a checkpoint under it is kept for the resumed solve."""
+    import dataclasses
+    import json
+
+    from jaxvl.eval.run import StaleResultError, _stale_checkpoints, stage_key, stage_key_v1
+
+    solved_dir, s, _ = solved
+    shutil.copytree(solved_dir, tmp_path, dirs_exist_ok=True)
+
+    def reword(st):
+        prog = "# the same program, laid out anew\n" + st.program.replace(
+            ", ", ",\n        ").replace("'", '"')
+        return dataclasses.replace(st, instruction=st.instruction.upper(), program=prog)
+
+    reworded = dataclasses.replace(task, stages=[reword(st) for st in task.stages])
+    assert all(a.program != b.program and a.instruction != b.instruction
+               for a, b in zip(task.stages, reworded.stages))
+    assert run_task(reworded, "ours", tmp_path, SCFG, reuse_only=True)["final"] == s["final"]
+
+    starts = [task.keyframes[0].positions(),
+              np.load(tmp_path / "stage_00" / "solution.npz")["x_final"]]
+    for k, st in enumerate(task.stages):
+        f = tmp_path / f"stage_{k:02d}" / "result.json"
+        r = json.loads(f.read_text())
+        goal = task.keyframes[k + 1].positions()
+        assert r["stage_key"] == stage_key(r["config_hash"], st, starts[k], goal)
+        v1 = stage_key_v1(r["config_hash"], st, starts[k], goal)
+        assert v1 != r["stage_key"]
+        f.write_text(json.dumps({**r, "stage_key": v1}))
+    assert run_task(task, "ours", tmp_path, SCFG, reuse_only=True)["final"] == s["final"]
+    # a version 1 key is the raw text's: the reworded task would solve stage 0 again
+    with pytest.raises(StaleResultError, match="stage 0 would be solved again: its program"):
+        run_task(reworded, "ours", tmp_path, SCFG, reuse_only=True)
+
+    sdir = tmp_path / "resumed"
+    sdir.mkdir()
+    (sdir / "stage_key.json").write_text(json.dumps({"stage_key": "1" * 16}))
+    (sdir / "checkpoint_0.npz").write_bytes(b"")
+    _stale_checkpoints(sdir, "2" * 16, also=("1" * 16,))
+    assert (sdir / "checkpoint_0.npz").exists()
+    assert json.loads((sdir / "stage_key.json").read_text()) == {"stage_key": "2" * 16}
+    _stale_checkpoints(sdir, "3" * 16, also=("1" * 16,))  # another problem's: dropped
+    assert not (sdir / "checkpoint_0.npz").exists()
+
+
 def test_stage_key_follows_the_tool(task, monkeypatch):
     """A changed tool (here the pusher's friction) changes the key of the stages using it."""
     from jaxvl import sim

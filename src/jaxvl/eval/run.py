@@ -9,7 +9,8 @@ Results layout (every file written atomically):
     OUT/stage_K/checkpoint_R.npz  the optimiser's checkpoint while it runs
 
 A finished stage (its result.json present, made with the same config, and with the
-same `stage_key`: the stage's program and settings, its start state and its goal) is
+same `stage_key`: the stage's program (its canonical form) and settings, its start
+state and its goal) is
 not solved again; an unfinished one resumes from its checkpoint, unless the checkpoint
 was left by another stage key. So a run killed at any point continues where it stopped
 when the same command is run again, and an edited program or a re-solved earlier stage
@@ -46,6 +47,8 @@ import numpy as np
 
 from jaxvl import atomic
 from jaxvl.compile_cache import cpu_model, in_use
+from jaxvl.dsl import DSLError
+from jaxvl.dsl import parse as dsl_parse
 from jaxvl.eval.metrics import stage_metrics
 from jaxvl.sim import TOOLS, SimConfig, get_tool
 from jaxvl.solve.io import (
@@ -220,23 +223,60 @@ def _tool_record(name: str) -> dict:
     return {"spec": repr(spec), "min_gap": spec.min_gap}
 
 
+STAGE_KEY_VERSION = 2  # 1: the program's raw text and the instruction (until 2026-12-21)
+
+
+def _program_record(text: str) -> str:
+    """A program as its stage key sees it: its canonical form (`Program.canonical`), so
+    that a comment, a line break or `.5` for `0.5` does not make a stored result stale.
+    A program that does not parse keys by its text (the compiler refuses it by name)."""
+    try:
+        return dsl_parse(text).canonical()
+    except DSLError:
+        return text
+
+
 def stage_key(chash: str, stage, x_start, goal_x, tools=None) -> str:
     """What a stage's stored result depends on: the run's config, the stage's own record
-    (program, tool, horizon, threshold, checks), its start state, its goal, and the
-    physical description of the tools it may use (`tools`, default the stage's tool).
+    (its program's canonical form, tool, horizon, threshold, checks; not the instruction,
+    which the solve never reads), its start state, its goal, and the physical description
+    of the tools it may use (`tools`, default the stage's tool).
 
     The start state comes from the previous stage's result, so a re-solved stage 0 makes
-    every later stage's key change too; an edited program does the same for its stage, and
-    a changed tool (a new size, friction or stop) for every stage that uses it.
+    every later stage's key change too; an edited program does the same for its stage
+    (an edit of its layout or comments, or of the instruction, does not), and a changed
+    tool (a new size, friction or stop) for every stage that uses it.
     """
+    tools = [get_tool(stage.tool).name] if tools is None else sorted(tools)
+    record = dataclasses.asdict(stage)
+    del record["instruction"]
+    record["program"] = _program_record(stage.program)
+    return _config_hash({"key_version": STAGE_KEY_VERSION, "config": chash, "stage": record,
+                         "x_start": _array_digest(x_start), "goal": _array_digest(goal_x),
+                         "tools": [_tool_record(t) for t in tools]})
+
+
+def stage_key_v1(chash: str, stage, x_start, goal_x, tools=None) -> str:
+    """The stage key of results stored before 2026-12-21 (version 1: the program's raw
+    text and the instruction in it), which a result so keyed still answers to: a stored
+    result stays current until its stage changes, and is never solved again for the new
+    key alone. (Until it is, it stays sensitive to layout and instruction edits.)"""
     tools = [get_tool(stage.tool).name] if tools is None else sorted(tools)
     return _config_hash({"config": chash, "stage": dataclasses.asdict(stage),
                          "x_start": _array_digest(x_start), "goal": _array_digest(goal_x),
                          "tools": [_tool_record(t) for t in tools]})
 
 
-def _stale_checkpoints(sdir: Path, key: str) -> None:
-    """Delete checkpoints left in sdir by a run of another problem (another stage key)."""
+def _stage_keys(chash: str, stage, x_start, goal_x, tools=None) -> tuple[str, str]:
+    """(today's key, the version 1 key): a stored result or checkpoint under either is
+    this stage's; what is written now carries today's."""
+    return (stage_key(chash, stage, x_start, goal_x, tools),
+            stage_key_v1(chash, stage, x_start, goal_x, tools))
+
+
+def _stale_checkpoints(sdir: Path, key: str, also: tuple[str, ...] = ()) -> None:
+    """Delete checkpoints left in sdir by a run of another problem (a stage key other than
+    `key` or those in `also`, the same stage's older keys); sdir's key is `key` after."""
     kfile = sdir / "stage_key.json"
     cks = list(sdir.glob("checkpoint_*.npz")) + list(sdir.glob("sub*/checkpoint_*.npz"))
     try:
@@ -247,9 +287,10 @@ def _stale_checkpoints(sdir: Path, key: str) -> None:
         warnings.warn(f"{e}; set aside with the checkpoints beside it "
                       f"({', '.join(m.name for m in moved)})", stacklevel=3)
         old, cks = {}, []
-    if not isinstance(old, dict) or old.get("stage_key") != key:
+    if not isinstance(old, dict) or old.get("stage_key") not in (key, *also):
         for f in cks:
             f.unlink()
+    if not isinstance(old, dict) or old.get("stage_key") != key:
         atomic_write_json(kfile, {"stage_key": key})
 
 
@@ -473,10 +514,11 @@ def _run_stages(task, method: str, out: Path | None, scfg: SolveConfig, cfg: Sim
         st = task.stages[k]
         final_k = todo[-1] + 1 if method == "single" else k + 1
         goal_frame = frames[final_k]
-        skey = stage_key(chash, st, x_cur,
-                         frames[-1].positions() if method == "final-only" else goal_frame.positions(),
-                         tools=(sorted(TOOLS) if method == "no-sample-tool" else
-                                None if kept_tool is None else [kept_tool]))
+        skey, skey_v1 = _stage_keys(
+            chash, st, x_cur,
+            frames[-1].positions() if method == "final-only" else goal_frame.positions(),
+            tools=(sorted(TOOLS) if method == "no-sample-tool" else
+                   None if kept_tool is None else [kept_tool]))
         sdir = None if out is None else out / f"stage_{k:02d}"
         why = "no stored result"
         has_json = sdir is not None and (sdir / "result.json").exists()
@@ -499,7 +541,8 @@ def _run_stages(task, method: str, out: Path | None, scfg: SolveConfig, cfg: Sim
                 why = f"its {e.path.name} cannot be read: {e.reason}"
         if prev is not None:
             ranking = stale_selection(prev, st, method, scfg)
-            if prev.get("config_hash") == chash and prev.get("stage_key") == skey and not ranking:
+            same_key = prev.get("stage_key") in (skey, skey_v1)
+            if prev.get("config_hash") == chash and same_key and not ranking:
                 if sol is not None:
                     x_cur, prev_q = sol["x_final"], sol["tool_q_final"]
                 else:
@@ -512,7 +555,7 @@ def _run_stages(task, method: str, out: Path | None, scfg: SolveConfig, cfg: Sim
                           file=sys.stderr, flush=True)
                 continue
             why = ("stored with another config" if prev.get("config_hash") != chash else
-                   ranking if ranking and prev.get("stage_key") == skey else
+                   ranking if ranking and same_key else
                    "its program, tools, start or goal changed since it was stored")
         if reuse_only:
             raise StaleResultError(f"{task.name} ({method}): stage {k} would be solved again: "
@@ -530,7 +573,7 @@ def _run_stages(task, method: str, out: Path | None, scfg: SolveConfig, cfg: Sim
         t_stage = time.perf_counter()
         if sdir is not None:
             sdir.mkdir(parents=True, exist_ok=True)
-            _stale_checkpoints(sdir, skey)
+            _stale_checkpoints(sdir, skey, also=(skey_v1,))
         scene = frames[k].with_positions(x_cur)
         program = _compile(st, scene, goal_frame, scfg)
         compiled = list(program.stages)
