@@ -35,6 +35,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "src"))
 
 from jaxvl import atomic
+from jaxvl.compile_cache import cpu_model
 from jaxvl.eval.run import (
     machine_info,
     progress,
@@ -615,7 +616,8 @@ def cell_progress(d: Path, n_stages: int, method: str, iters: int,
             s = read_summary(d / "summary.json")
             got = {"state": "done", "iou": float(s["final"]["iou"]),
                    "success": bool(s["final"]["success"]),
-                   "seconds": float(s["final"]["seconds"])}
+                   "seconds": float(s["final"]["seconds"]),
+                   "cpu": (s.get("machine") or {}).get("cpu")}
             why = None
             if record is not None:
                 why = record_changes(s["config"]["solve"], record)
@@ -672,15 +674,26 @@ def status_report(cells: list[tuple[str, str, int, Path, int]], iters: int,
     by_state = defaultdict(list)
     for c in prog:
         by_state[c[5]["state"]].append(c)
-    pace = defaultdict(list)  # method -> seconds per stage of its done cells
-    for t, m, k, d, n, p in by_state["done"] + by_state["outdated"]:
-        pace[m].append(p["seconds"] / n)
-    every = [s for v in pace.values() for s in v]
+    # seconds per stage of the stored cells: the same method's on this processor, else
+    # every method's on it (another processor's pace can be half or twice this one's),
+    # else the same method's anywhere, else every method's
+    stored = by_state["done"] + by_state["outdated"]
+    here_cpu = cpu_model()
+    pace = {True: defaultdict(list), False: defaultdict(list)}  # on this processor?
+    for t, m, k, d, n, p in stored:
+        pace[bool(p.get("cpu")) and p.get("cpu") == here_cpu][m].append(p["seconds"] / n)
+    of_all = {h: [s for v in pace[h].values() for s in v] for h in (True, False)}
+    n_here = sum(bool(p.get("cpu")) and p.get("cpu") == here_cpu for *_, p in stored)
+
+    def per_stage(m):
+        return pace[True].get(m) or of_all[True] or pace[False].get(m) or of_all[False]
+
+    every = of_all[True] + of_all[False]
     left = 0.0
     for t, m, k, d, n, p in prog:
         if p["state"] != "done" and every:
             share = (p.get("stages_done", 0) + p.get("stage_frac", 0.0)) / n
-            left += float(np.median(pace.get(m) or every)) * n * (1.0 - share)
+            left += float(np.median(per_stage(m))) * n * (1.0 - share)
     counts = ", ".join(f"{len(by_state[s])} {s}" for s in
                        ("done", "outdated", "running", "stopped", "missing", "unreadable")
                        if by_state[s])
@@ -711,8 +724,10 @@ def status_report(cells: list[tuple[str, str, int, Path, int]], iters: int,
     if len(by_state["done"]) < len(prog):
         lines.append(
             f"about {_duration(left)} of solve time left (one solve after another) at "
-            f"the pace of the {len(every)} stored ones: the same method's median time per "
-            f"stage, or every method's where it has none" if every else
+            + (f"the pace of the {n_here} of the {len(stored)} stored ones solved on this "
+               "processor" if n_here else f"the pace of the {len(stored)} stored ones")
+            + ": the same method's median time per stage, or every method's where it has "
+            "none" if every else
             "no stored solve at this budget to estimate the time left from")
     return "\n".join(lines)
 

@@ -648,3 +648,33 @@ def test_a_killed_bench_takes_its_workers_with_it(tmp_path):
     else:
         os.kill(worker, 9)
         pytest.fail(f"worker {worker} still runs 30 s after its bench ended")
+
+
+def test_the_time_left_is_at_this_processor_s_pace_where_it_has_solved(bench, tmp_path):
+    """The estimate takes the stored solves' time per stage on this processor where any of
+    the selection's were solved here: another processor's can be half or twice as fast."""
+    from jaxvl.compile_cache import cpu_model
+
+    def cell(name, method, seconds=None, cpu=None, n=1):
+        d = tmp_path / name / method
+        if seconds is not None:
+            d.mkdir(parents=True)
+            (d / "summary.json").write_text(json.dumps({
+                "task": name, "method": method, "config": {"solve": {}},
+                "final": {"iou": 0.5, "success": True, "seconds": seconds},
+                "machine": {"cpu": cpu}}))
+        return (name, method, 0, d, n)
+
+    here, there = cpu_model(), "another processor"
+    assert here != there
+    cells = [cell("a", "ours", 100.0, here), cell("b", "ours", 900.0, there),
+             cell("c", "ours"), cell("c", "cpdeform")]
+    out = bench.status_report(cells, 60)
+    # ours: this processor's 100 s; cpdeform, never solved: every method's here, 100 s
+    assert "about 3 min of solve time left" in out
+    assert "the pace of the 1 of the 2 stored ones solved on this processor" in out
+    # nothing solved here: every stored solve's pace, ours' median (100 + 900) / 2
+    cells = [cell("d", "ours", 100.0, there), cell("e", "ours", 900.0, there), cell("f", "ours")]
+    out = bench.status_report(cells, 60)
+    assert "about 8 min of solve time left at the pace of the 2 stored ones:" in out.replace(
+        " (one solve after another)", "")
