@@ -53,8 +53,7 @@ from jaxvl.solve.io import (
     read_json,
 )
 from jaxvl.solve.optimize import OptimConfig
-from jaxvl.solve.stage import RANDOM_POSE_VERSION, SolveConfig
-from jaxvl.solve.warmstart import INITS
+from jaxvl.solve.stage import GRASP_ON_MISS, INIT_CHOICES, RANDOM_POSE_VERSION, SolveConfig
 from jaxvl.tasks import load_task
 
 RESULTS = ROOT / "benchmarks" / "results"
@@ -69,6 +68,9 @@ ON_REQUEST = ("no-sample-tool",)
 SINGLE_ORDER = ("ours", "no-sample", "no-sample-tool", "no-optimize", "cpdeform")  # tables
 ALL_METHODS = SINGLE_METHODS + MULTI_METHODS + ON_REQUEST
 GRASP_LABEL = "+grasp"  # rows solved with SolveConfig(init="grasp"): "ours+grasp"
+# the row label's suffix per warm start ("ours+grasp", "ours+grasp-on-miss")
+INIT_LABELS = {"grasp": GRASP_LABEL, GRASP_ON_MISS: "+" + GRASP_ON_MISS}
+LABELS = ("",) + tuple(INIT_LABELS.values())
 # A "- Sample" result drawn with an earlier version of its random pose (one key on every
 # task, so the same rotation everywhere; see jaxvl.solve.stage.RANDOM_POSE_VERSION) is
 # marked in every table until it is solved again. `--verify` lists it as stale.
@@ -174,7 +176,7 @@ def build_table(rows: list[dict]) -> tuple[dict, str]:
     cats = [c for c in CATEGORIES if any(c.lower() == r["category"].lower() for r in rows)]
     if any(r["stages"] > 1 for r in rows):
         cats.append("Multi-stage")
-    order = [v for m in SINGLE_ORDER + MULTI_METHODS for v in (m, m + GRASP_LABEL)]
+    order = [m + x for m in SINGLE_ORDER + MULTI_METHODS for x in LABELS]
     methods = list(dict.fromkeys(m for m in order if m in agg))
     table = {}
     lines = ["| method | " + " | ".join(cats) + " | overall |", "|---" * (len(cats) + 2) + "|"]
@@ -239,7 +241,7 @@ def build_task_table(rows: list[dict], tasks) -> tuple[dict, str]:
     first = {}
     for r in sorted((r for r in rows if r["stages"] == 1), key=lambda r: r.get("seed", 0)):
         first.setdefault((r["task"], r["method"]), r)
-    order = [v for m in SINGLE_ORDER for v in (m, m + GRASP_LABEL)]
+    order = [m + x for m in SINGLE_ORDER for x in LABELS]
     methods = [m for m in order if any(mm == m for (_, mm) in first)]
     cat_rank = {c.lower(): i for i, c in enumerate(CATEGORIES)}
     task_rank = {t.name: i for i, t in enumerate(tasks)}
@@ -268,8 +270,8 @@ def build_task_table(rows: list[dict], tasks) -> tuple[dict, str]:
     return table, "\n".join(lines) if table else ""
 
 
-MULTI_ORDER = ("ours", "ours" + GRASP_LABEL, "final-only", "no-sample", "no-sample-tool",
-               "no-actuator-sample", "single")
+MULTI_ORDER = ("ours", "ours" + GRASP_LABEL, "ours" + INIT_LABELS[GRASP_ON_MISS], "final-only",
+               "no-sample", "no-sample-tool", "no-actuator-sample", "single")
 
 
 def build_multi_table(rows: list[dict], tasks) -> tuple[dict, str]:
@@ -355,7 +357,7 @@ def collect(tasks, methods) -> list[dict]:
         t = by_name.get(s["task"])
         if t is None or s["method"] not in methods:
             continue
-        label = s["method"] + (GRASP_LABEL if s["config"]["solve"].get("init") == "grasp" else "")
+        label = s["method"] + INIT_LABELS.get(s["config"]["solve"].get("init"), "")
         rows.append({"task": s["task"], "category": t.category, "method": label,
                      "stages": len(t.stages), "success": bool(s["final"]["success"]),
                      "iou": float(s["final"]["iou"]),
@@ -838,9 +840,11 @@ def main(argv=None) -> int:
     ap.add_argument("--stages", choices=("all", "single", "multi"), default="all",
                     help="only the single-stage or only the multi-stage tasks")
     ap.add_argument("--tasks", default=None, help="comma-separated subset of the task names")
-    ap.add_argument("--init", choices=INITS, default="zero",
-                    help="the optimiser's first actions (see jaxvl.solve.warmstart); a run "
-                         "with 'grasp' keeps its own results and its own table rows")
+    ap.add_argument("--init", choices=INIT_CHOICES, default="zero",
+                    help="the optimiser's first actions (see jaxvl.solve.warmstart; "
+                         "'grasp-on-miss': zeros, and a stage that misses again with the "
+                         "grasp script); a run with another than 'zero' keeps its own "
+                         "results and its own table rows")
     ap.add_argument("--seeds", default="0",
                     help="comma-separated seeds: each (task, method) is solved once per seed "
                          "and the table pools them (default 0: one draw, the stored results)")

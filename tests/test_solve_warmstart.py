@@ -269,6 +269,16 @@ def test_solver_hands_the_script_to_the_optimiser(monkeypatch, method, expect_sc
         np.testing.assert_array_equal(seen["init"], want)
     else:  # CPDeform does not start at the program's grasp pose
         assert seen["init"] is None
+        # and asked to use the script or stop (grasp-on-miss's retry), it stops after the
+        # sample, before any optimisation, and says why
+        from jaxvl.solve.stage import InitNotUsed
+
+        seen.clear()
+        with pytest.raises(InitNotUsed, match="the grasp start does not apply: cpdeform "
+                                              "does not start at the program's sampled pose"):
+            solve_stage(sim_config_of(task), f0.materials(), f0.positions(), cs,
+                        f1.positions(), st.horizon, scfg, init_required=True)
+        assert seen == {}
 
 
 def test_stored_results_keep_their_keys():
@@ -291,3 +301,88 @@ def test_stored_results_keep_their_keys():
         assert _config_hash(s["config"]) == s["config_hash"], f
         checked += 1
     assert checked >= 3  # the multi-stage results at least
+
+
+def _gripper_task(tmp_path):
+    """A saved one-stage gripper task (a cube to lift 0.05), for the retry's bookkeeping."""
+    from jaxvl.scene import Scene
+    from jaxvl.scene.builders import cube
+    from jaxvl.tasks import Stage, Task, save_task
+
+    obj = cube("block", (0.5, 0.25, 0.5), 0.1, color="red")
+    goal = Scene([obj.replace(x=obj.x + np.float32([0.0, 0.05, 0.0]))])
+    prog = ("c = get('red cube')\nstage(sample('gripper', grasp(c)), "
+            "optimize(require(similar(c, goal('red cube')))))")
+    task = Task("lift", "move", [Scene([obj]), goal],
+                [Stage("Lift the cube.", prog, "gripper", horizon=8, threshold=0.9)],
+                sim={"n_grid": 16})
+    return save_task(task, tmp_path / "lift")
+
+
+@pytest.mark.parametrize("grasp", ["reaches", "worse", "refused"])
+def test_grasp_on_miss_solves_a_missed_stage_again_with_the_script(tmp_path, monkeypatch,
+                                                                   grasp):
+    """SolveConfig(init="grasp-on-miss"): the stage is solved from zeros; where it misses
+    its key frame, once more with the grasp script (`init_required`: a script that does not
+    apply is said so after the sample, not solved as zeros again), and the attempt that
+    reaches the key frame, else the one of lower loss, is the result, with both attempts'
+    figures and time recorded. The solves are stand-ins that return a chosen final state
+    (zeros: where it began; the script: the goal, or nearly), so that this tests the
+    choice and the records; the script's physics is tested above."""
+    from jaxvl.eval import run as run_mod
+    from jaxvl.eval.run import run_task
+    from jaxvl.solve.stage import InitNotUsed, StageSolution
+
+    task = load_task(_gripper_task(tmp_path))
+    calls = []
+
+    def fake_solve(cfg, mat, x, cs, goal_x, horizon, scfg, *, init_required=False,
+                   label="", **kw):
+        calls.append((scfg.init, init_required, label))
+        if scfg.init == "grasp" and grasp == "refused":
+            raise InitNotUsed(label, {"asked": "grasp", "why": "the stand-in says no"})
+        x_end = (goal_x if grasp == "reaches" else x + np.float32([0.0, 0.01, 0.0])) \
+            if scfg.init == "grasp" else x
+        loss = {"zero": 2.0, "grasp-on-miss": 2.0}.get(scfg.init, 1.0 if grasp == "reaches"
+                                                       else 3.0)
+        q = np.zeros(7, np.float32)
+        return StageSolution(
+            tool=cs.tool, tool_q0=q, actions=np.zeros((horizon, 7), np.float32),
+            best_loss=loss, losses=np.full(2, loss), terms={}, skipped=0, x_final=x_end,
+            tool_q_final=q, approach=[q], approach_ok=True, seconds=5.0,
+            traj_x=np.stack([x, x_end]), traj_q=np.stack([q, q]), sample_info={},
+            iters_run=2)
+
+    monkeypatch.setattr(run_mod, "solve_stage", fake_solve)
+    scfg = SolveConfig(iters=2, n_samples=16, progress=False, init="grasp-on-miss")
+    s = run_task(task, "ours", tmp_path / "out", scfg)
+    st = s["stages"][0]
+    assert [c[:2] for c in calls] == [("grasp-on-miss", False), ("grasp", True)]
+    assert calls[1][2] == "lift stage 0 (again, init grasp)"
+    zero, retry = st["attempts"]
+    assert zero["init"] == "zero" and not zero["success"] and zero["best_loss"] == 2.0
+    if grasp == "refused":
+        assert retry == {"init": "grasp",
+                         "skipped": "lift stage 0 (again, init grasp): the grasp start "
+                                    "does not apply: the stand-in says no"}
+        assert st["attempt"] == 0 and st["seconds"] == 5.0
+    else:
+        # the script's attempt is kept where it reaches the goal (IoU 1), not where it
+        # neither reaches it nor lowers the loss (3 against zeros' 2)
+        assert retry["init"] == "grasp" and retry["success"] == (grasp == "reaches")
+        assert st["attempt"] == (1 if grasp == "reaches" else 0)
+        assert st["metrics"]["iou"] == (1.0 if grasp == "reaches" else zero["iou"])
+        assert st["best_loss"] == [1.0 if grasp == "reaches" else 2.0]
+        assert st["seconds"] == 10.0  # both attempts' optimisation
+        x = np.load(tmp_path / "out" / "stage_00" / "solution.npz")["x_final"]
+        want = task.keyframes[1 if grasp == "reaches" else 0].positions()
+        np.testing.assert_array_equal(x, want)
+    assert s["config"]["solve"]["init"] == "grasp-on-miss"
+    # read back, not solved again; and a stage that passes from zeros is not retried
+    calls.clear()
+    assert run_task(task, "ours", tmp_path / "out", scfg)["stages"][0] == st
+    assert calls == []
+    easy = dataclasses.replace(task, stages=[dataclasses.replace(task.stages[0],
+                                                                 threshold=0.0)])
+    s2 = run_task(easy, "ours", None, scfg)
+    assert [c[0] for c in calls] == ["grasp-on-miss"] and s2["stages"][0]["attempt"] == 0

@@ -200,9 +200,11 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="probe this many distinct sampled poses, continue from the best")
     p.add_argument("--probe-iters", type=int, default=10,
                    help="Adam iterations of each probe (with --starts > 1)")
-    p.add_argument("--init", choices=("zero", "grasp"), default="zero",
+    p.add_argument("--init", choices=("zero", "grasp", "grasp-on-miss"), default="zero",
                    help="the optimiser's first actions: zeros (the original's) or, for "
-                        "gripper stages that sample a grasp, a scripted pick-and-place")
+                        "gripper stages that sample a grasp, a scripted pick-and-place; "
+                        "grasp-on-miss: zeros, and a stage that misses its key frame is "
+                        "solved again with the script, the better attempt kept")
     p.add_argument("--teleport", action="store_true", help="skip the approach path")
     p.add_argument("--out", default=None, help="results directory (default runs/TASK/METHOD)")
     p.add_argument("--checkpoint-every", type=int, default=25, metavar="N",

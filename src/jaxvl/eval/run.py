@@ -62,8 +62,10 @@ from jaxvl.solve.io import (
 )
 from jaxvl.solve.optimize import OptimConfig
 from jaxvl.solve.stage import (
+    GRASP_ON_MISS,
     METHODS,
     RANDOM_POSE_VERSION,
+    InitNotUsed,
     SolveConfig,
     emd_objective,
     random_tool,
@@ -196,7 +198,8 @@ def solve_record(scfg: SolveConfig) -> dict:
     for k, default in _RECORD_IF_SET.items():
         if d.get(k) == default:
             d.pop(k)
-    if d.get("init") == "grasp":  # a changed script must not reuse the old one's results
+    if d.get("init") in ("grasp", GRASP_ON_MISS):  # a changed script must not reuse the
+        # old one's results
         d["init_version"] = GRASP_VERSION
     if d["method"] == "no-sample":  # nor a changed draw (results of version 1 lack it)
         d["sample_version"] = RANDOM_POSE_VERSION
@@ -278,7 +281,8 @@ def _stale_checkpoints(sdir: Path, key: str, also: tuple[str, ...] = ()) -> None
     """Delete checkpoints left in sdir by a run of another problem (a stage key other than
     `key` or those in `also`, the same stage's older keys); sdir's key is `key` after."""
     kfile = sdir / "stage_key.json"
-    cks = list(sdir.glob("checkpoint_*.npz")) + list(sdir.glob("sub*/checkpoint_*.npz"))
+    # the stage's own, its sub-stages' (sub*/) and a retried attempt's (retry*/, sub*/ in it)
+    cks = sorted(sdir.rglob("checkpoint_*.npz"))
     try:
         old = read_json(kfile) if kfile.exists() else {}
     except UnreadableFileError as e:
@@ -439,6 +443,50 @@ def _check_owner(out: Path, task_name: str, method: str) -> None:
             "them: give another results directory, or remove that one first")
 
 
+def _solve_attempt(ctx: dict, acfg: SolveConfig, base: Path | None, required: bool,
+                   x_in, q_in, kept) -> tuple[list, np.ndarray, np.ndarray, str | None]:
+    """A stage's (sub-)stages solved once with settings `acfg` from state `x_in` (the tool's
+    last pose `q_in`; `kept`: "no-actuator-sample"'s kept tool or None), checkpoints under
+    `base`: (their solutions, the final state, the tool's last pose, the kept tool).
+    `required`: `InitNotUsed` where acfg's warm start would not apply. `ctx`: what every
+    attempt at the stage shares (`_run_stages`)."""
+    task, k, method, program = ctx["task"], ctx["k"], ctx["method"], ctx["program"]
+    compiled, goal_frame, goal_x = ctx["compiled"], ctx["goal_frame"], ctx["goal_x"]
+    scfg, frame = ctx["scfg"], task.keyframes[ctx["k"]]
+    xa, qa, sols = x_in, q_in, []
+    for j, cs in enumerate(compiled):
+        stream = f"{task.name}/stage {k}" + (f".{j}" if len(compiled) > 1 else "")
+        if method == "no-sample-tool":
+            cs = _recompile(program, j, frame.with_positions(xa), goal_frame, scfg,
+                            tool=random_tool(scfg.seed, stream))
+        elif j > 0:
+            cs = _recompile(program, j, frame.with_positions(xa), goal_frame, scfg)
+        if method in ("single", "final-only"):
+            cs = dataclasses.replace(cs, objective=emd_objective(goal_x), feasible=None)
+        keep_q = None
+        if kept is not None:  # "no-actuator-sample" after its first (sub-)stage
+            cs = dataclasses.replace(cs, tool=kept, objective=emd_objective(goal_x),
+                                     feasible=None)
+            keep_q = qa
+        # Only the last sub-stage ends where the key frame is judged; earlier ones run
+        # their `iters` as before.
+        sol = solve_stage(
+            ctx["cfg"], ctx["mat"], xa, cs, goal_x, ctx["horizon"], acfg, prev_tool_q=qa,
+            checkpoint_dir=base if j == 0 or base is None else base / f"sub{j}",
+            label=f"{task.name} stage {k}" + (f".{j}" if len(compiled) > 1 else "")
+            + (f" (again, init {acfg.init})" if acfg.init != scfg.init else ""),
+            reached=ctx["reached"] if j == len(compiled) - 1 else None,
+            stream=stream,
+            start_q=keep_q,
+            init_required=required,
+        )
+        xa, qa = sol.x_final, sol.tool_q_final
+        if method == "no-actuator-sample" and kept is None:
+            kept = sol.tool
+        sols.append(sol)
+    return sols, xa, qa, kept
+
+
 def run_task(task, method: str = "ours", out: Path | None = None, scfg: SolveConfig | None = None,
              stages: list[int] | None = None, sim_override: dict | None = None,
              iters: int | None = None, reuse_only: bool = False) -> dict:
@@ -590,42 +638,52 @@ def _run_stages(task, method: str, out: Path | None, scfg: SolveConfig, cfg: Sim
             return stage_metrics(x_stage0, x, stage_goal, object_ids, metric_stage,
                                  n_grid=cfg.n_grid).success
 
-        sols = []
-        for j, cs in enumerate(compiled):
-            stream = f"{task.name}/stage {k}" + (f".{j}" if len(compiled) > 1 else "")
-            if method == "no-sample-tool":
-                cs = _recompile(program, j, frames[k].with_positions(x_cur), goal_frame, scfg,
-                                tool=random_tool(scfg.seed, stream))
-            elif j > 0:
-                cs = _recompile(program, j, frames[k].with_positions(x_cur), goal_frame, scfg)
-            if method in ("single", "final-only"):
-                cs = dataclasses.replace(cs, objective=emd_objective(goal_x), feasible=None)
-            keep_q = None
-            if kept_tool is not None:  # "no-actuator-sample" after its first (sub-)stage
-                cs = dataclasses.replace(cs, tool=kept_tool, objective=emd_objective(goal_x),
-                                         feasible=None)
-                keep_q = prev_q
-            # Only the last sub-stage ends where the key frame is judged; earlier ones run
-            # their `iters` as before.
-            sol = solve_stage(
-                cfg, mat, x_cur, cs, goal_x, horizon, scfg, prev_tool_q=prev_q,
-                checkpoint_dir=sdir if j == 0 else (None if sdir is None else sdir / f"sub{j}"),
-                label=f"{task.name} stage {k}" + (f".{j}" if len(compiled) > 1 else ""),
-                reached=reached if j == len(compiled) - 1 else None,
-                stream=stream,
-                start_q=keep_q,
-            )
-            x_cur, prev_q = sol.x_final, sol.tool_q_final
-            if method == "no-actuator-sample" and kept_tool is None:
-                kept_tool = sol.tool
-            sols.append(sol)
-        m = stage_metrics(x_stage0, x_cur, goal_frame.positions(), object_ids, metric_stage,
-                          n_grid=cfg.n_grid)
+        # what every attempt at the stage shares (`_solve_attempt`)
+        ctx = {"task": task, "k": k, "method": method, "program": program,
+               "compiled": compiled, "goal_frame": goal_frame, "goal_x": goal_x,
+               "horizon": horizon, "cfg": cfg, "mat": mat, "scfg": scfg, "reached": reached}
+
+        def attempt(acfg, base, required=False, ctx=ctx, x_in=x_cur, q_in=prev_q,
+                    tool_in=kept_tool):
+            return _solve_attempt(ctx, acfg, base, required, x_in, q_in, tool_in)
+
+        def judged(x, x_stage0=x_stage0, goal=stage_goal, st=metric_stage):
+            return stage_metrics(x_stage0, x, goal, object_ids, st, n_grid=cfg.n_grid)
+
+        sols, x_end, q_end, kept_end = attempt(scfg, sdir)
+        m = judged(x_end)
+        attempts, chosen, other_seconds = None, 0, 0.0
+        if scfg.init == GRASP_ON_MISS and method in ("ours", "no-optimize"):
+            # zeros first; a miss is solved again with the grasp script where it applies
+            # (a gripper (sub-)stage that samples a grasp): the attempt that reaches the key
+            # frame, else the one of lower loss, is the stage's result
+            attempts = [{"init": "zero", "iou": m.iou, "success": m.success,
+                         "best_loss": float(sum(s.best_loss for s in sols))}]
+            if not m.success and any(get_tool(cs.tool).layout == "gripper" for cs in compiled):
+                try:
+                    sols1, x1, q1, kept1 = attempt(
+                        dataclasses.replace(scfg, init="grasp"),
+                        None if sdir is None else sdir / "retry1",
+                        required=len(compiled) == 1)
+                except InitNotUsed as e:
+                    attempts.append({"init": "grasp", "skipped": str(e)})
+                else:
+                    m1 = judged(x1)
+                    loss1 = float(sum(s.best_loss for s in sols1))
+                    attempts.append({"init": "grasp", "iou": m1.iou, "success": m1.success,
+                                     "best_loss": loss1})
+                    if (m1.success, -loss1) > (m.success, -attempts[0]["best_loss"]):
+                        other_seconds = sum(s.seconds for s in sols)
+                        sols, x_end, q_end, kept_end, m, chosen = sols1, x1, q1, kept1, m1, 1
+                    else:
+                        other_seconds = sum(s.seconds for s in sols1)
+        x_cur, prev_q, kept_tool = x_end, q_end, kept_end
         result = {
             "stage": k, "config_hash": chash, "stage_key": skey, "metrics": m.as_dict(),
             "tool": [s.tool for s in sols], "tool_q0": [s.tool_q0 for s in sols],
             "best_loss": [s.best_loss for s in sols], "skipped": sum(s.skipped for s in sols),
-            "seconds": sum(s.seconds for s in sols),
+            # the optimisation's time (both attempts' for a retried stage)
+            "seconds": sum(s.seconds for s in sols) + other_seconds,
             # the stage's whole time: sampling, optimisation (compile included), metrics;
             # a resumed stage adds what its earlier calls spent optimising
             "wall_s": time.perf_counter() - t_stage + sum(s.seconds_earlier for s in sols),
@@ -646,6 +704,8 @@ def _run_stages(task, method: str, out: Path | None, scfg: SolveConfig, cfg: Sim
             "program": st.program,
             "code": summary["code"],
         }
+        if attempts is not None:  # SolveConfig(init="grasp-on-miss"): what each attempt got
+            result.update(attempts=attempts, attempt=chosen)
         if sdir is not None:
             atomic_write_npz(
                 sdir / "solution.npz",

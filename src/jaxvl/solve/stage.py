@@ -69,6 +69,20 @@ from jaxvl.solve.sampling import (
 )
 from jaxvl.solve.warmstart import INITS, initial_actions
 
+# SolveConfig.init: the warm starts, and zeros with the grasp script for a stage's retry
+GRASP_ON_MISS = "grasp-on-miss"
+INIT_CHOICES = INITS + (GRASP_ON_MISS,)
+
+
+class InitNotUsed(RuntimeError):
+    """`solve_stage(init_required=True)`: the warm start `SolveConfig.init` asks for does
+    not apply to this stage (`info` says why), so the solve would be the zeros one."""
+
+    def __init__(self, label: str, info: dict):
+        super().__init__(f"{label}: the {info.get('asked', 'warm')} start does not apply: "
+                         f"{info.get('why', info)}")
+        self.info = info
+
 METHODS = ("ours", "no-sample", "no-optimize", "cpdeform")
 SELECTS = ("feasible", "loss")
 EMD_WEIGHT = 10.0  # the original's weight of `similar`
@@ -94,7 +108,12 @@ class SolveConfig:
     starts: int = 1
     probe_iters: int = 10
     # The optimiser's first actions: "zero" (the original's) or "grasp" (a scripted
-    # pick-and-place for gripper stages that sample a grasp; see `jaxvl.solve.warmstart`).
+    # pick-and-place for gripper stages that sample a grasp; see `jaxvl.solve.warmstart`),
+    # or "grasp-on-miss" (not in the original): zeros, and a stage that misses its key
+    # frame from them is solved again with the grasp script where that applies; the
+    # attempt that reaches the key frame, else the one of lower loss, is the result. The
+    # retry is `jaxvl.eval.run_task`'s (it knows the stage's success test); `solve_stage`
+    # itself starts such a stage from zeros.
     init: str = "zero"
     # Early stopping on the goal (not in the original, which ran a fixed budget): with
     # `max_iters` set, a stage is optimised for at least `iters` and at most `max_iters`
@@ -149,8 +168,9 @@ class SolveConfig:
             raise ValueError(f"patience must be >= 1 or None, got {self.patience}")
         if self.select not in SELECTS:
             raise ValueError(f"select {self.select!r} is unknown; expected one of {list(SELECTS)}")
-        if self.init not in INITS:
-            raise ValueError(f"init {self.init!r} is unknown; expected one of {list(INITS)}")
+        if self.init not in INIT_CHOICES:
+            raise ValueError(f"init {self.init!r} is unknown; expected one of "
+                             f"{list(INIT_CHOICES)}")
         if self.lr_schedule not in SCHEDULES:
             raise ValueError(f"lr_schedule {self.lr_schedule!r} is unknown; expected one of "
                              f"{list(SCHEDULES)}")
@@ -427,6 +447,7 @@ def solve_stage(
     reached: Callable[[np.ndarray], bool] | None = None,
     stream: str | None = None,
     start_q: np.ndarray | None = None,
+    init_required: bool = False,
 ) -> StageSolution:
     """Solve one compiled stage from x_start towards goal_x (both (n, 3)).
 
@@ -438,7 +459,12 @@ def solve_stage(
     `start_q` (the tool's pose, of `compiled_stage.tool`) starts the stage there instead of
     at a pose the method chooses, with no approach path: the tool stays where it is
     (`run_task`'s "no-actuator-sample" passes the previous stage's last pose).
+    `init_required`: raise `InitNotUsed` (after the sample, before any optimisation)
+    where the warm start `scfg.init` asks for does not apply, instead of solving from
+    zeros (a retry with the grasp script that would repeat the zeros solve).
     """
+    if scfg.init == GRASP_ON_MISS:  # its first attempt; run_task makes the retry
+        scfg = dataclasses.replace(scfg, init="zero")
     if cfg.dtype != "float32":  # the sampler, the EMD objective and the probes are float32
         raise ValueError(f"solve_stage solves in float32, got SimConfig.dtype {cfg.dtype!r}; "
                          "float64 is for the simulator itself (gradient checks: init_state("
@@ -479,6 +505,8 @@ def solve_stage(
                                           dx=cfg.dx)
     if init_info:
         info["init"] = init_info
+    if init_required and scfg.init != "zero" and init is None:
+        raise InitNotUsed(label, {"asked": scfg.init, **init_info})
     ocfg = OptimConfig(iters=scfg.iters, lr=scfg.lr, progress=scfg.progress,
                        checkpoint_every=scfg.checkpoint_every,
                        patience=scfg.patience, schedule=scfg.lr_schedule)
