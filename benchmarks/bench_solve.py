@@ -37,6 +37,7 @@ sys.path.insert(0, str(ROOT / "src"))
 from jaxvl import atomic
 from jaxvl.compile_cache import cpu_model
 from jaxvl.eval.run import (
+    init_unused,
     machine_info,
     progress,
     read_summary,
@@ -843,8 +844,9 @@ def main(argv=None) -> int:
     ap.add_argument("--init", choices=INIT_CHOICES, default="zero",
                     help="the optimiser's first actions (see jaxvl.solve.warmstart; "
                          "'grasp-on-miss': zeros, and a stage that misses again with the "
-                         "grasp script); a run with another than 'zero' keeps its own "
-                         "results and its own table rows")
+                         "grasp script); a run with another than 'zero' solves only the "
+                         "methods it changes (jaxvl.eval.run.init_unused), into results "
+                         "and table rows of their own")
     ap.add_argument("--seeds", default="0",
                     help="comma-separated seeds: each (task, method) is solved once per seed "
                          "and the table pools them (default 0: one draw, the stored results)")
@@ -904,10 +906,18 @@ def main(argv=None) -> int:
     unknown = (wanted or set()) - set(ALL_METHODS)
     if unknown:
         ap.error(f"unknown method(s) {sorted(unknown)}; known: {sorted(set(ALL_METHODS))}")
+    # A warm start that cannot change a method's solve would only store its zeros solve
+    # again under another key: by default such methods are left out, and naming one is
+    # an error.
+    unused = {m: why for m in sorted(wanted or ()) if (why := init_unused(m, args.init))}
+    if unused:
+        ap.error(f"--init {args.init} does not apply to "
+                 + "; ".join(f"{m}: {why}" for m, why in unused.items()))
     jobs = []
     for t in todo:
         for m in (SINGLE_METHODS if len(t.stages) == 1 else MULTI_METHODS) + ON_REQUEST:
-            if (wanted is None and m not in ON_REQUEST) or (wanted and m in wanted):
+            asked = (wanted is None and m not in ON_REQUEST) or (wanted and m in wanted)
+            if asked and init_unused(m, args.init) is None:
                 jobs.append((t, m))
     i, n = (int(v) for v in args.shard.split("/"))
     jobs = jobs[i - 1 :: n]

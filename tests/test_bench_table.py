@@ -678,3 +678,28 @@ def test_the_time_left_is_at_this_processor_s_pace_where_it_has_solved(bench, tm
     out = bench.status_report(cells, 60)
     assert "about 8 min of solve time left at the pace of the 2 stored ones:" in out.replace(
         " (one solve after another)", "")
+
+
+def test_a_warm_start_selects_only_the_methods_it_changes(bench, tmp_path, monkeypatch,
+                                                          capsys):
+    """--init grasp or grasp-on-miss would solve a method it does not apply to just as from
+    zeros, under another key: 13 h of duplicate solves for the multi-stage set's
+    grasp-on-miss run. By default those methods are left out; naming one is an error."""
+    monkeypatch.setattr(bench, "RESULTS", tmp_path)
+    argv = ["--full", "--iters", "100", "--tasks", "move_push,multi_rope_u", "--status"]
+    assert bench.main(argv + ["--init", "grasp-on-miss"]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith("3 solves (100it each): 3 missing")
+    assert "not started, ours (2): move_push, multi_rope_u" in out
+    assert "not started, no-optimize (1): move_push" in out
+    # grasp takes every method that solves its stages from the sampled pose: the
+    # multi-stage baselines solve theirs as ours; "- Sample" and CPDeform do not
+    assert bench.main(argv + ["--init", "grasp"]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith("6 solves (100it each)")
+    assert "no-sample" not in out and "cpdeform" not in out and "final-only (1)" in out
+    with pytest.raises(SystemExit):
+        bench.main(argv + ["--init", "grasp-on-miss", "--methods", "ours,final-only"])
+    err = capsys.readouterr().err
+    assert "--init grasp-on-miss does not apply to final-only" in err and "ours:" not in err
+    assert bench.main(argv + ["--methods", "cpdeform"]) == 0  # zeros apply to all

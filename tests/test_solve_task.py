@@ -621,6 +621,15 @@ def test_cli_solve_refuses_a_program_that_does_not_check(tiny_push, tmp_path, mo
     task, k, _ = with_program(two, OWN_PROGRAM, 1)
     assert k == 1 and task.stages[1].program == OWN_PROGRAM
     assert task.stages[0].program == t.stages[0].program
+    # a warm start the method does not take would store the zeros solve under another key
+    msg = cli_refuses(capsys, ["solve", str(tiny_push), "--method", "cpdeform", "--init",
+                               "grasp", "--quiet", "--out", str(tmp_path / "r")])
+    assert msg.startswith("jaxvl solve: --init grasp does not apply to --method cpdeform: "
+                          "cpdeform does not start at the program's sampled pose")
+    assert "--method final-only: only ours and no-optimize solve a missed stage again" in \
+        cli_refuses(capsys, ["solve", str(tiny_push), "--method", "final-only", "--init",
+                             "grasp-on-miss", "--quiet", "--out", str(tmp_path / "r")])
+    assert not (tmp_path / "r").exists()
 
 
 def test_cli_says_which_path_it_cannot_use(tiny_push, tmp_path, capsys, monkeypatch):

@@ -18,6 +18,7 @@ from jaxvl.eval.run import (
     NEVER_RECORDED,
     _compile,
     _config_hash,
+    init_unused,
     sim_config_of,
     solve_record,
 )
@@ -245,8 +246,11 @@ class _Stop(Exception):
     pass
 
 
-@pytest.mark.parametrize("method,expect_script", [("ours", True), ("cpdeform", False)])
+@pytest.mark.parametrize("method,expect_script", [("ours", True), ("cpdeform", False),
+                                                  ("no-optimize", True), ("no-sample", False)])
 def test_solver_hands_the_script_to_the_optimiser(monkeypatch, method, expect_script):
+    # what `jaxvl solve` and the bench go by to refuse a warm start that changes nothing
+    assert (init_unused(method, "grasp") is None) == expect_script
     task, st, f0, f1 = _pick_place_stage()
     cs = _compile(st, f0, f1).stages[0]
     seen = {}
@@ -267,14 +271,14 @@ def test_solver_hands_the_script_to_the_optimiser(monkeypatch, method, expect_sc
                                 grasp_mask(cs.sample), st.horizon, cs.touch_mask,
                                 dx=sim_config_of(task).dx)
         np.testing.assert_array_equal(seen["init"], want)
-    else:  # CPDeform does not start at the program's grasp pose
+    else:  # CPDeform and "- Sample" do not start at the program's grasp pose
         assert seen["init"] is None
         # and asked to use the script or stop (grasp-on-miss's retry), it stops after the
         # sample, before any optimisation, and says why
         from jaxvl.solve.stage import InitNotUsed
 
         seen.clear()
-        with pytest.raises(InitNotUsed, match="the grasp start does not apply: cpdeform "
+        with pytest.raises(InitNotUsed, match=f"the grasp start does not apply: {method} "
                                               "does not start at the program's sampled pose"):
             solve_stage(sim_config_of(task), f0.materials(), f0.positions(), cs,
                         f1.positions(), st.horizon, scfg, init_required=True)

@@ -96,10 +96,14 @@ _FLAG_RE = re.compile(r"(?<![\w-])(" + "|".join(_FLAGS) + r")\b")
 
 
 def run(args) -> int:
-    from jaxvl.eval.run import run_task
+    from jaxvl.eval.run import init_unused, run_task
     from jaxvl.solve.stage import SolveConfig
     from jaxvl.tasks import load_task
 
+    why = init_unused(args.method, args.init)
+    if why:  # its solve would be the zeros one, stored under another key
+        raise SystemExit(f"jaxvl solve: --init {args.init} does not apply to --method "
+                         f"{args.method}: {why}")
     task = load_task(resolve_task_path(args.task))
     if args.stage is not None:
         check_stage(task, args.stage)

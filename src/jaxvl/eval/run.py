@@ -65,6 +65,7 @@ from jaxvl.solve.stage import (
     GRASP_ON_MISS,
     METHODS,
     RANDOM_POSE_VERSION,
+    SAMPLED_POSE_METHODS,
     InitNotUsed,
     SolveConfig,
     emd_objective,
@@ -74,6 +75,9 @@ from jaxvl.solve.stage import (
 from jaxvl.solve.warmstart import GRASP_VERSION
 
 TASK_METHODS = METHODS + ("single", "final-only", "no-actuator-sample", "no-sample-tool")
+# the methods whose missed stages SolveConfig(init="grasp-on-miss") solves again with the
+# grasp script; the multi-stage baselines keep the paper's single attempt from zeros
+RETRY_METHODS = SAMPLED_POSE_METHODS
 
 
 def machine_info() -> dict:
@@ -173,6 +177,22 @@ def task_solve_config(method: str, scfg: SolveConfig | None = None,
     stage_method = {"single": "ours", "final-only": "ours", "no-actuator-sample": "ours",
                     "no-sample-tool": "no-sample"}.get(method, method)
     return dataclasses.replace(scfg, method=stage_method, **({"iters": iters} if iters else {}))
+
+
+def init_unused(method: str, init: str) -> str | None:
+    """Why `run_task(task, method, ..., SolveConfig(init=init))` would solve just what it
+    solves from zeros, or None where the warm start `init` can change something. The
+    grasp script begins at the program's sampled pose, so only the methods that solve
+    their stages from it take it; grasp-on-miss retries only `RETRY_METHODS`' stages."""
+    if method not in TASK_METHODS:
+        raise ValueError(f"method {method!r} is unknown; expected one of {list(TASK_METHODS)}")
+    if init == GRASP_ON_MISS and method not in RETRY_METHODS:
+        return (f"only {' and '.join(RETRY_METHODS)} solve a missed stage again; {method} "
+                "keeps its one attempt from zeros")
+    if init != "zero" and task_solve_config(method).method not in SAMPLED_POSE_METHODS:
+        return (f"{method} does not start at the program's sampled pose, where the grasp "
+                "script begins, so it starts from zeros")
+    return None
 
 
 def solve_record(scfg: SolveConfig) -> dict:
@@ -653,7 +673,7 @@ def _run_stages(task, method: str, out: Path | None, scfg: SolveConfig, cfg: Sim
         sols, x_end, q_end, kept_end = attempt(scfg, sdir)
         m = judged(x_end)
         attempts, chosen, other_seconds = None, 0, 0.0
-        if scfg.init == GRASP_ON_MISS and method in ("ours", "no-optimize"):
+        if scfg.init == GRASP_ON_MISS and method in RETRY_METHODS:
             # zeros first; a miss is solved again with the grasp script where it applies
             # (a gripper (sub-)stage that samples a grasp): the attempt that reaches the key
             # frame, else the one of lower loss, is the stage's result

@@ -72,6 +72,9 @@ from jaxvl.solve.warmstart import INITS, initial_actions
 # SolveConfig.init: the warm starts, and zeros with the grasp script for a stage's retry
 GRASP_ON_MISS = "grasp-on-miss"
 INIT_CHOICES = INITS + (GRASP_ON_MISS,)
+# the methods whose tool starts at the program's sampled pose, so the warm starts, which
+# begin where sample(...) put the tool, apply to them (and only to them)
+SAMPLED_POSE_METHODS = ("ours", "no-optimize")
 
 
 class InitNotUsed(RuntimeError):
@@ -413,7 +416,7 @@ def start_pose(cfg: SimConfig, mat: Materials, x_start: np.ndarray, compiled_sta
     CPDeform's contact point."""
     spec = get_tool(compiled_stage.tool)
     info: dict = {}
-    if scfg.method in ("ours", "no-optimize"):
+    if scfg.method in SAMPLED_POSE_METHODS:
         res = sample_pose(spec, compiled_stage.sample, x_start, jax.random.PRNGKey(scfg.seed),
                           n=scfg.n_samples, refine_steps=scfg.refine_steps,
                           target_mask=getattr(compiled_stage, "touch_mask", None),
@@ -493,7 +496,7 @@ def solve_stage(
 
     # The grasp script starts where the program's sample(...) put the fingers, so only the
     # methods that use that pose get it; the others start from zeros as before.
-    if scfg.init != "zero" and (scfg.method not in ("ours", "no-optimize")
+    if scfg.init != "zero" and (scfg.method not in SAMPLED_POSE_METHODS
                                 or start_q is not None):
         init, init_info = None, {"init": "zero", "why": (
             f"{scfg.method} does not start at the program's sampled pose" if start_q is None
