@@ -727,12 +727,18 @@ def status_report(cells: list[tuple[str, str, int, Path, int]], iters: int,
     if len(by_state["done"]) < len(prog):
         lines.append(
             f"about {_duration(left)} of solve time left (one solve after another) at "
-            + (f"the pace of the {n_here} of the {len(stored)} stored ones solved on this "
-               "processor" if n_here else f"the pace of the {len(stored)} stored ones")
+            + (f"the pace of the {n_here} of the {len(stored)} {_ones(len(stored))} solved "
+               "on this processor" if n_here else
+               f"the pace of the {len(stored)} {_ones(len(stored))}, none solved on this "
+               "processor")
             + ": the same method's median time per stage, or every method's where it has "
             "none" if every else
             "no stored solve at this budget to estimate the time left from")
     return "\n".join(lines)
+
+
+def _ones(n: int) -> str:
+    return "stored one" if n == 1 else "stored ones"
 
 
 # jaxlib reads XLA_CLIENT_MEM_FRACTION, and the older XLA_PYTHON_CLIENT_MEM_FRACTION too

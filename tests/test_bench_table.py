@@ -676,8 +676,10 @@ def test_the_time_left_is_at_this_processor_s_pace_where_it_has_solved(bench, tm
     # nothing solved here: every stored solve's pace, ours' median (100 + 900) / 2
     cells = [cell("d", "ours", 100.0, there), cell("e", "ours", 900.0, there), cell("f", "ours")]
     out = bench.status_report(cells, 60)
-    assert "about 8 min of solve time left at the pace of the 2 stored ones:" in out.replace(
-        " (one solve after another)", "")
+    assert ("about 8 min of solve time left at the pace of the 2 stored ones, none solved on "
+            "this processor:") in out.replace(" (one solve after another)", "")
+    out = bench.status_report([cell("g", "ours", 300.0, there), cell("h", "ours")], 60)
+    assert "at the pace of the 1 stored one, none solved on this processor:" in out
 
 
 def test_a_warm_start_selects_only_the_methods_it_changes(bench, tmp_path, monkeypatch,
