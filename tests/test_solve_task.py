@@ -198,6 +198,34 @@ def test_cli_solve_prints_the_table(solved, tiny_push, capsys):
     assert "IoU end" in text and "tiny_push" in text and "pusher" in text
 
 
+def test_the_table_says_what_each_attempt_at_a_retried_stage_got():
+    """grasp-on-miss keeps one of two attempts at a missed gripper stage; the table's row
+    is the kept one, and a line under it says what both got and which was kept."""
+    from jaxvl.cli.solve import format_summary
+
+    def stage(k, iou, success, attempts=None, attempt=0):
+        m = {"initial_iou": 0.5, "iou": iou, "success": success, "broken": None,
+             "pieces": None}
+        return {"stage": k, "tool": ["gripper"], "metrics": m, "best_loss": [0.1],
+                "iters_run": [60], "seconds": 10.0,
+                **({"attempts": attempts, "attempt": attempt} if attempts else {})}
+
+    summary = {"task": "t", "method": "ours", "config": {"solve": {"init": "grasp-on-miss"}},
+               "final": {"iou": 0.9, "success": False, "seconds": 30.0}, "stages": [
+                   stage(0, 0.95, True, [{"init": "zero", "iou": 0.72, "success": False},
+                                         {"init": "grasp", "iou": 0.95, "success": True}], 1),
+                   stage(1, 0.6, False, [{"init": "zero", "iou": 0.6, "success": False},
+                                         {"init": "grasp", "skipped": "too short"}]),
+                   stage(2, 0.9, True, [{"init": "zero", "iou": 0.9, "success": True}])]}
+    lines = format_summary(summary).splitlines()
+    assert lines[-3:] == [
+        "stage 0 attempts: zero 0.720 (miss), grasp 0.950 (pass); kept grasp",
+        "stage 1 attempts: zero 0.600 (miss), grasp not used (too short); kept zero",
+        "task t (ours, init grasp-on-miss): final IoU 0.900, success no, 30 s"]
+    del summary["config"]
+    assert format_summary(summary).endswith("task t (ours): final IoU 0.900, success no, 30 s")
+
+
 @pytest.mark.slow
 def test_cli_demo_solves_and_draws(tiny_push, tmp_path, capsys):
     """`jaxvl demo` (the README's main job) end to end on a small task: it solves with the

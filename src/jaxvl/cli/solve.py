@@ -40,8 +40,18 @@ def format_summary(summary: dict) -> str:
     w = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
     lines = ["  ".join(c.ljust(w[i]) for i, c in enumerate(r)) for r in rows]
     lines.insert(1, "  ".join("-" * x for x in w))
+    for s in summary["stages"]:  # grasp-on-miss: what each attempt at a retried stage got
+        tries = s.get("attempts") or []
+        if len(tries) > 1:
+            said = [f"{a['init']} " + (f"not used ({a['skipped']})" if "skipped" in a else
+                                       f"{a['iou']:.3f} ({'pass' if a['success'] else 'miss'})")
+                    for a in tries]
+            lines.append(f"stage {s['stage']} attempts: {', '.join(said)}; kept "
+                         f"{tries[s.get('attempt', 0)]['init']}")
     f = summary["final"]
-    lines.append(f"task {summary['task']} ({summary['method']}): final IoU {f['iou']:.3f}, "
+    init = summary.get("config", {}).get("solve", {}).get("init", "zero")
+    how = summary["method"] + ("" if init == "zero" else f", init {init}")
+    lines.append(f"task {summary['task']} ({how}): final IoU {f['iou']:.3f}, "
                  f"success {'yes' if f['success'] else 'no'}, {f['seconds']:.0f} s")
     return "\n".join(lines)
 
