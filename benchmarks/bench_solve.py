@@ -653,8 +653,12 @@ def cell_progress(d: Path, n_stages: int, method: str, iters: int,
 def _how_far(p: dict, n_stages: int, method: str, iters: int) -> dict:
     """`progress`'s counts as the stages done and the share of the next one's iterations."""
     rounds = SolveConfig().cpdeform_rounds if method == "cpdeform" else 1
+    full = max(1, (iters // rounds) * rounds)
+    if "retry" in p:  # the stage's second attempt (grasp-on-miss), as long as the first
+        return {"stages_done": min(p["stages_done"], n_stages), "retry": True,
+                "stage_frac": min(1.0, p["retry"] / full)}
     return {"stages_done": min(p["stages_done"], n_stages),
-            "stage_frac": min(1.0, p["iterations"] / max(1, (iters // rounds) * rounds))}
+            "stage_frac": min(1.0, p["iterations"] / full)}
 
 
 def _duration(seconds: float) -> str:
@@ -705,6 +709,7 @@ def status_report(cells: list[tuple[str, str, int, Path, int]], iters: int,
     def where(state, t, m, k, p, n):
         seed = f" seed {k}" if k else ""
         at = (f"stage {p['stages_done'] + 1} of {n}, " if n > 1 else "") + \
+            ("its retry with the grasp script, " if p.get("retry") else "") + \
             f"{100 * p['stage_frac']:.0f} % of its iterations"
         if p.get("again"):
             at = f"being solved again ({p['again']}): {at}"

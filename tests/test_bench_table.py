@@ -705,3 +705,24 @@ def test_a_warm_start_selects_only_the_methods_it_changes(bench, tmp_path, monke
     err = capsys.readouterr().err
     assert "--init grasp-on-miss does not apply to final-only" in err and "ours:" not in err
     assert bench.main(argv + ["--methods", "cpdeform"]) == 0  # zeros apply to all
+
+
+def test_a_stage_s_retry_shows_as_its_own_progress(bench, tmp_path):
+    """grasp-on-miss's second attempt at a stage writes its checkpoints to
+    `stage_K/retry1/`; while it runs, the stage's first attempt is at 100 %, so --status
+    says how far the retry is instead (it said "100 %" for the whole retry)."""
+    import numpy as np
+
+    d = tmp_path / "multi_tower" / "ours-grasp-on-miss"
+    (d / "stage_00").mkdir(parents=True)
+    (d / "stage_00" / "result.json").write_text("{}")
+    (d / "stage_01" / "retry1").mkdir(parents=True)
+    np.savez(d / "stage_01" / "checkpoint_0.npz", iteration=np.int64(60))
+    p = bench.cell_progress(d, 3, "ours", 60)
+    assert (p["state"], p["stages_done"], p["stage_frac"], p["retry"]) == ("stopped", 1, 0.0,
+                                                                           True)
+    np.savez(d / "stage_01" / "retry1" / "checkpoint_0.npz", iteration=np.int64(15))
+    assert bench.cell_progress(d, 3, "ours", 60)["stage_frac"] == 0.25
+    out = bench.status_report([("multi_tower", "ours", 0, d, 3)], 60)
+    assert "stopped  multi_tower              ours         stage 2 of 3, its retry with the " \
+           "grasp script, 25 % of its iterations; the next run resumes it" in out

@@ -181,6 +181,11 @@ def test_show_describes_a_shipped_task_and_its_stored_results(tmp_path, capsys):
     (root / "cut_half" / "running" / "stage_00").mkdir(parents=True)
     np.savez(root / "cut_half" / "running" / "stage_00" / "checkpoint_0.npz",
              iteration=np.int64(30))
+    (root / "cut_half" / "retrying" / "stage_00" / "retry1").mkdir(parents=True)
+    np.savez(root / "cut_half" / "retrying" / "stage_00" / "checkpoint_0.npz",
+             iteration=np.int64(60))  # grasp-on-miss: the zeros attempt done, the retry on
+    np.savez(root / "cut_half" / "retrying" / "stage_00" / "retry1" / "checkpoint_0.npz",
+             iteration=np.int64(20))
     with exclusive(root / "cut_half" / "running"):  # as a solve holds it while it writes
         assert main(["tasks", "show", "cut_half", "--results", str(root)]) == 0
     lines = capsys.readouterr().out.splitlines()
@@ -194,6 +199,9 @@ def test_show_describes_a_shipped_task_and_its_stored_results(tmp_path, capsys):
     assert running.endswith("; 0 stages done, the next one's checkpoint at iteration 30")
     assert ("  stopped: no summary.json: stopped part-way, 0 stages done, the next one's "
             "checkpoint at iteration 120; solving it again resumes there") in lines
+    assert ("  retrying: no summary.json: stopped part-way, 0 stages done, the next one's "
+            "checkpoint at iteration 60, its retry's at iteration 20; solving it again "
+            "resumes there") in lines
     assert any(ln.startswith("  torn: summary.json unreadable:") for ln in lines)
     assert main(["tasks", "show", "cut_half", "--no-results"]) == 0
     assert "stored results" not in capsys.readouterr().out

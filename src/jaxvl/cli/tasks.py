@@ -299,6 +299,8 @@ def stored_results(task_name: str, root: Path | None = None, task=None) -> list[
             n = p["stages_done"]
             at = (f"{n} stage{'s' if n != 1 else ''} done, the next one's checkpoint at "
                   f"iteration {p['iterations']}" if n or p["iterations"] else "")
+            if "retry" in p:  # grasp-on-miss's second attempt at that stage
+                at += f", its retry's at iteration {p['retry']}"
             if p["held_by"]:
                 why = f"being solved now, by {p['held_by']}" + (f"; {at}" if at else "")
             elif at:

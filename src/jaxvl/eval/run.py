@@ -826,7 +826,8 @@ def progress(results_dir: Path, since: float | None = None) -> dict:
     Returns {"stages_done": the leading stages with a result.json, "iterations": the
     iterations the next stage's checkpoints have reached (CPDeform's rounds and --max-iters'
     extensions summed; 0 when none has been written), "held_by": the process that holds
-    the directory now, or None}. A checkpoint that cannot be read counts nothing; one left
+    the directory now, or None}, and "retry": the iterations reached by the retry of that
+    stage (grasp-on-miss's second attempt, in `stage_K/retry1/`) once it has begun. A checkpoint that cannot be read counts nothing; one left
     by an edited program counts although the solve will drop it. With `since` (a time
     stamp: when a solve of a stored result's directory began) only the result.json files
     written since count, so that a result being solved again is not taken for done.
@@ -839,15 +840,22 @@ def progress(results_dir: Path, since: float | None = None) -> dict:
             since is None or f.stat().st_mtime >= since):
         done += 1
     sdir = results_dir / f"stage_{done:02d}"
-    reached = 0
-    for ck in sorted(sdir.glob("checkpoint_*.npz")) + sorted(sdir.glob("sub*/checkpoint_*.npz")):
-        try:
-            with np.load(ck) as z:
-                reached += int(z["iteration"])
-        except (OSError, KeyError, ValueError, EOFError):  # torn or foreign
-            pass
-    return {"stages_done": done, "iterations": reached,
-            "held_by": held_by(results_dir) if results_dir.is_dir() else None}
+
+    def reached(d: Path) -> int:
+        n = 0
+        for ck in sorted(d.glob("checkpoint_*.npz")) + sorted(d.glob("sub*/checkpoint_*.npz")):
+            try:
+                with np.load(ck) as z:
+                    n += int(z["iteration"])
+            except (OSError, KeyError, ValueError, EOFError):  # torn or foreign
+                pass
+        return n
+
+    got = {"stages_done": done, "iterations": reached(sdir),
+           "held_by": held_by(results_dir) if results_dir.is_dir() else None}
+    if (sdir / "retry1").is_dir():
+        got["retry"] = reached(sdir / "retry1")
+    return got
 
 
 def _np_default(o):
