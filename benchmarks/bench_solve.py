@@ -667,13 +667,16 @@ def _duration(seconds: float) -> str:
 
 def status_report(cells: list[tuple[str, str, int, Path, int]], iters: int,
                   max_iters: int | None = None, records: dict | None = None,
-                  tasks: dict | None = None) -> str:
+                  tasks: dict | None = None,
+                  others: list[tuple[str, str, int, Path, int]] = ()) -> str:
     """What `--status` prints: every (task, method, seed) of the selection as done,
     outdated (the next run solves it again: stored with other settings than `records`,
     results dir -> today's solve record, or a stage that today's task, from `tasks`, name
     -> Task, would solve again), being solved (and how far), stopped part-way, or not started,
     and an estimate of the solve time left from the stored results' time per stage (the
-    same method's median, else every method's; an outdated result's time counts too)."""
+    same method's median, else every method's; an outdated result's time counts too).
+    Where the selection has none stored, the pace is taken from `others`: cells outside it
+    at the same settings (other tasks or methods), and the last line says so."""
     records = records or {}
     tasks = tasks or {}
     prog = [(t, m, k, d, n, cell_progress(d, n, m, iters, records.get(d), tasks.get(t)))
@@ -685,6 +688,12 @@ def status_report(cells: list[tuple[str, str, int, Path, int]], iters: int,
     # every method's on it (another processor's pace can be half or twice this one's),
     # else the same method's anywhere, else every method's
     stored = by_state["done"] + by_state["outdated"]
+    elsewhere = False
+    if not stored and others:  # then other tasks' solves at this budget, read as stored
+        mine = {d for *_, d, _ in cells}
+        stored = [(t, m, k, d, n, p) for t, m, k, d, n in others if d not in mine
+                  if (p := cell_progress(d, n, m, iters))["state"] in ("done", "outdated")]
+        elsewhere = bool(stored)
     here_cpu = cpu_model()
     pace = {True: defaultdict(list), False: defaultdict(list)}  # on this processor?
     for t, m, k, d, n, p in stored:
@@ -736,6 +745,8 @@ def status_report(cells: list[tuple[str, str, int, Path, int]], iters: int,
                "on this processor" if n_here else
                f"the pace of the {len(stored)} {_ones(len(stored))}, none solved on this "
                "processor")
+            + (" (none of the selection is stored: other tasks' or methods' solves at "
+               "these settings)" if elsewhere else "")
             + ": the same method's median time per stage, or every method's where it has "
             "none" if every else
             "no stored solve at this budget to estimate the time left from")
@@ -932,11 +943,19 @@ def main(argv=None) -> int:
                 jobs.append((t, m))
     i, n = (int(v) for v in args.shard.split("/"))
     jobs = jobs[i - 1 :: n]
-    cells = [(t.name, m, k, result_dir(t.name, m, iters, args.init, args.max_iters, k,
-                                       args.patience, args.starts, args.hinge_width,
-                                       args.lr_schedule),
-              len(t.stages))
-             for t, m in jobs for k in seeds]
+    def cells_of(pairs):
+        return [(t.name, m, k, result_dir(t.name, m, iters, args.init, args.max_iters, k,
+                                          args.patience, args.starts, args.hinge_width,
+                                          args.lr_schedule),
+                 len(t.stages))
+                for t, m in pairs for k in seeds]
+
+    cells = cells_of(jobs)
+    # every task's and method's cell at these settings: the pace of the time left where
+    # none of the selection is stored yet (read only then)
+    others = cells_of([(t, m) for t in tasks
+                       for m in (SINGLE_METHODS if len(t.stages) == 1 else MULTI_METHODS)
+                       + ON_REQUEST if init_unused(m, args.init) is None])
     # today's solver settings per cell, so a result stored with others shows as outdated,
     # and today's tasks, so does one whose stages the run would solve again
     by_name = {t.name: t for t, _ in jobs}
@@ -946,14 +965,15 @@ def main(argv=None) -> int:
         lr_schedule=args.lr_schedule)))
         for _, m, k, d, _ in cells}
     if args.status:
-        print(status_report(cells, iters, args.max_iters, records, by_name))
+        print(status_report(cells, iters, args.max_iters, records, by_name, others))
         return 0
     t0 = time.perf_counter()
     if not args.table_only:
         work = [(str(TASKS / t.name), m, iters, args.init, args.max_iters, k, args.patience,
                  args.starts, args.hinge_width, args.lr_schedule)
                 for t, m in jobs for k in seeds]
-        report = status_report(cells, iters, args.max_iters, records, by_name).splitlines()
+        report = status_report(cells, iters, args.max_iters, records, by_name,
+                               others).splitlines()
         # what is stored is read back, not solved again; say so, and what is left
         print(f"{report[0]}; {args.jobs} process(es)"
               + (f"\n{report[-1]}" if report[-1].startswith(("about", "no stored")) else ""),

@@ -680,6 +680,19 @@ def test_the_time_left_is_at_this_processor_s_pace_where_it_has_solved(bench, tm
             "this processor:") in out.replace(" (one solve after another)", "")
     out = bench.status_report([cell("g", "ours", 300.0, there), cell("h", "ours")], 60)
     assert "at the pace of the 1 stored one, none solved on this processor:" in out
+    # none of the selection stored: other tasks' solves at the same settings give the
+    # pace (it said there was nothing to estimate from); the selection's own come first
+    sel = [cell("i", "ours"), cell("i", "cpdeform")]
+    assert "no stored solve at this budget" in bench.status_report(sel, 60)
+    others = [cell("j", "ours", 240.0, here), cell("k", "cpdeform", 600.0, here),
+              cell("k", "no-sample", 6000.0, there), *sel]
+    out = bench.status_report(sel, 60, others=others)
+    assert ("about 14 min of solve time left (one solve after another) at the pace of the 2 "
+            "of the 3 stored ones solved on this processor (none of the selection is stored: "
+            "other tasks' or methods' solves at these settings)") in out
+    out = bench.status_report([cell("l", "ours", 300.0, there), cell("m", "ours")], 60,
+                              others=others)
+    assert "the pace of the 1 stored one, none solved on this processor:" in out
 
 
 def test_a_warm_start_selects_only_the_methods_it_changes(bench, tmp_path, monkeypatch,
