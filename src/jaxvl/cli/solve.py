@@ -209,7 +209,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "0.02 throughout) or 'cosine' (from 0.02 down to 1e-3 at the last "
                         "iteration)")
     p.add_argument("--samples", type=int, default=1000, help="tool-pose candidates")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0,
+                   help="seed of the pose sampler's candidates and of the '- Sample' "
+                   "baselines' random pose and tool (stored results: seed 0)")
     p.add_argument("--starts", type=int, default=1,
                    help="probe this many distinct sampled poses, continue from the best")
     p.add_argument("--probe-iters", type=int, default=10,
