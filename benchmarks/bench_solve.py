@@ -636,6 +636,7 @@ def cell_progress(d: Path, n_stages: int, method: str, iters: int,
                     except OSError:
                         since = float("inf")
                     return {"state": "running", "holder": holder, "again": why,
+                            "seconds": got["seconds"], "cpu": got["cpu"],  # the old solve's
                             **_how_far(progress(d, since), n_stages, method, iters)}
             return got
         except UnreadableFileError as e:
@@ -687,7 +688,8 @@ def status_report(cells: list[tuple[str, str, int, Path, int]], iters: int,
     # seconds per stage of the stored cells: the same method's on this processor, else
     # every method's on it (another processor's pace can be half or twice this one's),
     # else the same method's anywhere, else every method's
-    stored = by_state["done"] + by_state["outdated"]
+    stored = by_state["done"] + by_state["outdated"] + [  # an outdated one being redone too
+        c for c in by_state["running"] if "seconds" in c[5]]
     elsewhere = False
     if not stored and others:  # then other tasks' solves at this budget, read as stored
         mine = {d for *_, d, _ in cells}

@@ -693,6 +693,16 @@ def test_the_time_left_is_at_this_processor_s_pace_where_it_has_solved(bench, tm
     out = bench.status_report([cell("l", "ours", 300.0, there), cell("m", "ours")], 60,
                               others=others)
     assert "the pace of the 1 stored one, none solved on this processor:" in out
+    # a stored one being solved again (outdated, now held) still gives its pace
+    from jaxvl.solve.io import exclusive
+
+    redo = cell("n", "ours", 480.0, here)
+    with exclusive(redo[3]):
+        out = bench.status_report([redo], 60, records={redo[3]: {"iters": 60}},
+                                  others=others)
+    assert "being solved again" in out
+    assert ("about 8 min of solve time left (one solve after another) at the pace of the 1 of "
+            "the 1 stored one solved on this processor:") in out
 
 
 def test_a_warm_start_selects_only_the_methods_it_changes(bench, tmp_path, monkeypatch,
