@@ -657,9 +657,9 @@ def _how_far(p: dict, n_stages: int, method: str, iters: int) -> dict:
     full = max(1, (iters // rounds) * rounds)
     if "retry" in p:  # the stage's second attempt (grasp-on-miss), as long as the first
         return {"stages_done": min(p["stages_done"], n_stages), "retry": True,
-                "stage_frac": min(1.0, p["retry"] / full)}
+                "stage_frac": min(1.0, p["retry"] / full), "iterations": p["retry"]}
     return {"stages_done": min(p["stages_done"], n_stages),
-            "stage_frac": min(1.0, p["iterations"] / full)}
+            "stage_frac": min(1.0, p["iterations"] / full), "iterations": p["iterations"]}
 
 
 def _duration(seconds: float) -> str:
@@ -719,13 +719,17 @@ def status_report(cells: list[tuple[str, str, int, Path, int]], iters: int,
 
     def where(state, t, m, k, p, n):
         seed = f" seed {k}" if k else ""
+        beyond = max_iters is not None and p.get("iterations", 0) > iters
         at = (f"stage {p['stages_done'] + 1} of {n}, " if n > 1 else "") + \
             ("its retry with the grasp script, " if p.get("retry") else "") + \
-            f"{100 * p['stage_frac']:.0f} % of its iterations"
+            (f"{p['iterations']} of up to {max_iters} iterations (not at its key frame "
+             f"after {iters})" if beyond else f"{100 * p['stage_frac']:.0f} % of its iterations")
         if p.get("again"):
             at = f"being solved again ({p['again']}): {at}"
         return f"  {state:8s} {t:24s} {m:12s}{seed} {at}"
 
+    on_past = max_iters is not None and any(
+        c[5].get("iterations", 0) > iters for c in by_state["running"] + by_state["stopped"])
     for t, m, k, d, n, p in by_state["running"]:
         lines.append(where("running", t, m, k, p, n) + f" (by {p['holder']})")
     for t, m, k, d, n, p in by_state["stopped"]:
@@ -750,7 +754,8 @@ def status_report(cells: list[tuple[str, str, int, Path, int]], iters: int,
             + (" (none of the selection is stored: other tasks' or methods' solves at "
                "these settings)" if elsewhere else "")
             + ": the same method's median time per stage, or every method's where it has "
-            "none" if every else
+            "none" + (f"; a stage running on past its {iters} iterations (up to "
+                      f"{max_iters}) counts as done" if on_past else "") if every else
             "no stored solve at this budget to estimate the time left from")
     return "\n".join(lines)
 

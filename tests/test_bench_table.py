@@ -749,3 +749,29 @@ def test_a_stage_s_retry_shows_as_its_own_progress(bench, tmp_path):
     out = bench.status_report([("multi_tower", "ours", 0, d, 3)], 60)
     assert "stopped  multi_tower              ours         stage 2 of 3, its retry with the " \
            "grasp script, 25 % of its iterations; the next run resumes it" in out
+
+
+def test_a_stage_running_on_past_its_iterations_says_how_far(bench, tmp_path):
+    """With --max-iters a stage that misses its key frame runs on past --iters; --status
+    said "100 % of its iterations" for all of that. It now counts the iterations against
+    the most the stage may take, and the time left says it counts such a stage as done."""
+    import numpy as np
+
+    d = tmp_path / "move_push" / "ours_60to300it"
+    (d / "stage_00").mkdir(parents=True)
+    np.savez(d / "stage_00" / "checkpoint_0.npz", iteration=np.int64(120))
+    done = tmp_path / "wind_arc" / "ours_60to300it"
+    done.mkdir(parents=True)
+    (done / "summary.json").write_text(json.dumps({
+        "task": "wind_arc", "method": "ours", "config": {"solve": {}},
+        "final": {"iou": 0.9, "success": True, "seconds": 600.0}}))
+    cells = [("move_push", "ours", 0, d, 1), ("wind_arc", "ours", 0, done, 1)]
+    out = bench.status_report(cells, 60, max_iters=300)
+    assert ("stopped  move_push                ours         120 of up to 300 iterations (not "
+            "at its key frame after 60); the next run resumes it") in out
+    assert out.endswith("; a stage running on past its 60 iterations (up to 300) counts as "
+                        "done")
+    np.savez(d / "stage_00" / "checkpoint_0.npz", iteration=np.int64(30))
+    out = bench.status_report(cells, 60, max_iters=300)
+    assert "stopped  move_push                ours         50 % of its iterations" in out
+    assert "counts as done" not in out and "about 5 min of solve time left" in out
