@@ -203,6 +203,15 @@ def test_show_describes_a_shipped_task_and_its_stored_results(tmp_path, capsys):
             "checkpoint at iteration 60, its retry's at iteration 20; solving it again "
             "resumes there") in lines
     assert any(ln.startswith("  torn: summary.json unreadable:") for ln in lines)
+    assert not any("being solved again" in ln for ln in lines)
+    # a stored result being solved again: its row stays, and a line says by whom and how
+    # far the new solve is (from what it wrote since, not the old stages)
+    with exclusive(root / "cut_half" / "ours"):
+        assert main(["tasks", "show", "cut_half", "--results", str(root)]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert any(ln.split()[:3] == ["ours", "ours", "500"] for ln in lines)
+    assert sum(ln.startswith(f"  ours: being solved again now, by process {os.getpid()} on ")
+               for ln in lines) == 1
     assert main(["tasks", "show", "cut_half", "--no-results"]) == 0
     assert "stored results" not in capsys.readouterr().out
 

@@ -285,10 +285,20 @@ def stored_results(task_name: str, root: Path | None = None, task=None) -> list[
     """One row per results directory under `root/<task_name>/` that has a readable
     `summary.json`: dir, method, iters, final IoU, success, stages passed, processor.
     Directories without one, or with one that does not parse, get a row with `error`
-    (one that a solve holds now says so, and by whom). Given the `task` itself, each row
+    (one that a solve holds now says so, and by whom; so does `again` in the row of a
+    stored one that a solve holds, being solved again). Given the `task` itself, each row
     also says whether today's code reads the result back whole (`stale`: None, or why not;
     `jaxvl.eval.run.check_stored`)."""
     from jaxvl.eval.run import progress
+    from jaxvl.solve.io import LOCK_NAME, held_by
+
+    def how_far(p: dict) -> str:
+        n = p["stages_done"]
+        at = (f"{n} stage{'s' if n != 1 else ''} done, the next one's checkpoint at "
+              f"iteration {p['iterations']}" if n or p["iterations"] else "")
+        if "retry" in p:  # grasp-on-miss's second attempt at that stage
+            at += f", its retry's at iteration {p['retry']}"
+        return at
 
     base = (root if root is not None else _REPO_RESULTS) / task_name
     rows = []
@@ -296,11 +306,7 @@ def stored_results(task_name: str, root: Path | None = None, task=None) -> list[
         f = d / "summary.json"
         if not f.is_file():
             p = progress(d)
-            n = p["stages_done"]
-            at = (f"{n} stage{'s' if n != 1 else ''} done, the next one's checkpoint at "
-                  f"iteration {p['iterations']}" if n or p["iterations"] else "")
-            if "retry" in p:  # grasp-on-miss's second attempt at that stage
-                at += f", its retry's at iteration {p['retry']}"
+            at = how_far(p)
             if p["held_by"]:
                 why = f"being solved now, by {p['held_by']}" + (f"; {at}" if at else "")
             elif at:
@@ -327,6 +333,14 @@ def stored_results(task_name: str, root: Path | None = None, task=None) -> list[
                 from jaxvl.eval.run import check_stored
 
                 rows[-1]["stale"] = check_stored(task, d)
+            if holder := held_by(d):  # a stored result being solved again: how far, from
+                try:  # the files written since the solve took the directory
+                    since = (d / LOCK_NAME).stat().st_mtime
+                except OSError:
+                    since = float("inf")
+                at = how_far(progress(d, since))
+                rows[-1]["again"] = (f"being solved again now, by {holder}"
+                                     + (f"; {at}" if at else ""))
         except (OSError, ValueError, KeyError, TypeError) as e:
             rows.append({"dir": d.name, "error": f"summary.json unreadable: {e}"})
     return rows
@@ -403,6 +417,7 @@ def results_lines(results: list[dict], where: Path) -> list[str]:
                            else ()))
         lines += ["  " + r for r in _table(rows)] if len(rows) > 1 else []
         lines += [f"  {r['dir']}: {r['error']}" for r in results if "error" in r]
+        lines += [f"  {r['dir']}: {r['again']}" for r in results if "again" in r]
         lines += [f"  {r['dir']}: not current: {r['stale']}" for r in results
                   if r.get("stale") is not None]
     return lines
