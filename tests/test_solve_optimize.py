@@ -115,6 +115,58 @@ def test_stop_ends_the_run_once_it_passes_and_never_before_min_iters(tmp_path):
     np.testing.assert_array_equal(again.actions, r.actions)
 
 
+def test_a_run_stopped_after_n_iterations_ends_as_the_plain_n_iteration_run():
+    """A plain run of N iterations evaluates the iterate its last update made, after the
+    loop; the stop test at N sees that iterate too, so a run stopped there ends with the
+    plain run's result to the bit (it tested the iterates before it only, and on a falling
+    loss returned the one before the plain run's best). The evaluation made for the test
+    is the next iteration's update: a run that goes on calls the update as often as a
+    plain run of its budget and follows it to the bit."""
+    from jaxvl.solve.optimize import make_update_fn
+
+    calls = []
+
+    def counted():
+        opt, update = make_update_fn(quad, 0.01)
+
+        def counting(*args):
+            calls.append(1)
+            return update(*args)
+        return opt, counting
+
+    # a step small enough that the loss falls at every iteration up to 50 (the optimum is
+    # up to 0.5 away, Adam moves about lr a step): each plain run's best is its last iterate
+    cfg = OptimConfig(iters=300, lr=0.01, progress=False)
+
+    def plain(n):
+        return optimize_actions(quad, 4, 3, dataclasses.replace(cfg, iters=n),
+                                update_fn=counted())
+
+    for stop_at in (1, 2):  # the first test (at 20) passes, or the second (at 30)
+        def nth_test_passes(a, asked=[], stop_at=stop_at):  # noqa: B006 (one list a run)
+            asked.append(1)
+            return len(asked) == stop_at
+
+        r = optimize_actions(quad, 4, 3, cfg, min_iters=20, check_every=10,
+                             stop=nth_test_passes)
+        p = plain(10 + 10 * stop_at)
+        assert r.stopped and r.iters_run == 10 + 10 * stop_at
+        assert r.best_iter == p.best_iter == r.iters_run  # the update's own iterate
+        assert r.best_loss == p.best_loss
+        np.testing.assert_array_equal(r.actions, p.actions)
+        np.testing.assert_array_equal(r.losses, p.losses)
+    calls.clear()
+    p = plain(50)
+    n_plain = len(calls)
+    calls.clear()
+    r = optimize_actions(quad, 4, 3, dataclasses.replace(cfg, iters=50), min_iters=20,
+                         check_every=10, stop=lambda a: False, update_fn=counted())
+    assert len(calls) == n_plain == 51  # 50 updates and the last one's evaluation
+    assert not r.stopped and r.best_iter == p.best_iter and r.best_loss == p.best_loss
+    np.testing.assert_array_equal(r.actions, p.actions)
+    np.testing.assert_array_equal(r.losses, p.losses)
+
+
 def test_stop_that_never_passes_runs_the_whole_budget():
     n = []
     r = optimize_actions(quad, 4, 3, OptimConfig(iters=50, lr=0.05, progress=False),

@@ -316,6 +316,18 @@ def test_max_iters_goes_on_until_the_key_frame_is_reached(tiny_push, tmp_path, t
     # The default budget is not recorded, so results stored before max_iters existed
     # keep their config hash.
     assert "max_iters" not in run_mod.solve_record(SolveConfig(iters=3))
+    # what the stop test sees is recorded (version 1 saw less: its results are redone)
+    from jaxvl.solve.optimize import STOP_VERSION
+
+    assert s["config"]["solve"]["stop_version"] == STOP_VERSION == 2
+    assert "stop_version" not in run_mod.solve_record(SolveConfig(iters=3))
+    if stopped:  # a stage that passes at `iters` ends as the plain `iters` run, to the bit,
+        # so the next stage starts from the same scene
+        run_task(task, "ours", tmp_path / "p", SolveConfig(iters=3, n_samples=64,
+                                                          progress=False))
+        plain = read_npz(tmp_path / "p" / "stage_00" / "solution.npz")
+        for k in ("actions_0", "x_final", "losses_0"):
+            np.testing.assert_array_equal(sol[k], plain[k])
 
 
 def test_settings_that_change_nothing_solved_do_not_change_the_key():

@@ -60,7 +60,7 @@ from jaxvl.solve.io import (
     read_npz,
     set_aside,
 )
-from jaxvl.solve.optimize import OptimConfig
+from jaxvl.solve.optimize import STOP_VERSION, OptimConfig
 from jaxvl.solve.stage import (
     GRASP_ON_MISS,
     METHODS,
@@ -159,7 +159,8 @@ def sim_config_of(task, override: dict | None = None) -> SimConfig:
 NEVER_RECORDED = ("checkpoint_every",)
 # What a record holds besides SolveConfig's fields: the versions and fixed settings that
 # `solve_record` adds so that a change to them is seen (left out to rebuild the config).
-DERIVED_RECORD = ("init_version", "sample_version", "plateau", "schedule_min_lr")
+DERIVED_RECORD = ("init_version", "sample_version", "plateau", "schedule_min_lr",
+                  "stop_version")
 _RECORD_IF_SET = {"init": "zero", "max_iters": None, "check_every": 20, "patience": None,
                   "select": "feasible", "hinge_width": 0.0, "lr_schedule": "constant"}
 
@@ -223,6 +224,8 @@ def solve_record(scfg: SolveConfig) -> dict:
         d["init_version"] = GRASP_VERSION
     if d["method"] == "no-sample":  # nor a changed draw (results of version 1 lack it)
         d["sample_version"] = RANDOM_POSE_VERSION
+    if "max_iters" in d:  # nor what the stop test sees (results of version 1 lack it)
+        d["stop_version"] = STOP_VERSION
     if "patience" in d:  # the restarts' fixed settings, so that a change to them is seen
         o = OptimConfig()
         d["plateau"] = {"decay": o.decay, "min_lr": o.min_lr}

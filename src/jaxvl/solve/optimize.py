@@ -30,7 +30,13 @@ Stopping early (not in the original, which always ran its fixed budget): given a
 test, `cfg.iters` is the most iterations; from `min_iters` on, every `check_every`
 iterations the best actions so far are handed to `stop`, and the run ends when it says
 so. The solver's test is "this stage's key frame is reached", so a stage that has not
-reached it keeps the optimiser going and one that has gives the time back.
+reached it keeps the optimiser going and one that has gives the time back. The best the
+test sees includes the iterate that the last update made (evaluated then; that evaluation
+is the next iteration's update, kept for it, so it costs nothing where the run goes on):
+a plain run of N iterations evaluates it last, and so a run stopped at N ends with the
+plain N-iteration run's result, to the bit with the constant step (`STOP_VERSION` 2;
+version 1 tested the iterates before it only, and a stage that passed at N could end on a
+worse iterate than the plain run's and hand the next stage another scene).
 
 Back to the best on a plateau (not in the original, whose Adam runs at a constant 0.02
 wherever it goes): with `cfg.patience` set, when the best loss has not improved for
@@ -74,6 +80,9 @@ LossFn = Callable[[jax.Array], tuple[jax.Array, dict[str, jax.Array]]]
 # The terms' key under which a loss function may report its iterate's feasibility (a
 # boolean-valued scalar); popped before the terms are logged. Not a DSL term name.
 FEASIBLE_KEY = "@feasible"
+# What `stop` is shown (recorded with every early-stopping solve, `solve_record`): 1, the
+# best of the iterates before the last update; 2, that and the iterate the update made.
+STOP_VERSION = 2
 
 # What every checkpoint holds (later fields are optional, for older checkpoints).
 _CHECKPOINT_KEYS = ("actions", "iteration", "lr", "losses", "best_loss", "best_iter",
@@ -319,7 +328,9 @@ def optimize_actions(
             back on start to resume a killed run.
         label: the progress bar's label.
         stop: best actions -> whether to end the run; asked after iteration `min_iters`
-            and every `check_every` iterations after it (never before `min_iters`).
+            and every `check_every` iterations after it (never before `min_iters`), with
+            the best of the iterates so far and of the one the last update made (so a run
+            stopped after N iterations has the result of a plain N-iteration run).
             None runs all cfg.iters iterations.
         min_iters: iterations always run (default cfg.iters, i.e. `stop` is never asked).
         check_every: iterations between two asks of `stop`.
@@ -442,6 +453,7 @@ def optimize_actions(
                  else ""), file=sys.stderr, flush=True)
     t0 = time.perf_counter()
     n_done = start
+    ahead = None  # the next iteration's update, when a stop test has made it already
     # Ctrl-C ends the run at the end of the iteration it falls in, with a checkpoint of
     # that iteration, so up to checkpoint_every - 1 iterations are not lost (a second
     # Ctrl-C stops at once, as without this).
@@ -453,7 +465,11 @@ def optimize_actions(
             evaluated = np.asarray(actions)
             step = scale * schedule_factor(cfg.schedule, it, cfg.iters, cfg.lr, cfg.min_lr)
             lrs[it] = cfg.lr * step
-            actions, opt_state, loss, tvals, ok = update(actions, opt_state, np.float32(step), data)
+            if ahead is not None:  # this iteration's update, made at the last stop test
+                (actions, opt_state, loss, tvals, ok), ahead = ahead, None
+            else:
+                actions, opt_state, loss, tvals, ok = update(actions, opt_state,
+                                                             np.float32(step), data)
             loss = float(loss)
             tvals = {k: float(v) for k, v in tvals.items()}
             feas = tvals.pop(FEASIBLE_KEY, None)
@@ -482,8 +498,23 @@ def optimize_actions(
             n_done = it + 1
             if (stop is not None and n_done >= min_iters and n_done < cfg.iters
                     and (n_done - min_iters) % check_every == 0 and np.isfinite(best_loss)):
+                # The test sees the best of the iterates so far and of the one this update
+                # made, which a plain run of n_done iterations evaluates last: so a run that
+                # stops here ends with that run's result (with the constant step). That
+                # evaluation is the next iteration's update, kept for it if the run goes on.
+                ahead = update(actions, opt_state, np.float32(scale * schedule_factor(
+                    cfg.schedule, n_done, cfg.iters, cfg.lr, cfg.min_lr)), data)
+                a_loss, a_ok = float(ahead[2]), bool(ahead[4])
+                a_feas = ahead[3].get(FEASIBLE_KEY)
+                a_feas = None if a_feas is None else bool(a_feas)
+                if a_ok and np.isfinite(a_loss) and _better(a_feas, a_loss, best_feasible,
+                                                            best_loss):
+                    # (as iteration n_done will find it: it evaluates the same actions)
+                    best_loss, best_iter, best_actions = a_loss, n_done, np.asarray(actions)
+                    best_feasible, since = a_feas, n_done
                 stopped = bool(stop(np.asarray(best_actions)))
                 if stopped:
+                    ahead = None
                     bar.done(it, f"stopped: the stop test passed at iteration {n_done}")
             if stopped or n_done % cfg.checkpoint_every == 0 or it == cfg.iters - 1:
                 save(n_done)
