@@ -1837,7 +1837,8 @@ The format is described in `jaxvl/tasks/format.py` (`task.json` + one `.npz` per
   stage 1 (the red cube, 0.035, pushed as the green one is put on it). The solver is asked
   for both, and gets as near to both as it can. On `multi_rope_u` that is a real conflict:
   300 iterations of its last stage lower the loss from 0.96 (at 60) to 0.69 and its IoU
-  from 0.564 to 0.546. A demonstration that stops the push 0.03 short of the rope (tried
+  from 0.564 to 0.546 (on the earlier processor; on this EPYC, from ours' scene, 2.80 to
+  1.34 and 0.455 to 0.574, for a threshold of 0.60). A demonstration that stops the push 0.03 short of the rope (tried
   2026-12-17) still moves it 0.040: the cube slides on 0.024 after the pusher stops and
   ends 0.008 from the rope, within the grid nodes they share at 32^3; stopping it two cells
   short would leave it outside the U, which the rope, springing back, makes only 0.03-0.08
