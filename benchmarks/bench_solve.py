@@ -751,8 +751,8 @@ def status_report(cells: list[tuple[str, str, int, Path, int]], iters: int,
                "on this processor" if n_here else
                f"the pace of the {len(stored)} {_ones(len(stored))}, none solved on this "
                "processor")
-            + (" (none of the selection is stored: other tasks' or methods' solves at "
-               "these settings)" if elsewhere else "")
+            + (" (none of the selection is stored: other tasks', methods' or seeds' solves "
+               "at these settings)" if elsewhere else "")
             + ": the same method's median time per stage, or every method's where it has "
             "none" + (f"; a stage running on past its {iters} iterations (up to "
                       f"{max_iters}) counts as done" if on_past else "") if every else
@@ -950,19 +950,20 @@ def main(argv=None) -> int:
                 jobs.append((t, m))
     i, n = (int(v) for v in args.shard.split("/"))
     jobs = jobs[i - 1 :: n]
-    def cells_of(pairs):
+    def cells_of(pairs, ks=seeds):
         return [(t.name, m, k, result_dir(t.name, m, iters, args.init, args.max_iters, k,
                                           args.patience, args.starts, args.hinge_width,
                                           args.lr_schedule),
                  len(t.stages))
-                for t, m in pairs for k in seeds]
+                for t, m in pairs for k in ks]
 
     cells = cells_of(jobs)
-    # every task's and method's cell at these settings: the pace of the time left where
-    # none of the selection is stored yet (read only then)
+    # every task's and method's cell at these settings, at these seeds and seed 0: the
+    # pace of the time left where none of the selection is stored yet (read only then)
     others = cells_of([(t, m) for t in tasks
                        for m in (SINGLE_METHODS if len(t.stages) == 1 else MULTI_METHODS)
-                       + ON_REQUEST if init_unused(m, args.init) is None])
+                       + ON_REQUEST if init_unused(m, args.init) is None],
+                      sorted(set(seeds) | {0}))
     # today's solver settings per cell, so a result stored with others shows as outdated,
     # and today's tasks, so does one whose stages the run would solve again
     by_name = {t.name: t for t, _ in jobs}

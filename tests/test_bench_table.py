@@ -689,7 +689,7 @@ def test_the_time_left_is_at_this_processor_s_pace_where_it_has_solved(bench, tm
     out = bench.status_report(sel, 60, others=others)
     assert ("about 14 min of solve time left (one solve after another) at the pace of the 2 "
             "of the 3 stored ones solved on this processor (none of the selection is stored: "
-            "other tasks' or methods' solves at these settings)") in out
+            "other tasks', methods' or seeds' solves at these settings)") in out
     out = bench.status_report([cell("l", "ours", 300.0, there), cell("m", "ours")], 60,
                               others=others)
     assert "the pace of the 1 stored one, none solved on this processor:" in out
@@ -775,3 +775,25 @@ def test_a_stage_running_on_past_its_iterations_says_how_far(bench, tmp_path):
     out = bench.status_report(cells, 60, max_iters=300)
     assert "stopped  move_push                ours         50 % of its iterations" in out
     assert "counts as done" not in out and "about 5 min of solve time left" in out
+
+
+def test_a_new_seed_s_time_left_is_at_the_pace_of_seed_0(bench, tmp_path, monkeypatch,
+                                                          capsys):
+    """`--seeds 1` on cells none of which is stored had no estimate; seed 0's solves at
+    the same settings (another task's here) give the pace."""
+    monkeypatch.setattr(bench, "RESULTS", tmp_path)
+    argv = ["--full", "--iters", "100", "--methods", "ours", "--tasks", "move_push",
+            "--status", "--seeds", "1"]
+    assert bench.main(argv) == 0
+    assert "no stored solve at this budget" in capsys.readouterr().out
+    d = bench.result_dir("wind_arc", "ours", 100)  # seed 0, another task
+    d.mkdir(parents=True)
+    (d / "summary.json").write_text(json.dumps({
+        "task": "wind_arc", "method": "ours", "config": {"solve": {}},
+        "final": {"iou": 0.9, "success": True, "seconds": 300.0}}))
+    assert bench.main(argv) == 0
+    out = capsys.readouterr().out
+    assert "not started, ours (1): move_push (seed 1)" in out
+    assert ("about 5 min of solve time left (one solve after another) at the pace of the 1 "
+            "stored one, none solved on this processor (none of the selection is stored: "
+            "other tasks', methods' or seeds' solves at these settings)") in out
