@@ -466,15 +466,43 @@ def verify_results(tasks) -> list[str]:
     return stale
 
 
+REPLAY_LOG_FORMAT = 2  # {"format", "processors": {cpu: {"machine", "results"}}}
+
+
+def read_replay_log(out: Path) -> dict:
+    """The replay log as {processor: {"machine": ..., "results": {results dir: entry}}}.
+    Each processor keeps its own section, so a replay on another machine adds to the log
+    instead of replacing what this one found. A log of the first format (one "results"
+    object, each entry naming its `replayed_on`) is read into sections by that name. A log
+    that cannot be read raises UnreadableFileError."""
+    log = read_json(out)
+    if isinstance(log, dict) and isinstance(log.get("processors"), dict):
+        secs = log["processors"]
+        if all(isinstance(v, dict) and isinstance(v.get("results"), dict)
+               for v in secs.values()):
+            return secs
+        raise UnreadableFileError(out, "a processor's section has no 'results' object")
+    if not isinstance(log, dict) or not isinstance(log.get("results", {}), dict):
+        raise UnreadableFileError(out, "not a replay log (no 'results' object)")
+    secs: dict = {}
+    machine = log.get("machine", {})
+    for rel, e in log.get("results", {}).items():
+        cpu = str(e.get("replayed_on", machine.get("cpu")))
+        sec = secs.setdefault(cpu, {"machine": machine if machine.get("cpu") == cpu
+                                    else {"cpu": cpu}, "results": {}})
+        sec["results"][rel] = e
+    return secs
+
+
 def replay_results(tasks, names=None, out: Path | None = None, again: bool = False,
                    fresh: set | None = None) -> dict:
     """Every stored result's actions simulated again (`jaxvl.eval.replay`), its IoUs
-    compared with the stored ones: {results dir: entry}, written to `out` after each
-    result (atomically), and read back from it so an interrupted run goes on where it
-    stopped. An entry read back is kept only if it was replayed on this processor from
-    the summary.json stored now: a changed result, or a fresh clone on another machine,
-    is replayed again (`again`: every result is). `fresh` collects the results replayed
-    in this call.
+    compared with the stored ones: {results dir: entry} for this processor, written to
+    `out` after each result (atomically, in this processor's section of the log; the
+    other processors' sections are kept as they are) and read back from it so an
+    interrupted run goes on where it stopped. An entry read back is kept only if it was
+    replayed from the summary.json stored now: a changed result is replayed again
+    (`again`: every result is). `fresh` collects the results replayed in this call.
     """
     import hashlib
 
@@ -482,26 +510,33 @@ def replay_results(tasks, names=None, out: Path | None = None, again: bool = Fal
     from jaxvl.sim import SimulationError
 
     by_name = {t.name: t for t in tasks}
-    done = {}
+    secs: dict = {}
     if out is not None and out.exists():
         try:
-            log = read_json(out)
-            if not isinstance(log, dict) or not isinstance(log.get("results", {}), dict):
-                raise UnreadableFileError(out, "not a replay log (no 'results' object)")
-            done = log.get("results", {})
+            secs = read_replay_log(out)
         except UnreadableFileError as e:  # never replaced unseen: set aside, said so
             moved = atomic.set_aside(out)
             print(f"bench_solve: the replay log {e.path} cannot be read ({e.reason}); set "
                   f"aside as {moved.name}, and every result is replayed", file=sys.stderr)
-            done = {}
+            secs = {}
     cpu = machine_info()["cpu"]
+    secs.setdefault(cpu, {"machine": machine_info(), "results": {}})
+    done = secs[cpu]["results"]
+
+    def save():
+        if out is not None:
+            secs[cpu]["machine"] = machine_info()
+            atomic_write_json(out, {"format": REPLAY_LOG_FORMAT, "processors": secs})
+
     stored = sorted((RESULTS / "solve").glob("*/*/summary.json"))
     present = {str(f.parent.relative_to(RESULTS / "solve")) for f in stored}
-    gone = [k for k in done if k not in present]  # results removed since
-    for k in gone:
-        del done[k]
-    if gone and out is not None:
-        atomic_write_json(out, {"machine": machine_info(), "results": done})
+    gone = False
+    for sec in secs.values():  # results removed since, from every processor's section
+        for k in [k for k in sec["results"] if k not in present]:
+            del sec["results"][k]
+            gone = True
+    if gone:
+        save()
     for f in stored:
         rel = str(f.parent.relative_to(RESULTS / "solve"))
         if names is not None and rel.split("/")[0] not in names:
@@ -538,36 +573,53 @@ def replay_results(tasks, names=None, out: Path | None = None, again: bool = Fal
             ", bit for bit" if entry.get("bit_for_bit") else
             f", max |dIoU| {entry['max_abs_d_iou']:.4f}" if entry["state"] == "replayed"
             else f" ({entry['why']})"), flush=True)
-        if out is not None:
-            atomic_write_json(out, {"machine": machine_info(), "results": done})
+        save()
     return done
 
 
-def replay_summary(done: dict, fresh: set | None = None) -> str:
-    """The replay log in words; with `fresh` (replay_results'), it also says how many
-    entries this run simulated and how many it read back from the log."""
+def _replay_counts(done: dict) -> str:
+    """One processor's replays counted: how many bit for bit, how many within 0.01 IoU
+    with the same success (and how far the farthest of those drifted), how many not."""
     rep = [e for e in done.values() if e["state"] == "replayed"]
-    bit = sum(e["bit_for_bit"] for e in rep)
-    close = sum(not e["bit_for_bit"] and e["max_abs_d_iou"] <= 0.01 and e["same_success"]
-                for e in rep)
+    bit = [e for e in rep if e["bit_for_bit"]]
+    close = [e for e in rep if not e["bit_for_bit"] and e["max_abs_d_iou"] <= 0.01
+             and e["same_success"]]
+    drift = ""
+    if close:
+        dx = max(st["max_dx"] for e in close for st in e["stages"])
+        drift = (f" (at most {max(e['max_abs_d_iou'] for e in close):.4f} IoU and {dx:.1e} "
+                 f"in a particle's position apart)")
     states = [e["state"] for e in done.values()]
-    lines = [(f"{len(done)} stored results: {len(rep)} replayed, {bit} of them bit for bit, "
-              f"{close} more within 0.01 IoU with the same success, {len(rep) - bit - close} "
-              f"further off; {states.count('not replayable')} without actions to replay, "
-              f"{states.count('failed')} failed")]
+    return (f"{len(done)} stored results: {len(rep)} replayed, {len(bit)} of them bit for "
+            f"bit, {len(close)} more within 0.01 IoU with the same success{drift}, "
+            f"{len(rep) - len(bit) - len(close)} further off; "
+            f"{states.count('not replayable')} without actions to replay, "
+            f"{states.count('failed')} failed")
+
+
+def replay_summary(done: dict, fresh: set | None = None, others: dict | None = None) -> str:
+    """The replay log in words; with `fresh` (replay_results'), it also says how many
+    entries this run simulated and how many it read back from the log; with `others`
+    ({processor: section}, read_replay_log's but this processor's), one line for each
+    other processor's replays of the same results."""
+    lines = [_replay_counts(done)]
     if fresh is not None:
-        old = sorted({str(done[k].get("replayed_on")) for k in done if k not in fresh})
         lines.append(f"  {len(fresh)} of the {len(done)} simulated in this run"
                      + (f"; the other {len(done) - len(fresh)} as the log records them "
-                        f"(replayed on {', '.join(old)}, from the summary.json stored now; "
-                        f"--again simulates every one)" if len(fresh) < len(done) else ""))
+                        f"(from the summary.json stored now; --again simulates every one)"
+                        if len(fresh) < len(done) else ""))
     for k, e in sorted(done.items()):
-        if e["state"] == "replayed" and not e["bit_for_bit"]:
+        if e["state"] == "replayed" and not e["bit_for_bit"] and not (
+                e["max_abs_d_iou"] <= 0.01 and e["same_success"]):
             lines.append(f"  {k}: max |dIoU| {e['max_abs_d_iou']:.4f}, success "
                          f"{'kept' if e['same_success'] else 'changed'} (solved on "
                          f"{e.get('solved_on')}, replayed on {e['replayed_on']})")
         elif e["state"] == "failed":
             lines.append(f"  {k}: {e['why']}")
+    for cpu, sec in sorted((others or {}).items()):
+        if sec["results"]:
+            lines.append(f"  replayed on {cpu}, as the log records it: "
+                         + _replay_counts(sec["results"]))
     return "\n".join(lines)
 
 
@@ -912,9 +964,12 @@ def main(argv=None) -> int:
     if args.replay:
         names = None if args.tasks is None else set(args.tasks.split(","))
         fresh: set = set()
-        done = replay_results(tasks, names, RESULTS / "replay.json", again=args.again,
-                              fresh=fresh)
-        print(replay_summary(done, fresh))
+        log = RESULTS / "replay.json"
+        done = replay_results(tasks, names, log, again=args.again, fresh=fresh)
+        cpu = machine_info()["cpu"]
+        others = ({k: v for k, v in read_replay_log(log).items() if k != cpu}
+                  if log.exists() else {})
+        print(replay_summary(done, fresh, others))
         return 0
     todo = tasks if full else pick_quick(tasks)
     if args.stages != "all":

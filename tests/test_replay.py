@@ -149,7 +149,12 @@ def test_bench_replay_goes_through_the_stored_results_and_resumes(two_stage, sol
     assert done[f"{two_stage.name}/ours"]["bit_for_bit"] is True
     assert done[f"{two_stage.name}/old"]["state"] == "not replayable"
     assert "1 replayed, 1 of them bit for bit" in bench.replay_summary(done)
-    assert json.loads(log.read_text())["results"] == json.loads(json.dumps(done))
+    cpu = bench.machine_info()["cpu"]
+
+    def section(name=cpu):
+        return json.loads(log.read_text())["processors"][name]["results"]
+
+    assert section() == json.loads(json.dumps(done))
     # a second run reads the log back and replays nothing ...
     monkeypatch.setattr("jaxvl.eval.replay.replay_result",
                         lambda *a, **k: pytest.fail("replayed again"))
@@ -160,24 +165,37 @@ def test_bench_replay_goes_through_the_stored_results_and_resumes(two_stage, sol
             in bench.replay_summary(done, fresh))
     monkeypatch.undo()
     monkeypatch.setattr(bench, "RESULTS", tree)
-    # ... but everything where the log was written on another processor (a fresh clone
-    # elsewhere: the committed log is not this machine's evidence), or with again=True
-    for edit, kw in ((lambda d: d.update(replayed_on="another cpu"), {}),
-                     (lambda d: None, {"again": True})):
-        logged = json.loads(log.read_text())
-        for e in logged["results"].values():
-            edit(e)
-        log.write_text(json.dumps(logged))
-        fresh = set()
-        redone = bench.replay_results([two_stage], out=log, fresh=fresh, **kw)
-        assert fresh == set(done) and redone[f"{two_stage.name}/ours"]["bit_for_bit"]
-        assert "2 of the 2 simulated in this run" in bench.replay_summary(redone, fresh)
+    # ... but everything with again=True
+    fresh = set()
+    redone = bench.replay_results([two_stage], out=log, fresh=fresh, again=True)
+    assert fresh == set(done) and redone[f"{two_stage.name}/ours"]["bit_for_bit"]
+    assert "2 of the 2 simulated in this run" in bench.replay_summary(redone, fresh)
+    # A log written on another processor (a fresh clone elsewhere: the committed log is
+    # not this machine's evidence), here in the first format (one "results" object): every
+    # result is replayed into this processor's section, and the other's is kept beside it,
+    # not overwritten, and summed up apart.
+    first = {"machine": {"cpu": "another cpu"}, "results": {
+        k: {**e, "replayed_on": "another cpu", "bit_for_bit": False, "max_abs_d_iou": 0.002,
+            **({"stages": [{**st, "max_dx": 3e-6} for st in e["stages"]]}
+               if "stages" in e else {})}
+        for k, e in json.loads(json.dumps(done)).items()}}
+    log.write_text(json.dumps(first))
+    fresh = set()
+    redone = bench.replay_results([two_stage], out=log, fresh=fresh)
+    assert fresh == set(done) and redone[f"{two_stage.name}/ours"]["bit_for_bit"]
+    assert section("another cpu") == first["results"] and section() == redone
+    others = {k: v for k, v in bench.read_replay_log(log).items() if k != cpu}
+    text = bench.replay_summary(redone, fresh, others)
+    assert "2 of the 2 simulated in this run" in text
+    assert ("replayed on another cpu, as the log records it: 2 stored results: 1 replayed, "
+            "0 of them bit for bit, 1 more within 0.01 IoU with the same success (at most "
+            "0.0020 IoU and 3.0e-06 in a particle's position apart)") in text
     # a result removed since leaves the log (it was counted as stored forever)
     import shutil as _sh
 
     _sh.move(str(old), str(tmp_path / "old_aside"))
     assert set(bench.replay_results([two_stage], out=log)) == {f"{two_stage.name}/ours"}
-    assert list(json.loads(log.read_text())["results"]) == [f"{two_stage.name}/ours"]
+    assert list(section()) == list(section("another cpu")) == [f"{two_stage.name}/ours"]
     _sh.move(str(tmp_path / "old_aside"), str(old))
     # ... and a result whose summary changed since
     s = tree / "solve" / two_stage.name / "ours" / "summary.json"
@@ -187,7 +205,7 @@ def test_bench_replay_goes_through_the_stored_results_and_resumes(two_stage, sol
         f"{two_stage.name}/ours"]["summary_sha"]
     # A damaged log is set aside, said so, and every result is replayed into a new one;
     # one that is JSON of another shape too.
-    for damage in (log.read_text()[:40], "[1, 2]"):
+    for damage in (log.read_text()[:40], "[1, 2]", '{"processors": {"a cpu": 3}}'):
         log.write_text(damage)
         for f in tree.glob("replay.json.unreadable*"):
             f.unlink()
@@ -197,4 +215,4 @@ def test_bench_replay_goes_through_the_stored_results_and_resumes(two_stage, sol
         assert "the replay log" in err.getvalue() and "set aside as replay.json.unreadable" \
             in err.getvalue()
         assert (tree / "replay.json.unreadable").read_text() == damage
-        assert fresh == set(done) and set(json.loads(log.read_text())["results"]) == set(done)
+        assert fresh == set(done) and set(section()) == set(done)
