@@ -327,6 +327,55 @@ def build_multi_table(rows: list[dict], tasks) -> tuple[dict, str]:
     return table, "\n".join(lines)
 
 
+def build_multi_paired(rows: list[dict]) -> tuple[dict, str]:
+    """Ours against each other method on the multi-stage draws both were solved on: a
+    draw is a (task, seed), so a second seed doubles the evidence where the one-draw
+    table shows one chain each. A cell of the multi-stage table moves by up to 0.28
+    from one draw to the next, so a lead is read off these counts, not off one cell.
+    "Solved whole" counts the draws where every stage reached its key frame; "stages
+    passed" is left out against "single", whose one stage is the whole task."""
+    multi = [r for r in rows if r["stages"] > 1]
+    runs = {(r["task"], r.get("seed", 0), r["method"]): r for r in multi}
+    ours = {(t, k): r for (t, k, m), r in runs.items() if m == "ours"}
+    several = len({k for (_, k) in ours}) > 1
+    table: dict = {}
+    lines = [("| ours against | draws | ours: solved whole / mean final IoU / stages passed "
+              "| other: solved whole / mean final IoU / stages passed "
+              "| ours higher / lower final IoU | other ahead on |"), "|---" * 6 + "|"]
+    for b in [m for m in MULTI_ORDER if m != "ours"]:
+        both = sorted(d for d in ours if (*d, b) in runs)
+        if not both:
+            continue
+        a, z = [ours[d] for d in both], [runs[(*d, b)] for d in both]
+        ahead = [d for d, x, y in zip(both, a, z) if y["iou"] > x["iou"]]
+        higher = sum(x["iou"] > y["iou"] for x, y in zip(a, z))
+
+        def side(rs, count_stages=b != "single"):
+            e = {"solved_whole": sum(r["success"] for r in rs),
+                 "iou": float(np.mean([r["iou"] for r in rs]))}
+            if count_stages:
+                e["stages_passed"] = sum(r["stages_passed"] for r in rs)
+                e["stages_run"] = sum(r["stages_run"] for r in rs)
+            return e
+
+        entry = {"draws": [list(d) for d in both], "ours": side(a), "other": side(z),
+                 "ours_higher": higher, "ours_lower": len(ahead),
+                 "other_ahead_on": [list(d) for d in ahead]}
+        table[b] = entry
+        n = len(both)
+
+        def cell(e, n=n):
+            return (f"{e['solved_whole']}/{n} / {e['iou']:.3f} / "
+                    + (f"{e['stages_passed']} of {e['stages_run']}"
+                       if "stages_passed" in e else "-"))
+
+        lines.append(f"| {b} | {n} | {cell(entry['ours'])} | {cell(entry['other'])} "
+                     f"| {higher} / {len(ahead)} | "
+                     + (", ".join(f"`{t}`" + (f" (seed {k})" if several else "")
+                                  for t, k in ahead) or "none") + " |")
+    return table, "\n".join(lines) if table else ""
+
+
 def build_seed_table(rows: list[dict]) -> str:
     """Every seed's final IoU per (task, method), for the cells solved with several seeds:
     whether a cell's lead is larger than one task's spread across draws."""
@@ -1134,13 +1183,21 @@ def main(argv=None) -> int:
         # one draw per cell: the multi-stage table shows the lowest seed's runs
         rows_multi = [r for r in rows if r["seed"] == seeds[0]]
         mtable, mmd = build_multi_table(rows_multi, tasks)
-        atomic_write_json(RESULTS / f"solve_multi_{tag}.json", {**info, "table": mtable})
+        mpaired, ppmd = build_multi_paired(rows)
+        atomic_write_json(RESULTS / f"solve_multi_{tag}.json",
+                          {**info, "table": mtable, "multi_paired": mpaired})
         mheader = (f"Multi-stage tasks ({tag}: {budget}, task-set CPU scale) on "
                    f"{info['machine']['device']}; solved on "
                    f"{solved_on([r for r in rows_multi if r['stages'] > 1])}; "
                    + (f"seed {seeds[0]}; " if len(seeds) > 1 else "") +
                    "cells: final IoU against the last key frame "
                    "(best in bold); no action: the first key frame against the last\n\n")
+        if ppmd:
+            mmd += ("\n\nOurs against each other method on the draws (task, seed) both "
+                    "were solved on" + (f" (seeds {', '.join(map(str, seeds))})"
+                                        if len(seeds) > 1 else "")
+                    + "; a multi-stage cell is one draw of a chain, and the counts "
+                    "weigh a lead:\n\n" + ppmd)
         if any(old_draw(r) for r in rows_multi if r["stages"] > 1):
             mmd += "\n\n" + OLD_DRAW_NOTE
         if any(no_states(r) for r in rows_multi):
