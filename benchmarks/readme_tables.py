@@ -14,13 +14,16 @@ between two HTML comments, invisible on a rendered page:
     <!-- readme_tables: quick categories -->     ... <!-- /readme_tables -->
     <!-- readme_tables: quick_seeds0-1-2 seeds -->  ... <!-- /readme_tables -->
     <!-- readme_tables: full_60it multi -->      ... <!-- /readme_tables -->
+    <!-- readme_tables: full_60it_seeds0-1 multi-paired -->  ... <!-- /readme_tables -->
 
 `tasks` is the per-task table (the last table of the .md), keeping the rows where at
 least one baseline has a result; `paired` is the ours-against-each-baseline table;
 `paired-summary` is the sentence that sums the paired rows up; `categories` is the
 table of success rate / mean IoU per category and method (the first of the .md);
 `seeds` is every seed's IoU per task and method; `multi` is the multi-stage table of
-`solve_multi_<tag>.md` (final IoU per task and method, stages passed). A block whose table marks a result
+`solve_multi_<tag>.md` (final IoU per task and method, stages passed), and
+`multi-paired` is the same file's ours against each other method over the (task, seed)
+draws both have. A block whose table marks a result
 (a "- Sample" result of an earlier random-pose draw, †; a multi-stage result without its
 stages' final states, ‡) ends with the table's
 note on the mark. The text between the
@@ -128,6 +131,10 @@ def multi_block(md: str) -> str:
     return _with_notes(md, _table_with_header(md_tables(md), "task | no action"))
 
 
+def multi_paired_block(md: str) -> str:
+    return _with_notes(md, _table_with_header(md_tables(md), "ours against"))
+
+
 def summary_block(info: dict) -> str:
     """One sentence over all paired rows, then one clause per baseline."""
     paired = info.get("paired") or {}
@@ -156,11 +163,11 @@ def render(tag: str, kind: str, results: Path = RESULTS) -> str:
     md_path, js_path = results / f"solve_table_{tag}.md", results / f"solve_table_{tag}.json"
     blocks = {"tasks": tasks_block, "paired": paired_block, "categories": categories_block,
               "seeds": seeds_block}
-    if kind == "multi":
+    if kind in ("multi", "multi-paired"):
         md_path = results / f"solve_multi_{tag}.md"
         if not md_path.exists():
             raise StaleError(f"{md_path} does not exist")
-        return multi_block(md_path.read_text())
+        return (multi_block if kind == "multi" else multi_paired_block)(md_path.read_text())
     if kind in blocks:
         if not md_path.exists():
             raise StaleError(f"{md_path} does not exist")
@@ -170,7 +177,7 @@ def render(tag: str, kind: str, results: Path = RESULTS) -> str:
             raise StaleError(f"{js_path} does not exist")
         return summary_block(json.loads(js_path.read_text()))
     raise StaleError(f"unknown block kind {kind!r} (tasks, paired, paired-summary, "
-                     f"categories, seeds, multi)")
+                     f"categories, seeds, multi, multi-paired)")
 
 
 def sync(text: str, results: Path = RESULTS) -> tuple[str, list[str]]:

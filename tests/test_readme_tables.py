@@ -181,3 +181,14 @@ def test_the_multi_stage_block_copies_its_table_and_its_marks_note(rt, tmp_path)
     assert body.rstrip().endswith("\u2020 a \"- Sample\" result of the first draw.")
     with pytest.raises(rt.StaleError, match="solve_multi_y.md does not exist"):
         rt.render("y", "multi", tmp_path)
+    # `multi-paired` quotes the same file's ours-against-each-method table, and only it
+    md += ("\nOurs against each other method on the draws:\n\n"
+           "| ours against | draws | ours: solved whole / mean final IoU / stages passed "
+           "| other: solved whole / mean final IoU / stages passed "
+           "| ours higher / lower final IoU | other ahead on |\n|---|---|---|---|---|---|\n"
+           "| no-sample | 1 | 0/1 / 0.800 / 2 of 3 | 0/1 / 0.400 / 0 of 3 | 1 / 0 | none |\n")
+    (tmp_path / "solve_multi_x.md").write_text(md)
+    paired = rt.render("x", "multi-paired", tmp_path)
+    assert paired.startswith("| ours against | draws |") and "`m_a`" not in paired
+    assert paired.rstrip().endswith("| 1 / 0 | none |")
+    assert rt.render("x", "multi", tmp_path) == body
