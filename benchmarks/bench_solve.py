@@ -957,8 +957,9 @@ def main(argv=None) -> int:
     ap.add_argument("--replay", action="store_true",
                     help="solve nothing: simulate every stored result's actions again (those "
                          "of --tasks only, if given) and compare its IoUs with the stored "
-                         "ones; resumable, into results/replay.json: a result replayed on "
-                         "this processor since it last changed is not simulated again")
+                         "ones; resumable, into this processor's section of "
+                         "results/replay.json: a result replayed on this processor since it "
+                         "last changed is not simulated again")
     ap.add_argument("--again", action="store_true",
                     help="with --replay: simulate every result again, even those the log "
                          "has from this processor")
