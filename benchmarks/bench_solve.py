@@ -332,15 +332,18 @@ def build_multi_paired(rows: list[dict]) -> tuple[dict, str]:
     draw is a (task, seed), so a second seed doubles the evidence where the one-draw
     table shows one chain each. A cell of the multi-stage table moves by up to 0.28
     from one draw to the next, so a lead is read off these counts, not off one cell.
-    "Solved whole" counts the draws where every stage reached its key frame; "stages
-    passed" is left out against "single", whose one stage is the whole task."""
+    "Solved whole" counts the draws where every stage reached its key frame, "last
+    reached" those whose last stage reached the last key frame (the one goal final-only
+    and single aim at, so the success all of them are judged by alike); "stages passed"
+    is left out against "single", whose one stage is the whole task."""
     multi = [r for r in rows if r["stages"] > 1]
     runs = {(r["task"], r.get("seed", 0), r["method"]): r for r in multi}
     ours = {(t, k): r for (t, k, m), r in runs.items() if m == "ours"}
     several = len({k for (_, k) in ours}) > 1
     table: dict = {}
-    lines = [("| ours against | draws | ours: solved whole / mean final IoU / stages passed "
-              "| other: solved whole / mean final IoU / stages passed "
+    lines = [("| ours against | draws | ours: solved whole / last reached / mean final IoU "
+              "/ stages passed | other: solved whole / last reached / mean final IoU / "
+              "stages passed "
               "| ours higher / lower final IoU | other ahead on |"), "|---" * 6 + "|"]
     for b in [m for m in MULTI_ORDER if m != "ours"]:
         both = sorted(d for d in ours if (*d, b) in runs)
@@ -352,6 +355,7 @@ def build_multi_paired(rows: list[dict]) -> tuple[dict, str]:
 
         def side(rs, count_stages=b != "single"):
             e = {"solved_whole": sum(r["success"] for r in rs),
+                 "last_reached": sum(bool(r.get("last_passed")) for r in rs),
                  "iou": float(np.mean([r["iou"] for r in rs]))}
             if count_stages:
                 e["stages_passed"] = sum(r["stages_passed"] for r in rs)
@@ -365,7 +369,7 @@ def build_multi_paired(rows: list[dict]) -> tuple[dict, str]:
         n = len(both)
 
         def cell(e, n=n):
-            return (f"{e['solved_whole']}/{n} / {e['iou']:.3f} / "
+            return (f"{e['solved_whole']}/{n} / {e['last_reached']}/{n} / {e['iou']:.3f} / "
                     + (f"{e['stages_passed']} of {e['stages_run']}"
                        if "stages_passed" in e else "-"))
 
@@ -414,6 +418,10 @@ def collect(tasks, methods) -> list[dict]:
                      "stages_passed": sum(bool(st["metrics"]["success"])
                                           for st in s.get("stages", [])),
                      "stages_run": len(s.get("stages", [])),
+                     # the last stage's own test: the last key frame reached, whatever
+                     # the stages before it did (what final-only and single aim at)
+                     "last_passed": bool(s["stages"][-1]["metrics"]["success"])
+                     if s.get("stages") else False,
                      "iters": s["config"]["solve"]["iters"],
                      "seed": int(s["config"]["solve"].get("seed", 0)),
                      "max_iters": s["config"]["solve"].get("max_iters"),

@@ -398,12 +398,13 @@ def test_multi_stage_draws_pair_by_task_and_seed(bench):
     that both have: a draw only one of them has is left out, every seed counts (one draw
     of a chain is not the method), equal IoUs count on neither side, and "single" (one
     stage for the whole task) gets no stage count."""
-    def m(task, method, iou, passed, seed=0, run=3):  # a task of three stages
+    def m(task, method, iou, passed, seed=0, run=3, last=None):  # a task of three stages
         return {**_row(task, "multi", method, passed == run, iou, stages=3),
-                "seed": seed, "stages_passed": passed, "stages_run": run}
+                "seed": seed, "stages_passed": passed, "stages_run": run,
+                "last_passed": passed == run if last is None else last}
 
     rows = [m("a", "ours", 0.9, 3), m("a", "ours", 0.6, 2, seed=1), m("b", "ours", 0.5, 1),
-            m("a", "final-only", 0.8, 0), m("a", "final-only", 0.7, 1, seed=1),
+            m("a", "final-only", 0.8, 0), m("a", "final-only", 0.7, 1, seed=1, last=True),
             m("b", "final-only", 0.5, 0),  # equal IoU
             m("c", "final-only", 0.99, 3),  # ours has no draw of c
             m("a", "single", 0.4, 0, run=1),
@@ -412,15 +413,17 @@ def test_multi_stage_draws_pair_by_task_and_seed(bench):
     assert list(table) == ["final-only", "single"]  # in the multi-stage table's order
     fo = table["final-only"]
     assert fo["draws"] == [["a", 0], ["a", 1], ["b", 0]]
-    assert fo["ours"] == {"solved_whole": 1, "iou": pytest.approx(2.0 / 3),
+    assert fo["ours"] == {"solved_whole": 1, "last_reached": 1, "iou": pytest.approx(2.0 / 3),
                           "stages_passed": 6, "stages_run": 9}
-    assert fo["other"] == {"solved_whole": 0, "iou": pytest.approx(2.0 / 3),
+    # the last key frame reached without the ones before it: not solved whole
+    assert fo["other"] == {"solved_whole": 0, "last_reached": 1, "iou": pytest.approx(2.0 / 3),
                            "stages_passed": 1, "stages_run": 9}
     assert (fo["ours_higher"], fo["ours_lower"], fo["other_ahead_on"]) == (1, 1, [["a", 1]])
     lines = md.splitlines()
-    assert lines[2] == ("| final-only | 3 | 1/3 / 0.667 / 6 of 9 | 0/3 / 0.667 / 1 of 9 "
-                        "| 1 / 1 | `a` (seed 1) |")
-    assert lines[3] == "| single | 1 | 1/1 / 0.900 / - | 0/1 / 0.400 / - | 1 / 0 | none |"
+    assert lines[2] == ("| final-only | 3 | 1/3 / 1/3 / 0.667 / 6 of 9 | 0/3 / 1/3 / 0.667 / "
+                        "1 of 9 | 1 / 1 | `a` (seed 1) |")
+    assert lines[3] == ("| single | 1 | 1/1 / 1/1 / 0.900 / - | 0/1 / 0/1 / 0.400 / - | 1 / 0 "
+                        "| none |")
     # one seed: the seed is not named
     _, one = bench.build_multi_paired([r for r in rows if r.get("seed", 0) == 0]
                                       + [m("b", "final-only", 0.7, 0)])
