@@ -1305,12 +1305,19 @@ def _cut_at_stage(name, frac, instruction, axis="x", split=2, lift=True, part_de
     return make
 
 
-def _push_stage(name, dx, dz, instruction, part_fn=None, part_desc=None, fixed=None):
+def _push_stage(name, dx, dz, instruction, part_fn=None, part_desc=None, fixed=None,
+                moved=None):
+    """A push of `name` (or of the part `part_fn` picks); `fixed`: an object the program
+    keeps in place; `moved`: one the push carries along, which the program takes to its
+    goal as well (the demonstration moves it, and the instruction says so)."""
+
     def make(sc):
         target = name if part_fn is None else part_fn(sc)
         q0, segs = push_plan(sc, target, dx=dx, dz=dz)
         obj = name if part_desc is None else part_desc
         fix = f'\n                        keep(fix_place(get("{fixed}"))),' if fixed else ""
+        if moved:
+            fix += f'\n                        require(similar(get("{moved}"), goal("{moved}"))),'
         # the side the push comes from, as the instruction says (the sampler cannot know it)
         if abs(dz) >= abs(dx):
             side = (f'lt(z("pusher"), z(min(pcd({obj}))))' if dz > 0
@@ -1533,13 +1540,20 @@ def _():
             "Now grasp the left end of the rope and pull it toward the "
             "front as well, so the rope forms a U that opens to the front.",
         ),
+        # Until 2026-12-24 this said "Do not move the rope" and kept it in place
+        # (fix_place), but the demonstration's cube presses the bend of the U back by 0.055
+        # (up to 0.087) as it stops in the opening, and no demonstration that stops short
+        # of the rope ends inside the U (dataset/README.md). With the cube at its goal and
+        # the rope unmoved the scene scores 0.30 against the goal, for a threshold of 0.60:
+        # no solution that kept the rope still could pass. The instruction now says what
+        # the demonstration does, and the program takes the rope to its goal too.
         _push_stage(
             "cube",
             0.0,
             0.16,
             "Use the pusher to push the red cube straight back into "
-            "the opening of the U. Do not move the rope.",
-            fixed="rope",
+            "the opening of the U, until it presses the bend of the rope back a little.",
+            moved="rope",
         ),
     ],
 )
