@@ -143,6 +143,30 @@ def test_validate_warns_where_a_program_contradicts_its_goal(tmp_path, capsys):
     assert main(["tasks", "validate", str(tmp_path / "moved")]) == 0
     out = capsys.readouterr().out
     assert "warn" in out and "stage 0" in out and "'box'" in out and "0.050" in out
+    # The warning says when the threshold is out of reach for any solution that keeps the
+    # object where it was: the goal with that object put back scores below it (checked here
+    # with the metric itself). The box is a large part of move_stack's scene: 0.05 does it.
+    from jaxvl.cli.tasks import kept_in_place_ceiling
+    from jaxvl.eval.metrics import scene_iou
+
+    box = goal.object_ids() == [o.name for o in goal.objects].index("box")
+    y = x.copy()
+    y[box] = t.keyframes[0].positions()[box]
+    want = scene_iou(y, x, t.sim_config().n_grid)
+    assert kept_in_place_ceiling(t, 0, box) == pytest.approx(want)
+    assert want < t.stages[0].threshold
+    (line,) = check_fixed_objects(t)
+    assert line.endswith(f"no solution that keeps it there can pass: with every other "
+                         f"particle where the goal has it, the scene scores {want:.3f} for "
+                         f"a threshold of {t.stages[0].threshold}")
+    # Shipped tasks: multi_tower's red cube moves 0.035 but a solution keeping it can still
+    # pass (0.870 for 0.82); wind_post's post cannot be kept and the stage passed (0.609
+    # for 0.62).
+    tasks = Path(__file__).resolve().parents[1] / "dataset" / "tasks"
+    (tower,) = check_fixed_objects(load_task(tasks / "multi_tower"))
+    assert "'red'" in tower and "can pass" not in tower
+    (post,) = check_fixed_objects(load_task(tasks / "wind_post"))
+    assert "'post'" in post and post.endswith("scores 0.609 for a threshold of 0.62")
 
 
 def test_show_describes_a_shipped_task_and_its_stored_results(tmp_path, capsys):

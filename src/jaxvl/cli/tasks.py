@@ -11,8 +11,9 @@ checks each stage's reference program with the DSL against the stage's key frame
 `--rest` also loads every goal key frame as the solver does and simulates it briefly
 (`jaxvl.tasks.rest`): a frame saved while an object was still moving (mid-bounce, mid-fall)
 fails. It warns (without failing) where a stage's program keeps an object in place
-(`fix_place`) that the stage's own goal has moved, and where two objects of a key frame
-overlap. Exit status 1 if any task fails, 2 if a path given holds no task.
+(`fix_place`) that the stage's own goal has moved (and says so when that puts the stage's
+threshold out of reach: the goal with that object put back scores below it), and where two
+objects of a key frame overlap. Exit status 1 if any task fails, 2 if a path given holds no task.
 
 `show` prints one task (a directory or a name in dataset/tasks): its objects, and per
 stage the tool, horizon, threshold, checks, instruction, reference program and the IoU of
@@ -214,10 +215,30 @@ def check_fixed_objects(task, tol: float = FIXED_TOL) -> list[str]:
                     d = float(np.linalg.norm(goal.positions()[m].mean(0)
                                              - start.positions()[m].mean(0)))
                     if d > tol:
-                        out.append(f"stage {k}: the program keeps {start.objects[i].name!r} "
-                                   f"in place (fix_place), but its goal has it moved {d:.3f} "
-                                   f"(tolerance {tol})")
+                        line = (f"stage {k}: the program keeps {start.objects[i].name!r} "
+                                f"in place (fix_place), but its goal has it moved {d:.3f} "
+                                f"(tolerance {tol})")
+                        ceiling = kept_in_place_ceiling(task, k, m)
+                        if ceiling < stage.threshold:
+                            line += (f"; no solution that keeps it there can pass: with "
+                                     f"every other particle where the goal has it, the scene "
+                                     f"scores {ceiling:.3f} for a threshold of "
+                                     f"{stage.threshold}")
+                        out.append(line)
     return out
+
+
+def kept_in_place_ceiling(task, k: int, mask) -> float:
+    """The best IoU stage `k` can reach with the particles of `mask` kept where its start
+    key frame has them: the goal with those particles put back, against the goal, on the
+    task's grid. Below the stage's threshold, the program's fix_place and the key frame
+    cannot both be met, whatever the solver does."""
+    from jaxvl.eval.metrics import scene_iou
+
+    start, goal = task.keyframes[k], task.keyframes[k + 1]
+    x = np.array(goal.positions(), copy=True)
+    x[mask] = start.positions()[mask]
+    return float(scene_iou(x, goal.positions(), task.sim_config().n_grid))
 
 
 def _cmd_list(args) -> int:
