@@ -876,9 +876,16 @@ def _wind_post(sc):
         "gripper",
         q0,
         segs,
+        # Until 2026-12-24 this said "Keep the post in place" and kept it there
+        # (fix_place), but the demonstration's rope drags the post 0.099 to the left and
+        # front (moving the post or shortening the pull left it moving 0.03-0.12,
+        # dataset/README.md). With the post put back where it started and everything else
+        # as in the goal the scene scores 0.609, for a threshold of 0.62: no solution that
+        # kept the post still could pass. The instruction now says what the demonstration
+        # does, and the program takes the post to its goal too.
         "Grasp the right end of the rope, pull it back past the right side of the black "
-        "post and then to the left behind it, so the rope wraps around the post. Keep the "
-        "post in place.",
+        "post and then to the left behind it, so the rope wraps around the post and drags "
+        "it a little to the left.",
         prog("""
             rope = get("rope")
             post = get("post")
@@ -887,8 +894,8 @@ def _wind_post(sc):
                 optimize(
                     require(z(com(rightend(rope))) > z(max(pcd(post))), end=0.5),
                     require(similar(rope, goal("rope"))),
+                    require(similar(post, goal("post"))),
                     keep(touch(rightend(rope)), end=0.8),
-                    keep(fix_place(post)),
                     keep(no_break(rope))
                 )
             )
@@ -1844,25 +1851,30 @@ The format is described in `jaxvl/tasks/format.py` (`task.json` + one `.npz` per
 - Every goal is checked to be at rest as the solver loads it (velocities 0, the tool held
   still): in 30 env steps no object's centre moves more than 0.02. Carried objects are put
   down slowly, so none is saved mid-bounce.
-- Known flaws: `jaxvl tasks validate dataset/tasks` warns on three stages whose goal has
-  moved an object the program keeps in place (`fix_place`): `wind_post` (the post moves
-  0.099: the rope, pulled around it, drags it; moving the post or shortening the pull
-  left it moving 0.03-0.12), `multi_rope_u` stage 2 (the rope, 0.053) and `multi_tower`
-  stage 1 (the red cube, 0.035, pushed as the green one is put on it). The solver is asked
-  for both, and gets as near to both as it can. On `multi_rope_u` that is a real conflict:
-  300 iterations of its last stage lower the loss from 0.96 (at 60) to 0.69 and its IoU
-  from 0.564 to 0.546 (on the earlier processor; on this EPYC, from ours' scene, 2.80 to
-  1.34 and 0.455 to 0.574, for a threshold of 0.60). A demonstration that stops the push 0.03 short of the rope (tried
-  2026-12-17) still moves it 0.040: the cube slides on 0.024 after the pusher stops and
-  ends 0.008 from the rope, within the grid nodes they share at 32^3; stopping it two cells
-  short would leave it outside the U, which the rope, springing back, makes only 0.03-0.08
-  deep. The demonstration was left as it is.
+- Known flaws: `jaxvl tasks validate dataset/tasks` warns on one stage whose goal has
+  moved an object the program keeps in place (`fix_place`): `multi_tower` stage 1 (the red
+  cube, 0.035, pushed as the green one is put on it). A solution that keeps the cube where
+  it was can still pass (the goal with the cube put back scores 0.870 for a threshold of
+  0.82). Two more such stages were changed on 2026-12-24, when the check learned to say
+  whether the threshold stays in reach. In `wind_post` the rope, pulled around the post,
+  drags it 0.099 (moving the post or shortening the pull left it moving 0.03-0.12); with
+  the post kept in place the stage could score at most 0.609 for 0.62. In `multi_rope_u`
+  stage 2 the cube presses the bend of the U back 0.055 as it stops in the opening (a
+  demonstration that stopped the push 0.03 short of the rope, tried 2026-12-17, still
+  moved it 0.040, and one stopping two cells short would leave the cube outside the U,
+  which the rope, springing back, makes only 0.03-0.08 deep); with the rope kept in place
+  it could score at most 0.302 for 0.60. No solution that followed those two instructions
+  could pass, so they now say what the demonstrations do (the post is dragged a little to
+  the left; the cube presses the bend back a little), and the programs take that object
+  to its goal as well instead of keeping it in place.
 - Programs rewritten after their solves were seen (so these tasks are not held out):
   `cut_left`, `cut_three`, `wind_cross` and `wind_post` (to say in time what the
   instruction says), `deform_carve`, `deform_press` and `fold_drape_rope` (to sample where
   it says), and on 2026-12-14 the multi-stage knife stages (turned for a cut along z, the
   cut-off side pushed 0.04 away and said so in the instruction, a middle cut sampled at
-  the middle) and `multi_press_carve_cut`'s groove (in, across, out, in time).
+  the middle) and `multi_press_carve_cut`'s groove (in, across, out, in time), and on
+  2026-12-24 `wind_post` and `multi_rope_u`'s push (an object the demonstration moves,
+  which the program kept in place; above).
 - Scale: particles at 2.5e5 per unit volume (`jaxvl.scene.DENSITY["cpu"]`); pass
   `scale="paper"` to the builders for the original's 1.25e6 (10k per 0.2^3).
 

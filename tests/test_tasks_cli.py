@@ -160,12 +160,21 @@ def test_validate_warns_where_a_program_contradicts_its_goal(tmp_path, capsys):
                          f"particle where the goal has it, the scene scores {want:.3f} for "
                          f"a threshold of {t.stages[0].threshold}")
     # Shipped tasks: multi_tower's red cube moves 0.035 but a solution keeping it can still
-    # pass (0.870 for 0.82); wind_post's post cannot be kept and the stage passed (0.609
-    # for 0.62).
+    # pass (0.870 for 0.82). wind_post's program kept the post in place until 2026-12-24,
+    # while its rope drags it 0.099: with that program back, the warning says no solution
+    # could pass (0.609 for 0.62), which is why the program was changed; as shipped, none.
+    import dataclasses
+
     tasks = Path(__file__).resolve().parents[1] / "dataset" / "tasks"
     (tower,) = check_fixed_objects(load_task(tasks / "multi_tower"))
     assert "'red'" in tower and "can pass" not in tower
-    (post,) = check_fixed_objects(load_task(tasks / "wind_post"))
+    wind = load_task(tasks / "wind_post")
+    assert check_fixed_objects(wind) == []
+    st = wind.stages[0]
+    old = st.program.replace('require(similar(post, goal("post"))),', "keep(fix_place(post)),")
+    assert old != st.program
+    wind.stages[0] = dataclasses.replace(st, program=old)
+    (post,) = check_fixed_objects(wind)
     assert "'post'" in post and post.endswith("scores 0.609 for a threshold of 0.62")
 
 
