@@ -1866,7 +1866,10 @@ The format is described in `jaxvl/tasks/format.py` (`task.json` + one `.npz` per
   it could score at most 0.302 for 0.60. No solution that followed those two instructions
   could pass, so they now say what the demonstrations do (the post is dragged a little to
   the left; the cube presses the bend back a little), and the programs take that object
-  to its goal as well instead of keeping it in place.
+  to its goal as well instead of keeping it in place. It also warns on
+  `multi_wrap_press_cut`'s last key frame, where the knife has cut through the mat pressed
+  onto the rope: their closest particles are 0.0022 apart, under half their spacing
+  (0.0036), for 3 particles of each. That frame is only a goal, compared and never simulated from.
 - Programs rewritten after their solves were seen (so these tasks are not held out):
   `cut_left`, `cut_three`, `wind_cross` and `wind_post` (to say in time what the
   instruction says), `deform_carve`, `deform_press` and `fold_drape_rope` (to sample where

@@ -167,7 +167,9 @@ def test_validate_warns_where_a_program_contradicts_its_goal(tmp_path, capsys):
 
     tasks = Path(__file__).resolve().parents[1] / "dataset" / "tasks"
     (tower,) = check_fixed_objects(load_task(tasks / "multi_tower"))
-    assert "'red'" in tower and "can pass" not in tower
+    assert "'red'" in tower and "no solution" not in tower
+    assert tower.endswith("can still pass: with every other particle where the goal has it, "
+                          "the scene scores 0.870 for a threshold of 0.82")
     wind = load_task(tasks / "wind_post")
     assert check_fixed_objects(wind) == []
     st = wind.stages[0]
@@ -323,6 +325,27 @@ def test_validate_warns_where_objects_overlap_and_says_2_for_no_task(root, tmp_p
     out = capsys.readouterr().out
     assert f"warn {tmp_path / 'over'}: key frame 1: objects 'dough' and 'ball' overlap" in out
     assert "key frame 0:" not in out
+    # It counts each object's particles that close (checked by brute force here); the last
+    # key frame, only ever a goal, says that pressed objects may come that close.
+    import numpy as np
+
+    from jaxvl.scene.validate import object_spacing
+
+    d = np.linalg.norm(dough.x[:, None] - inside.x[None], axis=-1)
+    lim = 0.5 * min(object_spacing(dough.x), object_spacing(inside.x))
+    n_dough, n_ball = int((d.min(1) <= lim).sum()), int((d.min(0) <= lim).sum())
+    assert n_ball >= 1
+    assert (f"; {n_dough} of {dough.n} and {n_ball} of {inside.n} particles that close; "
+            "merge them or move them apart") in out
+    assert "(the last key frame is only a goal" in out
+    # The same overlap in a start frame (frame 0 of two stages) gets no such note.
+    save_task(Task("over0", "move", [goal, start, start], [stage, stage],
+                   sim_dict(SimConfig.reduced())), tmp_path / "over0")
+    capsys.readouterr()
+    assert main(["tasks", "validate", "--no-programs", str(tmp_path / "over0")]) == 0
+    out = capsys.readouterr().out
+    assert "key frame 0: objects 'dough' and 'ball' overlap" in out
+    assert "only a goal" not in out and "key frame 1:" not in out
     assert main(["tasks", "validate", str(tmp_path / "nope"), str(root / "toy")]) == 2
     cap = capsys.readouterr()
     assert f"no task at {str(tmp_path / 'nope')!r}" in cap.err and f"ok   {root / 'toy'}" in cap.out

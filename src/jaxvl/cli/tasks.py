@@ -11,9 +11,11 @@ checks each stage's reference program with the DSL against the stage's key frame
 `--rest` also loads every goal key frame as the solver does and simulates it briefly
 (`jaxvl.tasks.rest`): a frame saved while an object was still moving (mid-bounce, mid-fall)
 fails. It warns (without failing) where a stage's program keeps an object in place
-(`fix_place`) that the stage's own goal has moved (and says so when that puts the stage's
-threshold out of reach: the goal with that object put back scores below it), and where two
-objects of a key frame overlap. Exit status 1 if any task fails, 2 if a path given holds no task.
+(`fix_place`) that the stage's own goal has moved (with how far a solution that keeps it
+there can get: the goal with that object put back, scored against the goal; below the
+stage's threshold no such solution can pass), and where two objects of a key frame
+overlap (in the last key frame, which is only ever a goal, objects pressed together in the
+demonstration may come that close). Exit status 1 if any task fails, 2 if a path given holds no task.
 
 `show` prints one task (a directory or a name in dataset/tasks): its objects, and per
 stage the tool, horizon, threshold, checks, instruction, reference program and the IoU of
@@ -143,8 +145,12 @@ def check_overlaps(task) -> list[str]:
     from jaxvl.scene.validate import check_overlap
 
     out = []
+    last = len(task.keyframes) - 1
     for k, frame in enumerate(task.keyframes):
-        out += [f"key frame {k}: {p}" for p in check_overlap(frame)]
+        note = ("" if k < last else
+                " (the last key frame is only a goal, never simulated from: objects pressed "
+                "together in the demonstration may come this close)")
+        out += [f"key frame {k}: {p}{note}" for p in check_overlap(frame)]
     return out
 
 
@@ -223,6 +229,11 @@ def check_fixed_objects(task, tol: float = FIXED_TOL) -> list[str]:
                             line += (f"; no solution that keeps it there can pass: with "
                                      f"every other particle where the goal has it, the scene "
                                      f"scores {ceiling:.3f} for a threshold of "
+                                     f"{stage.threshold}")
+                        else:
+                            line += (f"; a solution that keeps it there can still pass: "
+                                     f"with every other particle where the goal has it, "
+                                     f"the scene scores {ceiling:.3f} for a threshold of "
                                      f"{stage.threshold}")
                         out.append(line)
     return out

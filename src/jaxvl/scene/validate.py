@@ -84,10 +84,14 @@ def check_overlap(scene: Scene, min_frac: float = 0.5) -> list[str]:
             d, _ = trees[j].query(objs[i].x, k=1)
             dmin = float(d.min())
             if dmin <= limit:
+                # How many particles of each are that close: how much of the pair is
+                # concerned, a few at a touching surface or a good part of one object.
+                e, _ = trees[i].query(objs[j].x, k=1)
                 problems.append(
                     f"objects {objs[i].name!r} and {objs[j].name!r} overlap: closest particles "
                     f"{dmin:.4f} apart, need > {limit:.4f} ({min_frac} x spacing); "
-                    f"merge them or move them apart"
+                    f"{int((d <= limit).sum())} of {objs[i].n} and {int((e <= limit).sum())} "
+                    f"of {objs[j].n} particles that close; merge them or move them apart"
                 )
     return problems
 
