@@ -15,6 +15,7 @@ between two HTML comments, invisible on a rendered page:
     <!-- readme_tables: quick_seeds0-1-2 seeds -->  ... <!-- /readme_tables -->
     <!-- readme_tables: full_60it multi -->      ... <!-- /readme_tables -->
     <!-- readme_tables: full_60it_seeds0-1 multi-paired -->  ... <!-- /readme_tables -->
+    <!-- readme_tables: full_60it_seeds0-1-2 multi-paired -->  ... <!-- /readme_tables -->
 
 `tasks` is the per-task table (the last table of the .md), keeping the rows where at
 least one baseline has a result; `paired` is the ours-against-each-baseline table;
