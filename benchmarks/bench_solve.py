@@ -174,22 +174,30 @@ def build_table(rows: list[dict]) -> tuple[dict, str]:
         table.setdefault(m, {})[key] = entry
         return (f"{sr:.2f} / {iou:.3f}" + ("" if sd is None else f" ±{sd:.3f}")
                 + f" ({len(rs)})" + marks(rs))
-    cats = [c for c in CATEGORIES if any(c.lower() == r["category"].lower() for r in rows)]
-    if any(r["stages"] > 1 for r in rows):
-        cats.append("Multi-stage")
+    cats = [c for c in CATEGORIES
+            if any(r["stages"] == 1 and c.lower() == r["category"].lower() for r in rows)]
+    multi = any(r["stages"] > 1 for r in rows)
+    # Where both kinds are stored, "overall" is the single-stage tasks' (the paper's Table
+    # 1) and the multi-stage column stands after it, outside it; a table of one kind has
+    # that kind's overall.
+    both = bool(cats) and multi
     order = [m + x for m in SINGLE_ORDER + MULTI_METHODS for x in LABELS]
     methods = list(dict.fromkeys(m for m in order if m in agg))
     table = {}
-    lines = ["| method | " + " | ".join(cats) + " | overall |", "|---" * (len(cats) + 2) + "|"]
+    head = cats + ["overall (single-stage)", "Multi-stage"] if both else (
+        cats + ["Multi-stage"] * multi + ["overall"])
+    lines = ["| method | " + " | ".join(head) + " |", "|---" * (len(head) + 1) + "|"]
     for m in methods:
         cells, allr = [], []
-        for c in cats:
+        for c in cats + ["Multi-stage"] * multi:
             rs = [r for r in rows if r["method"] == m and (
                 (c == "Multi-stage" and r["stages"] > 1) or
                 (r["stages"] == 1 and r["category"].lower() == c.lower()))]
-            allr += rs
+            if not (both and c == "Multi-stage"):
+                allr += rs
             cells.append(cell(rs, c) if rs else "-")
-        cells.append(cell(allr, "overall") if allr else "-")
+        at = len(cats) if both else len(cells)  # overall before the multi-stage column
+        cells.insert(at, cell(allr, "overall") if allr else "-")
         lines.append(f"| {m} | " + " | ".join(cells) + " |")
     return table, "\n".join(lines)
 
@@ -978,7 +986,8 @@ def main(argv=None) -> int:
     ap.add_argument("--methods", default=None,
                     help="comma-separated subset of the methods (default: all of them)")
     ap.add_argument("--stages", choices=("all", "single", "multi"), default="all",
-                    help="only the single-stage or only the multi-stage tasks")
+                    help="solve only the single-stage or only the multi-stage tasks (the "
+                    "table keeps every stored task)")
     ap.add_argument("--tasks", default=None, help="comma-separated subset of the task names")
     ap.add_argument("--init", choices=INIT_CHOICES, default="zero",
                     help="the optimiser's first actions (see jaxvl.solve.warmstart; "
@@ -1030,12 +1039,14 @@ def main(argv=None) -> int:
         print(replay_summary(done, fresh, others))
         return 0
     todo = tasks if full else pick_quick(tasks)
+    # The table covers the mode's whole task set from whatever results exist; --stages and
+    # --tasks only pick which of them to (re)solve now, so re-running a few tasks updates
+    # the table instead of replacing it with a table of those few. (A --stages multi run
+    # at 500 iterations once rewrote solve_table_full.* with the multi-stage tasks alone,
+    # dropping the 80 single-stage results of the same budget from it.)
+    table_tasks = list(todo)
     if args.stages != "all":
         todo = [t for t in todo if (len(t.stages) == 1) == (args.stages == "single")]
-    # The table covers the mode's task set (after --stages) from whatever results exist;
-    # --tasks only picks which of them to (re)solve now, so re-running a few tasks updates
-    # the table instead of replacing it with a table of those few.
-    table_tasks = list(todo)
     if args.tasks is not None:
         names_wanted = args.tasks.split(",")
         unknown_t = set(names_wanted) - {t.name for t in tasks}

@@ -39,10 +39,19 @@ def test_cells_are_success_rate_and_mean_iou(bench):
     table, md = bench.build_table(rows)
     assert table["ours"]["Cut"] == {"success": 0.5, "iou": pytest.approx(0.7), "n": 2}
     assert table["ours"]["Move"]["n"] == 1 and table["ours"]["Multi-stage"]["iou"] == 0.6
-    assert table["ours"]["overall"] == {"success": 0.5, "iou": pytest.approx(0.7), "n": 4}
+    # with both kinds stored, "overall" is the single-stage tasks' (the paper's Table 1),
+    # and the multi-stage column stands after it
+    assert table["ours"]["overall"] == {"success": pytest.approx(2 / 3),
+                                        "iou": pytest.approx(2.2 / 3), "n": 3}
     assert table["ours+grasp"]["overall"]["n"] == 1 and "Move" not in table["ours+grasp"]
     lines = md.splitlines()
-    assert lines[0] == "| method | Move | Cut | Multi-stage | overall |"
+    assert lines[0] == "| method | Move | Cut | overall (single-stage) | Multi-stage |"
+    assert lines[2].endswith("| 0.67 / 0.733 (3) | 0.00 / 0.600 (1) |")
+    assert lines[3] == "| ours+grasp | - | 1.00 / 0.700 (1) | 1.00 / 0.700 (1) | - |"
+    # a table of multi-stage tasks alone has their overall
+    table, md = bench.build_table(rows[-1:])
+    assert md.splitlines()[0] == "| method | Multi-stage | overall |"
+    assert table["ours"]["overall"]["n"] == 1
     # a warm-started variant is listed right after its method
     assert [ln.split(" | ")[0] for ln in lines[2:]] == ["| ours", "| ours+grasp"]
 
@@ -141,6 +150,19 @@ def test_a_run_of_one_method_keeps_the_others_in_the_table(bench, tmp_path, monk
                        "--table-only"]) == 0
     table = json.loads((tmp_path / "solve_table_full_100it.json").read_text())["table"]
     assert table["ours"]["Move"]["success"] == 1.0 and table["cpdeform"]["Move"]["success"] == 0.0
+
+
+def test_a_run_of_one_kind_of_task_keeps_the_other_kind_in_the_table(bench, tmp_path,
+                                                                     monkeypatch):
+    """--stages picks what to solve, not what the table shows: a multi-stage run at 500
+    iterations once rewrote solve_table_full.* with no single-stage task in it."""
+    _two_summaries(bench, tmp_path, monkeypatch)
+    for stages in ("multi", "single", "all"):
+        assert bench.main(["--full", "--iters", "100", "--stages", stages,
+                           "--table-only"]) == 0
+        info = json.loads((tmp_path / "solve_table_full_100it.json").read_text())
+        assert info["table"]["ours"]["Move"]["n"] == 1, stages
+        assert "move_push" in info["tasks"] and "multi_sort" in info["tasks"]
 
 
 def test_a_table_is_rebuilt_byte_for_byte(bench, tmp_path, monkeypatch):
