@@ -14,6 +14,7 @@ between two HTML comments, invisible on a rendered page:
     <!-- readme_tables: quick categories -->     ... <!-- /readme_tables -->
     <!-- readme_tables: quick_seeds0-1-2 seeds -->  ... <!-- /readme_tables -->
     <!-- readme_tables: full_60it multi -->      ... <!-- /readme_tables -->
+    <!-- readme_tables: full multi -->           ... <!-- /readme_tables -->
     <!-- readme_tables: full_60it_seeds0-1 multi-paired -->  ... <!-- /readme_tables -->
     <!-- readme_tables: full_60it_seeds0-1-2 multi-paired -->  ... <!-- /readme_tables -->
 
