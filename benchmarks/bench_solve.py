@@ -24,6 +24,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import threading
 import time
 from collections import defaultdict
 from pathlib import Path
@@ -897,28 +898,49 @@ def worker_env(jobs: int, environ) -> dict[str, str]:
     return {"XLA_CLIENT_MEM_FRACTION": f"{0.9 / jobs:.3f}"}
 
 
-def _exit_with_parent(parent: int, every: float = 1.0) -> None:
+# Set while a worker runs a job (`_in_worker`): its watcher waits for the job to end.
+_BUSY = threading.Event()
+
+
+def _exit_with_parent(parent: int, every: float = 1.0, grace: float = 600.0) -> None:
     """A worker's initializer: end the worker once `parent` (the bench) is gone.
 
     A bench killed (SIGKILL, or SIGTERM, whose default ends it at once) left its workers
     solving on, re-parented, holding their results directories' locks, so the next run
     skipped those cells as in use. A daemon thread looks at the worker's parent every
-    `every` s; once it is not `parent` the worker ends as a kill would end it: its
-    results are written atomically and the next run resumes from the last checkpoint.
+    `every` s; once it is not `parent` it sends the worker SIGTERM, which a solve in its
+    optimisation takes as a stop after the current iteration with a checkpoint of it
+    (`optimize.Terminated`), and anywhere else ends the worker at once. Once the job run
+    through `_in_worker` has ended so, or `grace` s later (an iteration that never ends),
+    the worker ends as a kill would end it; its executor would wait for work from the
+    bench for ever. Either way its results are written atomically and the next run
+    resumes from its last checkpoint.
     """
     import os
-    import threading
+    import signal
 
     def watch():
-        while True:
+        while os.getppid() == parent:
             time.sleep(every)
-            if os.getppid() != parent:
-                print(f"bench_solve: worker {os.getpid()}: the bench (process {parent}) has "
-                      "ended; stopping too (the next run resumes from the last checkpoint)",
-                      file=sys.stderr, flush=True)
-                os._exit(1)
+        print(f"bench_solve: worker {os.getpid()}: the bench (process {parent}) has ended; "
+              "stopping too, after the current iteration with a checkpoint (the next run "
+              "resumes from it)", file=sys.stderr, flush=True)
+        os.kill(os.getpid(), signal.SIGTERM)
+        deadline = time.monotonic() + grace
+        while _BUSY.is_set() and time.monotonic() < deadline:
+            time.sleep(every)
+        os._exit(1)
 
     threading.Thread(target=watch, daemon=True, name="exit-with-parent").start()
+
+
+def _in_worker(fn, *args):
+    """`fn(*args)` in a worker, marked as running for `_exit_with_parent`'s watcher."""
+    _BUSY.set()
+    try:
+        return fn(*args)
+    finally:
+        _BUSY.clear()
 
 
 def _run_job(job) -> str:
@@ -1123,7 +1145,7 @@ def main(argv=None) -> int:
             with ProcessPoolExecutor(args.jobs, mp_context=mp.get_context("spawn"),
                                      initializer=_exit_with_parent,
                                      initargs=(os.getpid(),)) as ex:
-                for f in as_completed([ex.submit(_run_job, w) for w in work]):
+                for f in as_completed([ex.submit(_in_worker, _run_job, w) for w in work]):
                     print(f.result(), flush=True)
     # Like --tasks, --methods picks what to solve now, not what the table shows: the table
     # keeps every method's stored results, so re-solving one method updates its row only.
@@ -1235,4 +1257,8 @@ if __name__ == "__main__":
         from jaxvl.cli.main import stdout_closed
 
         code = stdout_closed()
+    except KeyboardInterrupt as e:  # Ctrl-C, or SIGTERM in a solve (optimize.Terminated):
+        # the solve saved its iteration's checkpoint and says where; the next run resumes
+        print("bench_solve: interrupted" + (f": {e}" if str(e) else ""), file=sys.stderr)
+        code = 143 if type(e).__name__ == "Terminated" else 130
     raise SystemExit(code)

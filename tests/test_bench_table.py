@@ -710,6 +710,70 @@ def test_a_killed_bench_takes_its_workers_with_it(tmp_path):
         pytest.fail(f"worker {worker} still runs 30 s after its bench ended")
 
 
+SOLVING_JOB = """
+import time
+from pathlib import Path
+
+import jax.numpy as jnp
+
+from jaxvl.solve.optimize import OptimConfig, optimize_actions
+
+
+def solve(ck, started):
+    def quad(a):
+        d = jnp.sum((a - 0.5) ** 2)
+        return d, {"d": d}
+
+    def slow(best):  # a long solve: an iteration every 20 ms or so, no checkpoint due
+        Path(started).touch()
+        time.sleep(0.02)
+        return False
+
+    optimize_actions(quad, 4, 3, OptimConfig(iters=100_000, checkpoint_every=10**6,
+                                             progress=False),
+                     checkpoint=ck, stop=slow, min_iters=1, check_every=1)
+"""
+
+ORPHAN_SOLVING_SCRIPT = """
+import multiprocessing as mp, os, sys, time
+from concurrent.futures import ProcessPoolExecutor
+sys.path[:0] = [sys.argv[1], sys.argv[2]]
+import bench_solve, solving_job
+ex = ProcessPoolExecutor(1, mp_context=mp.get_context("spawn"),
+                         initializer=bench_solve._exit_with_parent, initargs=(os.getpid(), 0.2))
+print(ex.submit(os.getpid).result(), flush=True)
+ex.submit(bench_solve._in_worker, solving_job.solve, sys.argv[3], sys.argv[4])
+while not os.path.exists(sys.argv[4]):
+    time.sleep(0.05)
+time.sleep(0.5)
+os._exit(0)  # the bench is killed in the middle of the solve's optimisation
+"""
+
+
+def test_a_killed_bench_s_solving_worker_stops_after_its_iteration_with_a_checkpoint(tmp_path):
+    """Its watcher sends the orphaned worker SIGTERM, which the optimiser takes as a stop
+    at the iteration's end with that iteration's checkpoint, so none of the iterations
+    since the last periodic checkpoint (none here: it is due every 10^6) is lost. The
+    worker then ends at once: were it left to its watcher's 600 s grace, the run would
+    time out."""
+    import subprocess
+    import sys
+
+    from jaxvl.solve.io import read_npz
+
+    (tmp_path / "solving_job.py").write_text(SOLVING_JOB)
+    ck, started = tmp_path / "ck.npz", tmp_path / "started"
+    # run() returns once the worker, which holds the captured stderr, has ended too
+    run = subprocess.run([sys.executable, "-c", ORPHAN_SOLVING_SCRIPT, str(REPO / "benchmarks"),
+                          str(tmp_path), str(ck), str(started)],
+                         capture_output=True, text=True, timeout=300, check=True,
+                         env={**os.environ, "JAX_PLATFORMS": "cpu"})
+    assert "has ended; stopping too, after the current iteration" in run.stderr, run.stderr
+    assert "SIGTERM: stopping after this iteration with a checkpoint" in run.stderr, run.stderr
+    assert ck.exists(), run.stderr[-3000:]
+    assert int(read_npz(ck)["iteration"]) >= 1
+
+
 def test_the_time_left_is_at_this_processor_s_pace_where_it_has_solved(bench, tmp_path):
     """The estimate takes the stored solves' time per stage on this processor where any of
     the selection's were solved here: another processor's can be half or twice as fast."""

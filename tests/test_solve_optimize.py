@@ -442,14 +442,35 @@ calls.clear()
 r = optimize_actions(quad, 4, 3, cfg, checkpoint=ck + ".3", stop=interrupt_at_the_third_check,
                      min_iters=4, check_every=3)  # the SIGINT is ignored: the run goes on
 out["ignored_runs_on"] = r.iters_run == 40 and signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+# SIGTERM (`kill`, a scheduler's time limit) stops it in the same way, as Terminated
+from jaxvl.solve.optimize import Terminated
+calls.clear()
+term_before = signal.getsignal(signal.SIGTERM)
+
+def terminate_at_the_third_check(best):
+    calls.append(1)
+    if len(calls) == 3:
+        os.kill(os.getpid(), signal.SIGTERM)
+    return False
+
+try:
+    optimize_actions(quad, 4, 3, cfg, checkpoint=ck + ".term", stop=terminate_at_the_third_check,
+                     min_iters=4, check_every=3)
+except Terminated as e:
+    out["term_message"] = str(e)
+out["term_handler_back"] = signal.getsignal(signal.SIGTERM) is term_before
+out["term_saved_at"] = int(read_npz(ck + ".term")["iteration"])
+resumed = optimize_actions(quad, 4, 3, cfg, checkpoint=ck + ".term")
+out["term_same"] = bool(np.array_equal(resumed.losses, full.losses)
+                        and np.array_equal(resumed.actions, full.actions))
 print("@@" + json.dumps(out))
 """
 
 
 def test_ctrl_c_ends_at_an_iteration_boundary_with_a_checkpoint_and_resumes_exactly(tmp_path):
     """A first SIGINT lets the iteration it falls in finish, writes that iteration's
-    checkpoint (not the last multiple of checkpoint_every) and raises KeyboardInterrupt;
-    the same call then resumes and ends where an uninterrupted run ends, to the bit. In a
+    checkpoint (not the last multiple of checkpoint_every) and raises KeyboardInterrupt
+    (SIGTERM too, as Terminated); the same call then resumes and ends where an uninterrupted run ends, to the bit. In a
     process of its own: signals reach only a main thread, and a test runner's worker may
     run tests elsewhere or ignore SIGINT."""
     import json
@@ -470,6 +491,12 @@ def test_ctrl_c_ends_at_an_iteration_boundary_with_a_checkpoint_and_resumes_exac
     assert out["same_losses"] and out["same_actions"]
     assert "checkpoint" not in out["plain"]
     assert out["ignored_runs_on"]  # told to ignore SIGINT, it is not made to stop
+    # SIGTERM: the same stop at the boundary, raised as Terminated (still SIGINT ignored)
+    assert re.fullmatch(r"optimise: interrupted after iteration 10; its checkpoint "
+                        r".*ck.npz.term is saved, and the same call resumes from it",
+                        out.get("term_message", "")), out
+    assert out["term_handler_back"] and out["term_saved_at"] == 10 and out["term_same"]
+    assert "SIGTERM: stopping after this iteration with a checkpoint" in run.stderr
 
 
 def test_the_progress_line_says_how_long_is_left_at_the_pace_after_the_compile(capsys):

@@ -783,3 +783,39 @@ def test_the_checkpoint_interval_is_the_users_and_no_part_of_the_key(tiny_push, 
     err = cli_refuses(capsys, ["solve", str(tiny_push), "--checkpoint-every", "0",
                                "--out", str(tmp_path / "x")])
     assert "--checkpoint-every must be >= 1, got 0" in err
+
+
+@pytest.mark.slow
+def test_a_solve_sent_sigterm_stops_after_its_iteration_with_a_checkpoint(tiny_push, tmp_path):
+    """`kill`, a scheduler's time limit or `docker stop` (SIGTERM): `jaxvl solve` lets the
+    iteration in progress end, saves that iteration's checkpoint and exits 143 (128 +
+    SIGTERM), so the run that resumes from it loses none of the iterations since the
+    last periodic checkpoint. Before, SIGTERM's default ended it at once."""
+    import os
+    import re
+    import signal
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+
+    out = tmp_path / "r"
+    cmd = [sys.executable, "-m", "jaxvl", "solve", str(tiny_push), "--iters", "20000",
+           "--samples", "64", "--no-picture", "--quiet", "--out", str(out)]
+    proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True,
+                            env={**os.environ, "JAX_PLATFORMS": "cpu"})
+    try:
+        deadline = time.monotonic() + 300
+        while not list(out.glob("stage_00/checkpoint*.npz")):  # the first periodic one
+            assert proc.poll() is None and time.monotonic() < deadline, proc.stderr.read()
+            time.sleep(0.2)
+        proc.send_signal(signal.SIGTERM)
+        err = proc.communicate(timeout=120)[1]
+    finally:
+        proc.kill()
+    assert proc.returncode == 143, err[-3000:]
+    m = re.search(r"interrupted after iteration (\d+); its checkpoint (\S+) is saved", err)
+    assert m, err[-3000:]
+    assert Path(m[2]).parent == out / "stage_00"
+    assert int(read_npz(m[2])["iteration"]) == int(m[1]) >= 25
+    assert "SIGTERM: stopping after this iteration with a checkpoint" in err

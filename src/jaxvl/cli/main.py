@@ -108,7 +108,9 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt as e:  # a solve's says which checkpoint it saved
         print(f"jaxvl {args.command}: interrupted" + (f": {e}" if str(e) else ""),
               file=sys.stderr)
-        return 130
+        # 128 + the signal, as a shell reports a tool the signal ended: SIGTERM (a solve
+        # stopped by `kill` or a scheduler, which raises optimize.Terminated) or SIGINT
+        return 143 if type(e).__name__ == "Terminated" else 130
     except BrokenPipeError:
         return stdout_closed()
     except SystemExit as e:

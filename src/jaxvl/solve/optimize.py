@@ -24,7 +24,9 @@ was written for the same problem shape, learning rate, patience and ranking (a c
 ranked by loss alone, as all were before the feasible-first ranking, is not resumed by a
 loss that reports feasibility: its best may be an iterate that ranking puts last). A
 checkpoint that cannot be read (not an .npz, cut short, lacking a field) is renamed to
-`<name>.unreadable` with a warning, and the run starts afresh.
+`<name>.unreadable` with a warning, and the run starts afresh. A first Ctrl-C (SIGINT) or
+SIGTERM ends a checkpointed run after the iteration it falls in, with a checkpoint of that
+iteration, and raises KeyboardInterrupt (`Terminated` for SIGTERM).
 
 Stopping early (not in the original, which always ran its fixed budget): given a `stop`
 test, `cfg.iters` is the most iterations; from `min_iters` on, every `check_every`
@@ -274,31 +276,54 @@ class _Progress:
             sys.stderr.flush()
 
 
+class Terminated(KeyboardInterrupt):
+    """A checkpointed run was sent SIGTERM (`kill`, a scheduler's time limit, a container's
+    stop) and ended at an iteration boundary with a checkpoint of that iteration, as after
+    a first Ctrl-C. A KeyboardInterrupt, so whatever handles a Ctrl-C handles this; a
+    command line exits 143 (128 + SIGTERM) for it, as a shell reports a terminated tool."""
+
+
+# The signals that end a checkpointed run at an iteration boundary: Ctrl-C, and the
+# polite stop that `kill`, schedulers (SLURM, Kubernetes) and `docker stop` send first.
+_STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
 @contextlib.contextmanager
 def _interrupt_after_iteration(active: bool):
-    """While active and in the main thread, a first SIGINT only marks the returned list
-    (truthy once set) and says so on stderr; the caller ends at an iteration boundary. The
-    previous handler is back for a second SIGINT and after the block."""
-    flag: list[bool] = []
+    """While active and in the main thread, a first SIGINT or SIGTERM only marks the
+    returned list (with the signal's name; truthy once set) and says so on stderr; the
+    caller ends at an iteration boundary. Each signal's previous handler is back after
+    the first of either, so a second signal acts at once (the default: stop), and after
+    the block. A signal the process was told to ignore (a shell's background job ignores
+    SIGINT) is left ignored."""
+    flag: list[str] = []
     if not active or threading.current_thread() is not threading.main_thread():
         yield flag
         return
-    previous = signal.getsignal(signal.SIGINT)
-    if previous in (signal.SIG_IGN, None):  # a process told to ignore Ctrl-C (a shell's
-        yield flag                          # background job) is left as it was told
-        return
+    previous = {s: signal.getsignal(s) for s in _STOP_SIGNALS}
+    mine = [s for s, h in previous.items() if h not in (signal.SIG_IGN, None)]
+
+    def restore():
+        for s in mine:
+            signal.signal(s, previous[s])
 
     def first(signum, frame):
-        flag.append(True)
-        signal.signal(signal.SIGINT, previous)
-        print("\ninterrupt: stopping after this iteration with a checkpoint (Ctrl-C again "
-              "to stop at once)", file=sys.stderr, flush=True)
+        flag.append(signal.Signals(signum).name)
+        restore()
+        again = "Ctrl-C" if signum == signal.SIGINT else "the signal"
+        print(f"\n{flag[-1]}: stopping after this iteration with a checkpoint ({again} "
+              "again to stop at once)", file=sys.stderr, flush=True)
 
-    signal.signal(signal.SIGINT, first)
+    for s in mine:
+        signal.signal(s, first)
     try:
         yield flag
     finally:
-        signal.signal(signal.SIGINT, previous)
+        restore()
+
+
+def _stopped_by(flag: list[str], message: str) -> KeyboardInterrupt:
+    return (Terminated if "SIGTERM" in flag else KeyboardInterrupt)(message)
 
 
 def optimize_actions(
@@ -454,9 +479,9 @@ def optimize_actions(
     t0 = time.perf_counter()
     n_done = start
     ahead = None  # the next iteration's update, when a stop test has made it already
-    # Ctrl-C ends the run at the end of the iteration it falls in, with a checkpoint of
-    # that iteration, so up to checkpoint_every - 1 iterations are not lost (a second
-    # Ctrl-C stops at once, as without this).
+    # Ctrl-C or SIGTERM ends the run at the end of the iteration it falls in, with a
+    # checkpoint of that iteration, so up to checkpoint_every - 1 iterations are not lost
+    # (a second signal stops at once, as without this).
     with _interrupt_after_iteration(checkpoint is not None) as interrupted:
         for it in range(start, cfg.iters):
             if stopped:
@@ -520,12 +545,13 @@ def optimize_actions(
                 save(n_done)
             if interrupted:
                 save(n_done)
-                raise KeyboardInterrupt(
-                    f"{label}: interrupted after iteration {n_done}; its checkpoint "
-                    f"{checkpoint} is saved, and the same call resumes from it")
+                raise _stopped_by(interrupted,
+                                  f"{label}: interrupted after iteration {n_done}; its "
+                                  f"checkpoint {checkpoint} is saved, and the same call "
+                                  "resumes from it")
     if interrupted:  # it came after the last iteration's checkpoint: stop all the same
-        raise KeyboardInterrupt(f"{label}: interrupted after its last iteration; its "
-                                f"checkpoint {checkpoint} is saved")
+        raise _stopped_by(interrupted, f"{label}: interrupted after its last iteration; its "
+                                       f"checkpoint {checkpoint} is saved")
     n_run = min(n_done, cfg.iters) if stopped else cfg.iters
     # The last update's actions were never evaluated; evaluate them once (also when a
     # resumed checkpoint is of the last iteration but its run ended before this).
