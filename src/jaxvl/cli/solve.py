@@ -225,7 +225,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", default=None, help="results directory (default runs/TASK/METHOD)")
     p.add_argument("--checkpoint-every", type=int, default=25, metavar="N",
                    help="write each stage's checkpoint every N iterations (a killed run "
-                        "resumes from the last one; no part of the result's key)")
+                        "resumes from the last one; Ctrl-C or SIGTERM first saves the "
+                        "iteration in progress; no part of the result's key)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--no-picture", action="store_true", help="do not render final vs goal")
     p.add_argument("--video", action="store_true",
