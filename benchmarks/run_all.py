@@ -13,6 +13,7 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 SCRIPTS = [
     ("bench_sim.py", [], []),
+    ("bench_tools.py", ["--repeats", "3"], []),
     ("bench_geom.py", ["--quick"], []),
     ("bench_sampler.py", [], []),
     ("bench_solve_time.py", ["--quick"], []),
