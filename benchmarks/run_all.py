@@ -13,7 +13,7 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 SCRIPTS = [
     ("bench_sim.py", [], []),
-    ("bench_tools.py", ["--repeats", "3"], []),
+    ("bench_tools.py", None, []),  # about 3 min: --full only (--quick stays under 30 min)
     ("bench_geom.py", ["--quick"], []),
     ("bench_sampler.py", [], []),
     ("bench_solve_time.py", ["--quick"], []),
@@ -33,9 +33,13 @@ def main(argv=None) -> int:
         if not path.exists():
             print(f"-- {name}: missing, skipped", flush=True)
             continue
+        args_ = full if args.full else quick
+        if args_ is None:
+            print(f"-- {name}: left out of this mode (run it alone, or with --full)", flush=True)
+            continue
         t0 = time.perf_counter()
         print(f"\n===== {name} =====", flush=True)
-        rc = subprocess.call([sys.executable, str(path)] + (full if args.full else quick))
+        rc = subprocess.call([sys.executable, str(path)] + args_)
         print(f"----- {name}: exit {rc}, {time.perf_counter() - t0:.0f} s", flush=True)
         if rc:
             failed.append(name)
