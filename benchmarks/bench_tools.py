@@ -15,6 +15,13 @@ are slowed, and the fastest is the least disturbed), and the gradient's time ove
 pusher's, the smallest tool. The finger is the pusher's body under another name, so
 their two figures show how far the machine moved the times in that run.
 
+Each tool is timed with both contact settings (`SimConfig.contact`): "window", the rule
+on every node of each body's window (the default, and every stored result's), and
+"band", the rule on the window's acting nodes alone (at most `band_capacity` of them).
+Reported for "band": its acting-node capacity (all bodies), its value and gradient time,
+the window's time over it, and how far its final positions and gradient are from the
+window's (they differ by float rounding only).
+
     .venv/bin/python benchmarks/bench_tools.py [--repeats 5] [--env-steps 20]
 
 Writes benchmarks/results/tools.json, with the machine and the load average at start and end.
@@ -23,6 +30,7 @@ Writes benchmarks/results/tools.json, with the machine and the load average at s
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import sys
 import time
@@ -39,7 +47,7 @@ sys.path.insert(0, str(ROOT / "src"))
 
 from jaxvl import sim
 from jaxvl.eval.run import machine_info
-from jaxvl.sim.contact import window_size
+from jaxvl.sim.contact import band_capacity, window_size
 from jaxvl.solve.io import atomic_write_json
 
 OUT = ROOT / "benchmarks" / "results" / "tools.json"
@@ -80,9 +88,23 @@ def touching_pose(spec: sim.ToolSpec, x: np.ndarray) -> np.ndarray:
     return q
 
 
+def _timed(fn, args, repeats: int):
+    """(the first call's result, its compile time, the fastest of `repeats` calls)."""
+    t0 = time.perf_counter()
+    got = jax.block_until_ready(fn(args))
+    first = time.perf_counter() - t0
+    ts = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn(args))
+        ts.append(time.perf_counter() - t0)
+    best = float(np.min(ts))
+    return got, max(first - best, 0.0), best
+
+
 def bench(name: str, env_steps: int, repeats: int) -> dict:
-    cfg = sim.SimConfig(**TASK_SET_SIM)
     spec = sim.get_tool(name)
+    cfg = sim.SimConfig(**TASK_SET_SIM)
     x = block(cfg)
     mat = sim.Materials.uniform(len(x), "dough")
     st = sim.init_state(x, spec, touching_pose(spec, x))
@@ -90,27 +112,31 @@ def bench(name: str, env_steps: int, repeats: int) -> dict:
     w = jnp.asarray(rng.normal(size=x.shape).astype(np.float32))
     actions = jnp.asarray(0.2 * rng.uniform(-1, 1, (env_steps, spec.action_dim)), jnp.float32)
 
-    def loss(a):
-        final, _ = sim.rollout(cfg, spec, mat, st, a)
-        return jnp.sum(final.x * w)
+    def loss(a, c):
+        final, _ = sim.rollout(c, spec, mat, st, a)
+        return jnp.sum(final.x * w), final.x
 
     out = {"tool": name, "bodies": spec.n_bodies,
            "window_nodes": int(sum(window_size(b, cfg.n_grid) ** 3 for b in spec.bodies)),
+           "band_capacity": int(sum(band_capacity(b, cfg.n_grid, cfg.softness)
+                                    for b in spec.bodies)),
            "grid_nodes": cfg.n_grid ** 3, "particles": len(x), "env_steps": env_steps}
-    for label, fn in (("fwd", jax.jit(loss)), ("grad", jax.jit(jax.value_and_grad(loss)))):
-        t0 = time.perf_counter()
-        got = jax.block_until_ready(fn(actions))
-        first = time.perf_counter() - t0
-        ts = []
-        for _ in range(repeats):
-            t0 = time.perf_counter()
-            jax.block_until_ready(fn(actions))
-            ts.append(time.perf_counter() - t0)
-        out[f"{label}_s"] = float(np.min(ts))
-        out[f"compile_{label}_s"] = max(first - out[f"{label}_s"], 0.0)
-        if label == "grad":
-            out["grad_finite"] = bool(np.all(np.isfinite(np.asarray(got[1]))))
-            out["moved"] = float(got[0]) != float(jnp.sum(jnp.asarray(x) * w))
+    got = {}
+    for contact, prefix in (("window", ""), ("band", "band_")):
+        c = dataclasses.replace(cfg, contact=contact)
+        fwd = jax.jit(lambda a, c=c: loss(a, c)[0])
+        grad = jax.jit(jax.value_and_grad(lambda a, c=c: loss(a, c), has_aux=True))
+        _, out[f"{prefix}compile_fwd_s"], out[f"{prefix}fwd_s"] = _timed(fwd, actions, repeats)
+        ((val, xf), g), out[f"{prefix}compile_grad_s"], out[f"{prefix}grad_s"] = _timed(
+            grad, actions, repeats)
+        got[contact] = np.asarray(xf), np.asarray(g)
+        if contact == "window":
+            out["grad_finite"] = bool(np.all(np.isfinite(np.asarray(g))))
+            out["moved"] = float(val) != float(jnp.sum(jnp.asarray(x) * w))
+    out["band_speedup"] = out["grad_s"] / out["band_grad_s"]
+    out["band_max_dx"] = float(np.abs(got["band"][0] - got["window"][0]).max())
+    gw = got["window"][1]
+    out["band_grad_rel_diff"] = float(np.abs(got["band"][1] - gw).max() / np.abs(gw).max())
     return out
 
 
@@ -138,12 +164,14 @@ def main(argv=None) -> int:
     print(f"\nper tool, {m['cpu']} x{m['cpu_count']} ({m['device']}), load avg "
           f"{load_start[0]:.1f} -> {info['load_avg_end'][0]:.1f}; 32^3 grid, 10 substeps, "
           f"{rows[0]['particles']} particles, {args.env_steps} env steps, float32")
-    print("| tool | window nodes (of 32768) | fwd s | value+grad s | value+grad / pusher's |")
-    print("|---|---|---|---|---|")
+    print("| tool | window nodes (of 32768) | fwd s | value+grad s | value+grad / pusher's "
+          "| band capacity | band value+grad s | window / band | band grad rel. diff |")
+    print("|---|---|---|---|---|---|---|---|---|")
     for r in sorted(rows, key=lambda r: r["grad_s"]):
         ratio = "-" if r["grad_over_pusher"] is None else f"{r['grad_over_pusher']:.2f}"
         print(f"| {r['tool']} | {r['window_nodes']} | {r['fwd_s']:.3f} | {r['grad_s']:.3f} | "
-              f"{ratio} |")
+              f"{ratio} | {r['band_capacity']} | {r['band_grad_s']:.3f} | "
+              f"{r['band_speedup']:.2f} | {r['band_grad_rel_diff']:.1e} |")
     print(f"wrote {args.out}")
     return 0
 

@@ -130,7 +130,7 @@ TINY_SOLVES = ("test_solve_task", "test_replay", "test_solve_multistage",
                "test_unreadable_results", "test_results_lock", "test_guide_examples")
 LONGEST_FIRST = ("tiny_solves", "test_examples", "test_solve_stage", "test_dataset",
                  "test_geom_emd", "test_sim_grad", "test_compile_cache", "test_sim_core",
-                 "test_dsl_compile", "test_annotator_browser", "test_geom_grid",
+                 "test_contact_band", "test_dsl_compile", "test_annotator_browser", "test_geom_grid",
                  "test_solve_warmstart", "test_eval_metrics", "test_sim_physics")
 
 

@@ -216,3 +216,23 @@ def test_bench_replay_goes_through_the_stored_results_and_resumes(two_stage, sol
             in err.getvalue()
         assert (tree / "replay.json.unreadable").read_text() == damage
         assert fresh == set(done) and set(section()) == set(done)
+
+
+@pytest.mark.slow
+def test_a_band_contact_solve_is_keyed_apart_and_replays_bit_for_bit(two_stage, solved,
+                                                                     tmp_path):
+    """`sim_override={"contact": "band"}` (`jaxvl solve --contact band`): its config
+    records the setting, so it never answers for a window solve nor reuses one; the replay
+    reads it back and simulates with it, bit for bit. The same two iterations from the same
+    draws as the window solve, whose physics it shares up to rounding: its IoUs are those
+    of the window solve to well under the 0.01 a replay on another processor may move."""
+    out = tmp_path / "band"
+    s = run_task(two_stage, "ours", out, SolveConfig(iters=2, n_samples=64, progress=False),
+                 sim_override={"contact": "band"})
+    window = solved[1]
+    assert s["config"]["sim"]["contact"] == "band" and "contact" not in window["config"]["sim"]
+    assert s["config_hash"] != window["config_hash"]
+    for got, ref in zip(s["stages"], window["stages"]):
+        assert got["metrics"]["iou"] == pytest.approx(ref["metrics"]["iou"], abs=1e-3)
+    rep = replay_result(two_stage, out)
+    assert rep.reproduces(iou_tol=0.0) and all(st.max_dx == 0.0 for st in rep.stages)

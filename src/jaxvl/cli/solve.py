@@ -147,7 +147,8 @@ def run(args) -> int:
         raise SystemExit(f"jaxvl solve: {_FLAG_RE.sub(lambda m: _FLAGS[m[0]], str(e))}") \
             from None
     stages = None if args.stage is None else [args.stage]
-    summary = run_task(task, args.method, out, scfg, stages=stages)
+    sim_override = {"contact": args.contact} if args.contact != "window" else None
+    summary = run_task(task, args.method, out, scfg, stages=stages, sim_override=sim_override)
     print(format_summary(summary))
     print(f"results in {out}")
     if not args.no_picture:
@@ -222,6 +223,11 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "grasp-on-miss: zeros, and a stage that misses its key frame is "
                         "solved again with the script, the better attempt kept")
     p.add_argument("--teleport", action="store_true", help="skip the approach path")
+    p.add_argument("--contact", choices=("window", "band"), default="window",
+                   help="where the tool contact runs: every node of a cube around each "
+                        "body (the stored results'), or only the nodes in its contact band "
+                        "(the same physics up to float rounding; 1.7-2.3x faster for the "
+                        "board, knife, rolling pin and double pushers on this CPU)")
     p.add_argument("--out", default=None, help="results directory (default runs/TASK/METHOD)")
     p.add_argument("--checkpoint-every", type=int, default=25, metavar="N",
                    help="write each stage's checkpoint every N iterations (a killed run "

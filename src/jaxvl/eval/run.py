@@ -234,6 +234,21 @@ def solve_record(scfg: SolveConfig) -> dict:
     return d
 
 
+# SimConfig fields added after results were stored, with the value those were solved with.
+# A config at that value leaves the field out of its record, so the key of every stored
+# result stays what it was; another value enters the record and keys a result of its own.
+_SIM_ADDED = {"contact": "window"}
+
+
+def sim_record(cfg: SimConfig) -> dict:
+    """The simulator settings as stored in a result's config (and hashed into its key)."""
+    d = dataclasses.asdict(cfg)
+    for k, default in _SIM_ADDED.items():
+        if d.get(k) == default:
+            d.pop(k)
+    return d
+
+
 def _config_hash(d: dict) -> str:
     return hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
@@ -561,7 +576,7 @@ def run_task(task, method: str = "ours", out: Path | None = None, scfg: SolveCon
 def _run_stages(task, method: str, out: Path | None, scfg: SolveConfig, cfg: SimConfig,
                 todo: list[int], reuse_only: bool) -> dict:
     """`run_task` after its arguments are checked (and `out` is held)."""
-    config = {"method": method, "solve": solve_record(scfg), "sim": dataclasses.asdict(cfg),
+    config = {"method": method, "solve": solve_record(scfg), "sim": sim_record(cfg),
               "stages": todo}
     chash = _config_hash(config)
     summary = {"task": task.name, "category": task.category, "method": method, "config": config,

@@ -47,6 +47,11 @@ class SimConfig:
         checkpoint_substeps: inside a rematerialised env step, also rematerialise each
             substep (one extra forward pass, but only one substep's intermediates are alive
             at a time in the backward pass; see benchmarks/bench_sim.py for the trade-off).
+        contact: where the tool contact runs: "window" (default; every node of a static cube
+            around each body) or "band" (only the nodes in each body's contact band, found
+            anew each substep; the same physics up to float rounding, and cheaper for large
+            bodies: benchmarks/bench_tools.py). Stored results were solved with "window",
+            which a result's config therefore leaves out (`jaxvl.eval.run.sim_record`).
     """
 
     n_grid: int = struct.field(pytree_node=False, default=64)
@@ -59,6 +64,7 @@ class SimConfig:
     dtype: str = struct.field(pytree_node=False, default="float32")
     checkpoint: bool = struct.field(pytree_node=False, default=True)
     checkpoint_substeps: bool = struct.field(pytree_node=False, default=True)
+    contact: str = struct.field(pytree_node=False, default="window")
 
     def __post_init__(self):
         for name in ("n_grid", "substeps", "bound"):  # sizes of arrays and loops
@@ -87,6 +93,9 @@ class SimConfig:
         if len(self.gravity) != 3 or not all(math.isfinite(g) for g in self.gravity):
             raise ValueError(f"SimConfig.gravity must have 3 finite components, got "
                              f"{self.gravity}")
+        if self.contact not in ("window", "band"):
+            raise ValueError(f"SimConfig.contact must be 'window' or 'band', got "
+                             f"{self.contact!r}")
         if self.dtype not in ("float32", "float64"):
             raise ValueError(f"SimConfig.dtype must be 'float32' or 'float64', got {self.dtype!r}")
 

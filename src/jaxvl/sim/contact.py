@@ -19,9 +19,18 @@ grid node, so its shape matters to XLA's CPU fusion: a version written on separa
 component arrays ran fast forward but, once components were re-assembled (a stack, or the
 transpose of a slice in the backward pass), the fusion emitted every component's expression
 tree separately and the backward pass got ~300x slower. Whole-array ops avoid that.
+
+Where it runs (`SimConfig.contact`): "window" applies the rule to every node of a static
+cube around each body (`window_size`); "band" first picks, under `stop_gradient`, the
+window's nodes that have mass and pass the `act` test, at most `band_capacity` of them (a
+bound that no pose can exceed, so nothing is ever dropped), and applies the rule to those
+alone. Both give the same velocities up to float rounding; "band" is cheaper where a body
+is large and its window mostly empty (benchmarks/bench_tools.py).
 """
 
 from __future__ import annotations
+
+import math
 
 import jax
 import jax.numpy as jnp
@@ -31,6 +40,7 @@ from jaxvl.geom import safe_norm
 from jaxvl.sim.tools import BodySpec, ToolSpec, body_sdf_local, tool_body_poses
 
 _TINY = 1e-12
+CONTACT_MODES = ("window", "band")
 
 
 def _unit(v):
@@ -126,7 +136,61 @@ def window_size(body: BodySpec, n_grid: int) -> int:
     return int(min(n_grid, np.ceil(2.0 * body_radius(body) * n_grid) + 4))
 
 
-def collide_tool(spec: ToolSpec, q0, q1, softness: float, dt: float, v, has=None):
+def _dilated_volume(body: BodySpec, r: float) -> float:
+    """Volume of the body grown by r (every point within r of it), in closed form.
+
+    Box (Steiner's formula for a convex body: volume + area r + mean-width term r^2 + ball),
+    sphere and capsule are exact; a cylinder lies inside the capsule of its radius and
+    half height, so that capsule's grown volume bounds it.
+    """
+    if body.kind == "box":
+        a, b, c = (2.0 * s for s in body.size)
+        return (a * b * c + 2.0 * (a * b + b * c + c * a) * r + math.pi * (a + b + c) * r**2
+                + 4.0 / 3.0 * math.pi * r**3)
+    if body.kind == "sphere":
+        return 4.0 / 3.0 * math.pi * (body.size[0] + r) ** 3
+    rad, h = body.size  # capsule, or the capsule around a cylinder
+    return math.pi * (rad + r) ** 2 * 2.0 * h + 4.0 / 3.0 * math.pi * (rad + r) ** 3
+
+
+def band_capacity(body: BodySpec, n_grid: int, softness: float) -> int:
+    """Most grid nodes of one body's window that the contact rule can act on, for any pose.
+
+    A node acts when it is inside the body or its influence exceeds 0.1, i.e. when its
+    distance to the body is under ln(10) / softness (every SDF here is an exact distance).
+    The cubes of side dx centred on such nodes do not overlap and lie within the body grown
+    by ln(10) / softness + (sqrt(3) / 2) dx, so their number is at most that volume / dx^3.
+    A hundredth of a cell more covers the float rounding of the distance test.
+    """
+    dx = 1.0 / n_grid
+    r = math.log(10.0) / softness + (0.5 * math.sqrt(3.0) + 0.01) * dx
+    bound = math.ceil(_dilated_volume(body, r) / dx**3)
+    return int(min(window_size(body, n_grid) ** 3, bound))
+
+
+def _collide_band(body, pos0, rot0, pos1, rot1, mu, softness, dt, p, win, win_has, cap):
+    """`collide_body` on the window's acting nodes alone, at most `cap` of them.
+
+    The nodes are chosen on the pose's value (`stop_gradient`): the choice is a step
+    function of the pose, whose derivative is zero wherever it is defined, so the gradient
+    is the whole window's, where the nodes left out keep their velocity either way.
+    """
+    n_win = p.shape[0]
+    local = jax.lax.stop_gradient((p - pos0[None, :]) @ rot0)
+    d, _ = sdf_and_normal(body, local)
+    infl = jnp.exp(-softness * jnp.maximum(d, 0.0))
+    act = (infl > 0.1) | (d <= 0.0)  # collide_body's test, on the same values
+    if win_has is not None:
+        act = act & win_has
+    (sel,) = jnp.nonzero(act, size=cap, fill_value=0)
+    got = collide_body(body, pos0, rot0, pos1, rot1, mu, softness, dt, p[sel], win[sel])
+    # the slots past the acting nodes' count hold node 0 again: their writes are dropped
+    slot = jnp.where(jnp.arange(cap) < jnp.sum(act), sel, n_win)
+    return win.at[slot].set(got, mode="drop")
+
+
+def collide_tool(spec: ToolSpec, q0, q1, softness: float, dt: float, v, has=None,
+                 contact: str = "window"):
     """Apply every body of the tool in turn to the grid velocities.
 
     Contact only happens near a body, so each body is applied to a static-size window of
@@ -142,10 +206,14 @@ def collide_tool(spec: ToolSpec, q0, q1, softness: float, dt: float, v, has=None
         v: (n, n, n, 3) node velocities; node (i, j, k) sits at (i, j, k) / n.
         has: optional (n, n, n) bool, nodes with mass; the others are left at 0 (the original
             skips empty nodes entirely).
+        contact: "window" (the rule on every node of each body's window) or "band" (on the
+            window's acting nodes alone; see the module docstring).
 
     Returns:
         (n, n, n, 3) new node velocities.
     """
+    if contact not in CONTACT_MODES:
+        raise ValueError(f"contact {contact!r} is unknown; expected one of {list(CONTACT_MODES)}")
     n = v.shape[0]
     dtype = v.dtype
     pos0, rot0 = tool_body_poses(spec, q0)
@@ -161,9 +229,15 @@ def collide_tool(spec: ToolSpec, q0, q1, softness: float, dt: float, v, has=None
             jnp.meshgrid(*[jnp.arange(w, dtype=jnp.int32)] * 3, indexing="ij"), -1
         ).reshape(-1, 3)
         p = (ii + corner[None, :]).astype(dtype) / n
-        win = collide_body(body, pos0[b], rot0[b], pos1[b], rot1[b], mu, softness, dt, p, win)
-        if has is not None:
-            win_has = jax.lax.dynamic_slice(has, start[:3], (w, w, w)).reshape(-1)
+        win_has = (None if has is None
+                   else jax.lax.dynamic_slice(has, start[:3], (w, w, w)).reshape(-1))
+        if contact == "band":
+            win = _collide_band(body, pos0[b], rot0[b], pos1[b], rot1[b], mu, softness, dt, p,
+                                win, win_has, band_capacity(body, n, softness))
+        else:
+            win = collide_body(body, pos0[b], rot0[b], pos1[b], rot1[b], mu, softness, dt, p,
+                               win)
+        if win_has is not None:
             win = jnp.where(win_has[:, None], win, 0.0)
         v = jax.lax.dynamic_update_slice(v, win.reshape(w, w, w, 3), start)
     return v

@@ -208,7 +208,7 @@ def grid_update(cfg: SimConfig, spec: ToolSpec | None, grid, q0, q1):
          for c in range(3)]
     if spec is not None and spec.n_bodies > 0:
         vv = collide_tool(spec, q0, q1, cfg.softness, cfg.dt, jnp.stack(v, axis=-1),
-                          has.reshape(n, n, n))
+                          has.reshape(n, n, n), contact=cfg.contact)
         v = [vv[..., i] for i in range(3)]
     return jnp.stack(_walls_rows(cfg, v), axis=-1).reshape(-1, 3)
 
