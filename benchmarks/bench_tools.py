@@ -20,7 +20,8 @@ on every node of each body's window (the default, and every stored result's), an
 "band", the rule on the window's acting nodes alone (at most `band_capacity` of them).
 Reported for "band": its acting-node capacity (all bodies), its value and gradient time,
 the window's time over it, and how far its final positions and gradient are from the
-window's (they differ by float rounding only).
+window's (they differ by float rounding only). The two gradients are compiled first and
+then run in turn, so that a slow spell of a shared machine slows both.
 
     .venv/bin/python benchmarks/bench_tools.py [--repeats 5] [--env-steps 20]
 
@@ -121,18 +122,27 @@ def bench(name: str, env_steps: int, repeats: int) -> dict:
            "band_capacity": int(sum(band_capacity(b, cfg.n_grid, cfg.softness)
                                     for b in spec.bodies)),
            "grid_nodes": cfg.n_grid ** 3, "particles": len(x), "env_steps": env_steps}
-    got = {}
+    got, grads = {}, {}
     for contact, prefix in (("window", ""), ("band", "band_")):
         c = dataclasses.replace(cfg, contact=contact)
         fwd = jax.jit(lambda a, c=c: loss(a, c)[0])
-        grad = jax.jit(jax.value_and_grad(lambda a, c=c: loss(a, c), has_aux=True))
+        grads[contact] = jax.jit(jax.value_and_grad(lambda a, c=c: loss(a, c), has_aux=True))
         _, out[f"{prefix}compile_fwd_s"], out[f"{prefix}fwd_s"] = _timed(fwd, actions, repeats)
-        ((val, xf), g), out[f"{prefix}compile_grad_s"], out[f"{prefix}grad_s"] = _timed(
-            grad, actions, repeats)
+        t0 = time.perf_counter()
+        (val, xf), g = jax.block_until_ready(grads[contact](actions))
+        out[f"{prefix}first_grad_s"] = time.perf_counter() - t0  # compiling it
         got[contact] = np.asarray(xf), np.asarray(g)
         if contact == "window":
             out["grad_finite"] = bool(np.all(np.isfinite(np.asarray(g))))
             out["moved"] = float(val) != float(jnp.sum(jnp.asarray(x) * w))
+    # the two gradients in turn, so that a slow spell of a shared machine slows both
+    ts = {c: [] for c in grads}
+    for _ in range(repeats):
+        for contact, fn in grads.items():
+            t0 = time.perf_counter()
+            jax.block_until_ready(fn(actions))
+            ts[contact].append(time.perf_counter() - t0)
+    out["grad_s"], out["band_grad_s"] = float(np.min(ts["window"])), float(np.min(ts["band"]))
     out["band_speedup"] = out["grad_s"] / out["band_grad_s"]
     out["band_max_dx"] = float(np.abs(got["band"][0] - got["window"][0]).max())
     gw = got["window"][1]

@@ -13,7 +13,8 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 SCRIPTS = [
     ("bench_sim.py", [], []),
-    ("bench_tools.py", None, []),  # about 3 min: --full only (--quick stays under 30 min)
+    ("bench_tools.py", None, []),  # about 6 min: --full only (--quick stays under 30 min)
+    ("bench_contact.py", None, []),  # about 8 min: --full only
     ("bench_geom.py", ["--quick"], []),
     ("bench_sampler.py", [], []),
     ("bench_solve_time.py", ["--quick"], []),

@@ -40,3 +40,26 @@ def test_every_body_of_every_tool_touches_the_block(bench, name):
     assert np.all(nearest < band), (name, nearest)
     assert np.all(nearest > -0.0021), (name, nearest)
 
+
+
+def test_the_contact_benchmark_finds_a_stored_pose_for_each_of_its_stages():
+    """benchmarks/bench_contact.py starts each stage at the pose a committed "ours" solve
+    sampled, so a fresh clone can run it: every default stage has one, a pose of its tool
+    within the grid, and the stages cover every tool the task set uses."""
+    spec_ = importlib.util.spec_from_file_location("bench_contact",
+                                                   REPO / "benchmarks" / "bench_contact.py")
+    mod = importlib.util.module_from_spec(spec_)
+    spec_.loader.exec_module(mod)
+    from jaxvl.tasks import load_task
+
+    tools = set()
+    for s in mod.STAGES:
+        name, k = s.split(":")
+        stage = load_task(mod.TASKS / name).stages[int(k)]
+        spec = sim.get_tool(stage.tool)
+        q = mod.sampled_pose(name, int(k), spec.pose_dim)
+        assert q.shape == (spec.pose_dim,) and np.all((q[:3] > 0) & (q[:3] < 1)), s
+        tools.add(spec.name)
+    used = {st.tool for t in sorted(mod.TASKS.iterdir()) if (t / "task.json").exists()
+            for st in load_task(t).stages}
+    assert {sim.get_tool(t).name for t in used} <= tools
