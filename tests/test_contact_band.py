@@ -112,7 +112,7 @@ def _collide(name, contact):
 @pytest.mark.parametrize("name", sorted(sim.TOOLS))
 def test_band_contact_gives_the_windows_velocities(name):
     """The same rule on the same nodes: only the nodes the rule leaves alone are skipped.
-    Random velocities, a random half of the nodes with mass, the tool at its preset pose
+    Random velocities, a random 90% of the nodes with mass, the tool at its preset pose
     and at a random turned one, moved within the substep. What differs is XLA's fusion of
     the two programs (rounding, up to a few float32 ulps of the body velocity, which
     (moved - p) / dt with dt 1e-4 makes ~1e-3 of a node's 1-sized velocity); a node the
@@ -121,7 +121,7 @@ def test_band_contact_gives_the_windows_velocities(name):
     spec = sim.get_tool(name)
     rng = np.random.default_rng(3)
     v = jnp.asarray(rng.normal(size=(n, n, n, 3)), jnp.float32)
-    has = jnp.asarray(rng.uniform(size=(n, n, n)) < 0.5)
+    has = jnp.asarray(rng.uniform(size=(n, n, n)) < 0.9)
     turned = np.array(spec.default_pose, np.float32)
     for k in range(0, spec.pose_dim - 2, 6):  # each body's position and angles
         turned[k:k + 3] += rng.uniform(-0.1, 0.1, 3)
@@ -195,3 +195,27 @@ def test_the_band_capacity_formula_at_a_known_case():
     r = math.log(10.0) / 666.0 + 0.876 / 32
     want = 0.1**3 + 6 * 0.1**2 * r + 3 * math.pi * 0.1 * r**2 + 4 / 3 * math.pi * r**3
     assert band_capacity(body, 32, 666.0) == math.ceil(want * 32**3)
+
+
+def test_band_contact_vmaps_over_poses():
+    """The band has a static size (the capacity), so the contact vmaps as the window's does
+    (the solver's several starts vmap whole rollouts): a batch of three board poses gives,
+    pose by pose, what each gives alone, and each moves some nodes. Same program batched or
+    not, up to the batching's own fusion: the tolerance of the window test above."""
+    n = 24
+    spec = sim.get_tool("board")
+    rng = np.random.default_rng(7)
+    v = jnp.asarray(rng.normal(size=(n, n, n, 3)), jnp.float32)
+    has = jnp.asarray(rng.uniform(size=(n, n, n)) < 0.7)
+    q0 = jnp.asarray([[0.5, 0.3, 0.5, 0.0, 0.0, 0.0], [0.4, 0.2, 0.6, 0.3, 0.0, 0.2],
+                      [0.6, 0.5, 0.45, 0.0, 1.0, 0.0]], jnp.float32) + 0.00123
+    q1 = q0 + 0.002
+
+    def one(a, b):
+        return collide_tool(spec, a, b, 666.0, 1e-4, v, has, contact="band")
+
+    batched = np.asarray(jax.jit(jax.vmap(one))(q0, q1))
+    for i in range(len(q0)):
+        alone = np.asarray(jax.jit(one)(q0[i], q1[i]))
+        assert (np.abs(alone - np.asarray(v)).max(-1) > 0).sum() > 10
+        np.testing.assert_allclose(batched[i], alone, rtol=1e-4, atol=3e-3)
