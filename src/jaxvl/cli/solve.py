@@ -226,8 +226,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--contact", choices=("window", "band"), default="window",
                    help="where the tool contact runs: every node of a cube around each "
                         "body (the stored results'), or only the nodes in its contact band "
-                        "(the same physics up to float rounding; 1.7-2.3x faster for the "
-                        "board, knife, rolling pin and double pushers on this CPU)")
+                        "(the same physics up to float rounding; a solver iteration "
+                        "1.35-1.9x faster with the board, the knife or the double pushers "
+                        "on a 2-core CPU: benchmarks/results/contact.json)")
     p.add_argument("--out", default=None, help="results directory (default runs/TASK/METHOD)")
     p.add_argument("--checkpoint-every", type=int, default=25, metavar="N",
                    help="write each stage's checkpoint every N iterations (a killed run "

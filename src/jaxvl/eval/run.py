@@ -51,6 +51,7 @@ from jaxvl.dsl import DSLError
 from jaxvl.dsl import parse as dsl_parse
 from jaxvl.eval.metrics import stage_metrics
 from jaxvl.sim import TOOLS, SimConfig, get_tool
+from jaxvl.sim.config import ADDED_FIELDS
 from jaxvl.solve.io import (
     UnreadableFileError,
     atomic_write_json,
@@ -234,16 +235,12 @@ def solve_record(scfg: SolveConfig) -> dict:
     return d
 
 
-# SimConfig fields added after results were stored, with the value those were solved with.
-# A config at that value leaves the field out of its record, so the key of every stored
-# result stays what it was; another value enters the record and keys a result of its own.
-_SIM_ADDED = {"contact": "window"}
-
-
 def sim_record(cfg: SimConfig) -> dict:
-    """The simulator settings as stored in a result's config (and hashed into its key)."""
+    """The simulator settings as stored in a result's config (and hashed into its key):
+    every field but those added later (`jaxvl.sim.config.ADDED_FIELDS`) at the value the
+    stored results were solved with, so their keys stay what they were."""
     d = dataclasses.asdict(cfg)
-    for k, default in _SIM_ADDED.items():
+    for k, default in ADDED_FIELDS.items():
         if d.get(k) == default:
             d.pop(k)
     return d

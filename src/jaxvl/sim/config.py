@@ -26,6 +26,12 @@ from flax import struct
 MAX_GRID = 512
 MAX_SUBSTEPS = 10_000
 
+# Fields added after task files and results were stored, with the value those were made
+# with. A record of a config (a task's `sim`, a result's config and its key) leaves such a
+# field out at that value, so every file and key made before it stays as it was; another
+# value is recorded.
+ADDED_FIELDS = {"contact": "window"}
+
 
 @struct.dataclass
 class SimConfig:

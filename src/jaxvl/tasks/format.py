@@ -208,8 +208,13 @@ def _normalise_sim(sim) -> dict:
 
 
 def sim_dict(cfg) -> dict:
-    """The fields of a `SimConfig` as a plain dict (tuples kept), for `Task.sim`."""
-    return {f.name: getattr(cfg, f.name) for f in dataclasses.fields(cfg)}
+    """The fields of a `SimConfig` as a plain dict (tuples kept), for `Task.sim`; a field
+    added after the task files were written (`jaxvl.sim.config.ADDED_FIELDS`) only where it
+    is not at the value they were made with, so that a task made again is the same file."""
+    from jaxvl.sim.config import ADDED_FIELDS
+
+    return {f.name: getattr(cfg, f.name) for f in dataclasses.fields(cfg)
+            if f.name not in ADDED_FIELDS or getattr(cfg, f.name) != ADDED_FIELDS[f.name]}
 
 
 # ----------------------------------------------------------------------------- writing
