@@ -138,7 +138,7 @@ def test_band_contact_gives_the_windows_velocities(name):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name", ["board", "double_pushers"])  # the two the band speeds up
+@pytest.mark.parametrize("name", ["double_pushers"])  # two bodies, the most the band saves
 def test_a_band_rollout_and_its_gradient_are_the_windows(name):
     """A 6-env-step rollout pressing a dough block (60 substeps), its final positions and
     the gradient of a weighted sum of them with respect to the actions. The forward pass

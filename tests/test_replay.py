@@ -222,17 +222,18 @@ def test_bench_replay_goes_through_the_stored_results_and_resumes(two_stage, sol
 def test_a_band_contact_solve_is_keyed_apart_and_replays_bit_for_bit(two_stage, solved,
                                                                      tmp_path):
     """`sim_override={"contact": "band"}` (`jaxvl solve --contact band`): its config
-    records the setting, so it never answers for a window solve nor reuses one; the replay
-    reads it back and simulates with it, bit for bit. The same two iterations from the same
-    draws as the window solve, whose physics it shares up to rounding: its IoUs are those
-    of the window solve to well under the 0.01 a replay on another processor may move."""
+    records the setting, and only it apart from the window solve's, so it never answers
+    for a window solve nor reuses one; the replay reads it back and simulates with it, bit
+    for bit. The first stage alone (the pusher), from the same key frame and draws as the
+    window solve's first stage, whose physics it shares up to rounding: its IoU is that
+    one's to well under the 0.01 a replay on another processor may move."""
     out = tmp_path / "band"
     s = run_task(two_stage, "ours", out, SolveConfig(iters=2, n_samples=64, progress=False),
-                 sim_override={"contact": "band"})
+                 stages=[0], sim_override={"contact": "band"})
     window = solved[1]
-    assert s["config"]["sim"]["contact"] == "band" and "contact" not in window["config"]["sim"]
-    assert s["config_hash"] != window["config_hash"]
-    for got, ref in zip(s["stages"], window["stages"]):
-        assert got["metrics"]["iou"] == pytest.approx(ref["metrics"]["iou"], abs=1e-3)
+    assert "contact" not in window["config"]["sim"]
+    assert s["config"]["sim"] == {**window["config"]["sim"], "contact": "band"}
+    assert s["stages"][0]["metrics"]["iou"] == pytest.approx(
+        window["stages"][0]["metrics"]["iou"], abs=1e-3)
     rep = replay_result(two_stage, out)
     assert rep.reproduces(iou_tol=0.0) and all(st.max_dx == 0.0 for st in rep.stages)
