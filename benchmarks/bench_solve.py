@@ -787,15 +787,21 @@ def _duration(seconds: float) -> str:
 def status_report(cells: list[tuple[str, str, int, Path, int]], iters: int,
                   max_iters: int | None = None, records: dict | None = None,
                   tasks: dict | None = None,
-                  others: list[tuple[str, str, int, Path, int]] = ()) -> str:
+                  others: list[tuple[str, str, int, Path, int]] = (),
+                  plain: list[tuple[str, str, int, Path, int]] = (),
+                  plain_what: str = "the default settings") -> str:
     """What `--status` prints: every (task, method, seed) of the selection as done,
     outdated (the next run solves it again: stored with other settings than `records`,
     results dir -> today's solve record, or a stage that today's task, from `tasks`, name
     -> Task, would solve again), being solved (and how far), stopped part-way, or not started,
     and an estimate of the solve time left from the stored results' time per stage (the
     same method's median, else every method's; an outdated result's time counts too).
-    Where the selection has none stored, the pace is taken from `others`: cells outside it
-    at the same settings (other tasks or methods), and the last line says so."""
+    Where the selection has none stored, the pace is taken from `plain`: the selection's
+    own tasks, methods and seeds at this budget without its opt-in settings (`plain_what`
+    names them: a 4-start solve costs about what a 1-start solve of the same task does,
+    where another task's 4-start solve can take three times as long per stage), else from
+    `others`: cells outside it at the same settings (other tasks or methods), and the last
+    line says which."""
     records = records or {}
     tasks = tasks or {}
     prog = [(t, m, k, d, n, cell_progress(d, n, m, iters, records.get(d), tasks.get(t)))
@@ -808,12 +814,17 @@ def status_report(cells: list[tuple[str, str, int, Path, int]], iters: int,
     # else the same method's anywhere, else every method's
     stored = by_state["done"] + by_state["outdated"] + [  # an outdated one being redone too
         c for c in by_state["running"] if "seconds" in c[5]]
-    elsewhere = False
-    if not stored and others:  # then other tasks' solves at this budget, read as stored
-        mine = {d for *_, d, _ in cells}
-        stored = [(t, m, k, d, n, p) for t, m, k, d, n in others if d not in mine
+    elsewhere = ""
+    mine = {d for *_, d, _ in cells}
+    for pool, what in ((plain, f"the same tasks' and methods' solves at {plain_what}"),
+                       (others, "other tasks', methods' or seeds' solves at these settings")):
+        if stored:
+            break
+        # then the same cells without the opt-ins, or other tasks' solves at this budget,
+        # read as stored
+        stored = [(t, m, k, d, n, p) for t, m, k, d, n in pool if d not in mine
                   if (p := cell_progress(d, n, m, iters))["state"] in ("done", "outdated")]
-        elsewhere = bool(stored)
+        elsewhere = what if stored else ""
     here_cpu = cpu_model()
     pace = {True: defaultdict(list), False: defaultdict(list)}  # on this processor?
     for t, m, k, d, n, p in stored:
@@ -869,8 +880,7 @@ def status_report(cells: list[tuple[str, str, int, Path, int]], iters: int,
                "on this processor" if n_here else
                f"the pace of the {len(stored)} {_ones(len(stored))}, none solved on this "
                "processor")
-            + (" (none of the selection is stored: other tasks', methods' or seeds' solves "
-               "at these settings)" if elsewhere else "")
+            + (f" (none of the selection is stored: {elsewhere})" if elsewhere else "")
             + ": the same method's median time per stage, or every method's where it has "
             "none" + (f"; a stage running on past its {iters} iterations (up to "
                       f"{max_iters}) counts as done" if on_past else "") if every else
@@ -1118,8 +1128,18 @@ def main(argv=None) -> int:
         patience=args.patience, starts=args.starts, hinge_width=args.hinge_width,
         lr_schedule=args.lr_schedule)))
         for _, m, k, d, _ in cells}
+    # the selection's own cells without its opt-in settings: the pace where none of the
+    # selection is stored (a --starts 4 run's first --status)
+    opt_ins = [f"--{k} {v}" for k, v, default in (
+        ("patience", args.patience, None), ("starts", args.starts, 1),
+        ("hinge-width", args.hinge_width, 0.0), ("lr-schedule", args.lr_schedule, "constant"))
+        if v != default]
+    plain = [(t.name, m, k, result_dir(t.name, m, iters, args.init, args.max_iters, k),
+              len(t.stages)) for t, m in jobs for k in seeds] if opt_ins else []
+    plain_what = "this budget without " + " ".join(opt_ins)
     if args.status:
-        print(status_report(cells, iters, args.max_iters, records, by_name, others))
+        print(status_report(cells, iters, args.max_iters, records, by_name, others, plain,
+                            plain_what))
         return 0
     t0 = time.perf_counter()
     if not args.table_only:
@@ -1127,7 +1147,7 @@ def main(argv=None) -> int:
                  args.starts, args.hinge_width, args.lr_schedule)
                 for t, m in jobs for k in seeds]
         report = status_report(cells, iters, args.max_iters, records, by_name,
-                               others).splitlines()
+                               others, plain, plain_what).splitlines()
         # what is stored is read back, not solved again; say so, and what is left
         print(f"{report[0]}; {args.jobs} process(es)"
               + (f"\n{report[-1]}" if report[-1].startswith(("about", "no stored")) else ""),

@@ -779,8 +779,8 @@ def test_the_time_left_is_at_this_processor_s_pace_where_it_has_solved(bench, tm
     the selection's were solved here: another processor's can be half or twice as fast."""
     from jaxvl.compile_cache import cpu_model
 
-    def cell(name, method, seconds=None, cpu=None, n=1):
-        d = tmp_path / name / method
+    def cell(name, method, seconds=None, cpu=None, n=1, sub=""):
+        d = tmp_path / name / (method + sub)
         if seconds is not None:
             d.mkdir(parents=True)
             (d / "summary.json").write_text(json.dumps({
@@ -817,6 +817,18 @@ def test_the_time_left_is_at_this_processor_s_pace_where_it_has_solved(bench, tm
     out = bench.status_report([cell("l", "ours", 300.0, there), cell("m", "ours")], 60,
                               others=others)
     assert "the pace of the 1 stored one, none solved on this processor:" in out
+    # an opt-in run (--starts 4) none of whose cells is stored: the same tasks' solves
+    # without the opt-in come before other tasks' with it (a 4-start solve of another,
+    # single-stage task can take three times as long per stage)
+    plain = [cell("i", "ours", 60.0, here, sub="_plain"), cell("i", "cpdeform", sub="_plain")]
+    out = bench.status_report(sel, 60, others=others, plain=plain,
+                              plain_what="this budget without --starts 4")
+    assert ("about 2 min of solve time left (one solve after another) at the pace of the 1 "
+            "of the 1 stored one solved on this processor (none of the selection is stored: "
+            "the same tasks' and methods' solves at this budget without --starts 4)") in out
+    # none of those stored either: other tasks' at these settings, as before
+    out = bench.status_report(sel, 60, others=others, plain=plain[1:])
+    assert "about 14 min" in out and "other tasks', methods' or seeds' solves" in out
     # a stored one being solved again (outdated, now held) still gives its pace
     from jaxvl.solve.io import exclusive
 
@@ -921,3 +933,30 @@ def test_a_new_seed_s_time_left_is_at_the_pace_of_seed_0(bench, tmp_path, monkey
     assert ("about 5 min of solve time left (one solve after another) at the pace of the 1 "
             "stored one, none solved on this processor (none of the selection is stored: "
             "other tasks', methods' or seeds' solves at these settings)") in out
+
+
+def test_an_opt_in_run_s_time_left_is_at_the_pace_of_the_same_task_without_it(
+        bench, tmp_path, monkeypatch, capsys):
+    """`--starts 4` on a task none of whose 4-start solves is stored took its pace from
+    other tasks' 4-start solves (a single-stage task's, three times as long per stage as a
+    multi-stage task's stage); the same task's 1-start solve at this budget comes first."""
+    monkeypatch.setattr(bench, "RESULTS", tmp_path)
+
+    def store(task, seconds, starts=1):
+        d = bench.result_dir(task, "ours", 100, starts=starts)
+        d.mkdir(parents=True)
+        (d / "summary.json").write_text(json.dumps({
+            "task": task, "method": "ours", "config": {"solve": {}},
+            "final": {"iou": 0.9, "success": True, "seconds": seconds}}))
+
+    store("wind_arc", 3000.0, starts=4)  # another task, at these settings
+    argv = ["--full", "--iters", "100", "--methods", "ours", "--tasks", "move_push",
+            "--status", "--starts", "4"]
+    assert bench.main(argv) == 0
+    assert "about 50 min" in capsys.readouterr().out
+    store("move_push", 600.0)  # the same task, one start
+    assert bench.main(argv) == 0
+    out = capsys.readouterr().out
+    assert ("about 10 min of solve time left (one solve after another) at the pace of the 1 "
+            "stored one, none solved on this processor (none of the selection is stored: the "
+            "same tasks' and methods' solves at this budget without --starts 4)") in out
