@@ -697,21 +697,22 @@ def record_changes(stored: dict, record: dict) -> list[str]:
             for k in sorted(set(stored) | set(now)) if stored.get(k) != now.get(k)]
 
 
-def _stored_why(task, d: Path) -> str | None:
+def _stored_why(task, d: Path) -> tuple[str | None, int]:
     """Why today's run of `task` would solve the stored result in `d` again although its
-    solver settings are today's (`check_stored`, which solves nothing), or None."""
-    from jaxvl.eval.run import check_stored
+    solver settings are today's (`check_stored`, which solves nothing), or None; and how
+    many leading stages that run reads back rather than solves."""
+    from jaxvl.eval.run import check_stored_stage
 
-    why = check_stored(task, d)
+    why, reused = check_stored_stage(task, d)
     if why is None:
-        return None
+        return None, reused
     # "task (method): stage 0 would be solved again: why (d/stage_00)" -> "stage 0: why"
     # (the line that shows it names the task, the method and that it is solved again)
     if why.startswith(f"{task.name} (") and "): " in why:
         why = why.split("): ", 1)[1].replace(" would be solved again: ", ": ", 1)
         rest, _, where = why.rpartition(" (")
         why = rest if rest and where.startswith(f"{d}/") and where.endswith(")") else why
-    return why
+    return why, reused
 
 
 def cell_progress(d: Path, n_stages: int, method: str, iters: int,
@@ -724,7 +725,9 @@ def cell_progress(d: Path, n_stages: int, method: str, iters: int,
     of an earlier random-pose version; or, given today's `task`, a stage that the run
     would solve again although the settings agree, `check_stored`'s reason: an edited
     program, a changed start or goal, a stage without the solution.npz the next one
-    starts from),
+    starts from; `stages_done`: the leading stages that run reads back, all earlier than
+    the first one `check_stored` finds stale, and `stage_seconds`: what each stage took
+    when it was stored),
     "unreadable" (a summary.json that does not parse: `why`), "running" (a process holds
     the directory now: `holder`), "stopped" (stage results or checkpoints, and nobody at
     work on them: the next run resumes there) or "missing". The two unfinished states
@@ -739,14 +742,17 @@ def cell_progress(d: Path, n_stages: int, method: str, iters: int,
                    "success": bool(s["final"]["success"]),
                    "seconds": float(s["final"]["seconds"]),
                    "cpu": (s.get("machine") or {}).get("cpu")}
-            why = None
+            why, reused = None, 0
             if record is not None:
                 why = record_changes(s["config"]["solve"], record)
                 why = "stored with other settings (" + "; ".join(why) + ")" if why else None
             if why is None and task is not None:
-                why = _stored_why(task, d)
+                why, reused = _stored_why(task, d)
             if why:
-                got.update(state="outdated", why=why)
+                got.update(state="outdated", why=why, stages_done=min(reused, n_stages),
+                           stage_frac=0.0,
+                           stage_seconds=[float(st.get("seconds", "nan"))
+                                          for st in s.get("stages") or []])
                 holder = held_by(d)
                 if holder:  # being solved again now: how far, from the files written since
                     try:
@@ -755,7 +761,9 @@ def cell_progress(d: Path, n_stages: int, method: str, iters: int,
                         since = float("inf")
                     return {"state": "running", "holder": holder, "again": why,
                             "seconds": got["seconds"], "cpu": got["cpu"],  # the old solve's
-                            **_how_far(progress(d, since), n_stages, method, iters)}
+                            "stage_seconds": got["stage_seconds"],
+                            **_how_far(progress(d, since, reused=reused), n_stages, method,
+                                       iters)}
             return got
         except UnreadableFileError as e:
             return {"state": "unreadable", "why": f"{e.path.name}: {e.reason}"}
@@ -838,9 +846,17 @@ def status_report(cells: list[tuple[str, str, int, Path, int]], iters: int,
     every = of_all[True] + of_all[False]
     left = 0.0
     for t, m, k, d, n, p in prog:
-        if p["state"] != "done" and every:
-            share = (p.get("stages_done", 0) + p.get("stage_frac", 0.0)) / n
-            left += float(np.median(per_stage(m))) * n * (1.0 - share)
+        if p["state"] == "done" or not every:
+            continue
+        i, frac = p.get("stages_done", 0), p.get("stage_frac", 0.0)
+        own = p.get("stage_seconds") or []
+        if len(own) == n and i < n and p.get("cpu") == here_cpu and np.isfinite(own).all():
+            # a stored result solved again from stage i, on this processor: its own
+            # stages' times (a push after a roll and a place takes a third of their time,
+            # where the median stage would count it as long as they are)
+            left += sum(own[i:]) - frac * own[i]
+        else:
+            left += float(np.median(per_stage(m))) * n * (1.0 - (i + frac) / n)
     counts = ", ".join(f"{len(by_state[s])} {s}" for s in
                        ("done", "outdated", "running", "stopped", "missing", "unreadable")
                        if by_state[s])
@@ -864,8 +880,11 @@ def status_report(cells: list[tuple[str, str, int, Path, int]], iters: int,
     for t, m, k, d, n, p in by_state["stopped"]:
         lines.append(where("stopped", t, m, k, p, n) + "; the next run resumes it")
     for t, m, k, d, n, p in by_state["outdated"]:
+        kept = p.get("stages_done", 0)
+        kept = (f" from stage {kept + 1} of {n} (it reads back the first {kept})"
+                if 0 < kept < n else "")
         lines.append(f"  outdated {t:24s} {m:12s}{f' seed {k}' if k else ''} {p['why']}; "
-                     "the next run solves it again")
+                     f"the next run solves it again{kept}")
     for t, m, k, d, n, p in by_state["unreadable"]:
         lines.append(f"  unreadable {t} {m}: {d}: {p['why']}")
     missing = defaultdict(list)

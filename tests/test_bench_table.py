@@ -537,6 +537,8 @@ def test_status_says_what_is_done_running_stopped_and_left(bench, tmp_path, monk
         shutil.copytree(committed / task / (src or f"{method}_100it"), d)
         s = json.loads((d / "summary.json").read_text())
         s["final"]["seconds"] = 100.0  # (the pace below; the stage keys ignore it)
+        for st in s["stages"]:  # (a result solved again from a stage counts its own)
+            st["seconds"] = 100.0 / len(s["stages"])
         (d / "summary.json").write_text(json.dumps(s))
         return d
 
@@ -618,6 +620,55 @@ def test_status_says_what_is_done_running_stopped_and_left(bench, tmp_path, monk
                 if ln.split()[:3] == ["running", "multi_rope_u", "final-only"])
     assert "being solved again (stored with other settings (iters: stored 60, now 100" in line
     assert line.split(")): ")[-1].startswith("stage 2 of 3, 30 % of its iterations")
+
+
+def test_a_result_stale_from_a_later_stage_counts_only_the_stages_left(
+        bench, tmp_path, monkeypatch, capsys):
+    """A stored 3-stage result whose last stage's program was edited is solved again from
+    that stage: the run reads the first two back. --status says so, counts the two as done
+    (multi_snowman's push, edited, was estimated at 108 min, a whole chain at the median
+    stage, where it took 17) and, on the processor that stored it, takes the time left
+    from that stage's own stored time; while it is being solved, the running line names
+    the stage it is at, not the first (the reused stages' files are older than the lock)."""
+    import shutil
+
+    import numpy as np
+
+    from jaxvl.solve.io import exclusive
+
+    d = tmp_path / "solve" / "multi_rope_u" / "final-only"
+    shutil.copytree(bench.RESULTS / "solve" / "multi_rope_u" / "final-only", d)
+    s = json.loads((d / "summary.json").read_text())
+    for st, sec in zip(s["stages"], (400.0, 500.0, 120.0)):
+        st["seconds"] = sec
+    s["final"]["seconds"] = 1020.0
+    (d / "summary.json").write_text(json.dumps(s))
+    last = d / "stage_02" / "result.json"
+    last.write_text(json.dumps({**json.loads(last.read_text()), "stage_key": "0" * 16}))
+    monkeypatch.setattr(bench, "RESULTS", tmp_path)
+    argv = ["--full", "--stages", "multi", "--iters", "60", "--tasks", "multi_rope_u",
+            "--methods", "final-only", "--status"]
+
+    def status(cpu):
+        monkeypatch.setattr(bench, "cpu_model", lambda: cpu)
+        assert bench.main(argv) == 0
+        return capsys.readouterr().out.splitlines()
+
+    lines = status(s["machine"]["cpu"])
+    assert lines[1] == (f"  outdated {'multi_rope_u':24s} {'final-only':12s} stage 2: its "
+                        "program, tools, start or goal changed since it was stored; the next "
+                        "run solves it again from stage 3 of 3 (it reads back the first 2)")
+    assert lines[-1].startswith("about 2 min of solve time left")  # its own 120 s
+    # on another processor its stored times say less than the pace per stage (here its
+    # own, 1020 s over three stages), counted once, for the one stage left: 340 s
+    lines = status("another processor")
+    assert lines[-1].startswith("about 6 min of solve time left")
+    with exclusive(d):
+        np.savez(d / "stage_02" / "checkpoint_0.npz", iteration=np.int64(30))
+        lines = status(s["machine"]["cpu"])
+    assert lines[1].split()[:3] == ["running", "multi_rope_u", "final-only"]
+    assert "): stage 3 of 3, 50 % of its iterations" in lines[1]
+    assert lines[-1].startswith("about 1 min of solve time left")  # half of its 120 s
 
 
 def test_workers_share_a_gpu_s_memory_unless_the_user_chose(bench, monkeypatch):

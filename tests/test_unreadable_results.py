@@ -200,15 +200,17 @@ def test_the_command_line_says_warning_and_error_in_its_own_words(tiny, tmp_path
 
 
 def test_check_stored_says_whether_a_result_is_current_and_why_not(tiny, tmp_path):
-    from jaxvl.eval.run import check_stored
+    from jaxvl.eval.run import check_stored, check_stored_stage
 
     task_dir, solved, _ = tiny
     task = load_task(task_dir)
     assert check_stored(task, solved) is None
+    assert check_stored_stage(task, solved) == (None, len(task.stages))  # all read back
     out = shutil.copytree(solved, tmp_path / "r")
     _cut(out / "stage_00" / "solution.npz")
     assert check_stored(task, out).startswith("tiny_push (ours): stage 0 would be solved "
                                               "again: its solution.npz cannot be read")
+    assert check_stored_stage(task, out)[1] == 0  # the first stage stale: none read back
     assert not list(out.rglob("*.unreadable"))  # asking changes nothing
     (out / "summary.json").write_text("{")
     assert check_stored(task, out).startswith("summary.json cannot be read: not valid JSON")

@@ -448,7 +448,12 @@ def read_summary(path: Path) -> dict:
 
 
 class StaleResultError(RuntimeError):
-    """A stored result that today's task, code and settings would solve again."""
+    """A stored result that today's task, code and settings would solve again; `stage`:
+    the first stage that would be solved (the ones before it are read back), or None."""
+
+    def __init__(self, message: str, stage: int | None = None):
+        super().__init__(message)
+        self.stage = stage
 
 
 class OtherResultsError(RuntimeError):
@@ -642,7 +647,7 @@ def _run_stages(task, method: str, out: Path | None, scfg: SolveConfig, cfg: Sim
                    "its program, tools, start or goal changed since it was stored")
         if reuse_only:
             raise StaleResultError(f"{task.name} ({method}): stage {k} would be solved again: "
-                                   f"{why} ({sdir})")
+                                   f"{why} ({sdir})", stage=k)
         if unreadable is not None:
             moved = set_aside(unreadable.path)
             warnings.warn(f"{unreadable}; set aside as {moved.name}, and stage {k} is solved "
@@ -812,29 +817,41 @@ def check_stored(task, results_dir: Path) -> str | None:
     stage is read back whole (`run_task(reuse_only=True)`, which solves and writes
     nothing) and gives the stored final IoU, else why not (a stage would be solved again,
     a file cannot be read, the summary is not for this task)."""
+    return check_stored_stage(task, results_dir)[0]
+
+
+def check_stored_stage(task, results_dir: Path) -> tuple[str | None, int]:
+    """`check_stored`'s answer and the number of leading stages that a run would read
+    back rather than solve again: all of them for a current result, k when stage k is
+    the first one stale (an edited program in the last stage of three: 2), 0 when the
+    summary itself cannot be used."""
     results_dir = Path(results_dir)
     try:
         s = read_summary(results_dir / "summary.json")
     except FileNotFoundError:
-        return "no summary.json"
+        return "no summary.json", 0
     except UnreadableFileError as e:
-        return f"{e.path.name} cannot be read: {e.reason}"
+        return f"{e.path.name} cannot be read: {e.reason}", 0
     try:
         if s["task"] != task.name:
-            return f"it is a result of task {s['task']!r}, not {task.name!r}"
+            return f"it is a result of task {s['task']!r}, not {task.name!r}", 0
         rec = {k: v for k, v in s["config"]["solve"].items()
                if k not in DERIVED_RECORD + ("method",)}
         again = run_task(task, s["method"], results_dir, SolveConfig(**rec),
                          stages=s["config"].get("stages"), reuse_only=True)
-    except (StaleResultError, TypeError, ValueError, KeyError) as e:
-        return str(e) if not isinstance(e, KeyError) else f"summary.json lacks {e}"
+    except StaleResultError as e:
+        return str(e), e.stage or 0
+    except (TypeError, ValueError) as e:
+        return str(e), 0
+    except KeyError as e:
+        return f"summary.json lacks {e}", 0
     if again["final"]["iou"] != s["final"]["iou"]:
         return (f"final IoU {s['final']['iou']} stored, {again['final']['iou']} from its "
-                f"stages")
-    return None
+                f"stages"), 0
+    return None, len(again["stages"])
 
 
-def progress(results_dir: Path, since: float | None = None) -> dict:
+def progress(results_dir: Path, since: float | None = None, reused: int = 0) -> dict:
     """How far an unfinished solve of `results_dir` has come, from its files alone (it reads
     and writes nothing else, and takes no lock, so it can watch a running solve).
 
@@ -845,14 +862,16 @@ def progress(results_dir: Path, since: float | None = None) -> dict:
     stage (grasp-on-miss's second attempt, in `stage_K/retry1/`) once it has begun. A checkpoint that cannot be read counts nothing; one left
     by an edited program counts although the solve will drop it. With `since` (a time
     stamp: when a solve of a stored result's directory began) only the result.json files
-    written since count, so that a result being solved again is not taken for done.
+    written since count, so that a result being solved again is not taken for done, but
+    for the first `reused` stages, which that solve reads back rather than writes again
+    (`check_stored_stage`).
     """
     from jaxvl.solve.io import held_by
 
     results_dir = Path(results_dir)
     done = 0
     while (f := results_dir / f"stage_{done:02d}" / "result.json").is_file() and (
-            since is None or f.stat().st_mtime >= since):
+            since is None or done < reused or f.stat().st_mtime >= since):
         done += 1
     sdir = results_dir / f"stage_{done:02d}"
 
