@@ -1521,6 +1521,13 @@ def _():
             "Use the pusher on the floor in front of the yellow base to push the base and the "
             "white ball on it toward the back; the ball ends at the back edge of the base.",
             part_fn=lambda sc: np.concatenate([sc.object("base").x, sc.object("ball").x]),
+            # Until 2026-12-25 the program named the base alone. At 500 iterations it put
+            # the base on its key frame (own IoU 0.890) and left the ball 0.109 right and
+            # 0.044 forward of its place (own IoU 0.000): the scene scored 0.596 for a
+            # threshold of 0.61 at half the loss of the 60-iteration pass. The instruction
+            # says where the ball ends, and the IoU is the whole scene's, so the program
+            # takes the ball to its goal as well.
+            moved="ball",
         ),
     ],
 )
