@@ -1873,7 +1873,18 @@ The format is described in `jaxvl/tasks/format.py` (`task.json` + one `.npz` per
   it could score at most 0.302 for 0.60. No solution that followed those two instructions
   could pass, so they now say what the demonstrations do (the post is dragged a little to
   the left; the cube presses the bend back a little), and the programs take that object
-  to its goal as well instead of keeping it in place. It also warns on
+  to its goal as well instead of keeping it in place. Since 2026-12-25 it also warns where
+  a stage's goal moves an object by more than 0.02 that the program gives no goal (no
+  `goal`, `others_goals` or `fix_place` names it), so the loss cannot see where it ends
+  while the stage's IoU scores it. Written after `multi_snowman`'s push was seen to name
+  the base and not the ball on it (at 500 iterations it put the base on its key frame and
+  the ball 0.11 off, 0.596 for 0.61), it warns on that program, which now takes the ball
+  to its goal too. It warns on five more stages, left as they are: `multi_dumpling` stage 2 (the filling,
+  0.025, as the wrapper is folded around it), `multi_sort` stages 1 and 2 (the red cube
+  0.022, the blue 0.049, nudged by the pushes) and `multi_wrap_press_cut` stages 1 and 2
+  (the rope inside the mat, 0.077 and 0.049, pressed and cut with it); left where they
+  start, each scene still scores above its threshold (0.900, 0.843, 0.680, 0.793, 0.957
+  for 0.83, 0.70, 0.64, 0.68, 0.80). It also warns on
   `multi_wrap_press_cut`'s last key frame, where the knife has cut through the mat pressed
   onto the rope: their closest particles are 0.0022 apart, under half their spacing
   (0.0036), for 3 particles of each. That frame is only a goal, compared and never simulated from.
@@ -1884,13 +1895,17 @@ The format is described in `jaxvl/tasks/format.py` (`task.json` + one `.npz` per
   cut-off side pushed 0.04 away and said so in the instruction, a middle cut sampled at
   the middle) and `multi_press_carve_cut`'s groove (in, across, out, in time), and on
   2026-12-24 `wind_post` and `multi_rope_u`'s push (an object the demonstration moves,
-  which the program kept in place; above).
+  which the program kept in place; above), and on 2026-12-25 `multi_snowman`'s push (an
+  object the demonstration moves, which the program gave no goal; above).
 - Scale: particles at 2.5e5 per unit volume (`jaxvl.scene.DENSITY["cpu"]`); pass
   `scale="paper"` to the builders for the original's 1.25e6 (10k per 0.2^3).
 
 | name | category | stages | tools | particles | horizons | thresholds | checks | instruction (first stage) |
 |---|---|---|---|---|---|---|---|---|
 """
+
+
+PICTURES = "<!-- pictures: begin -->"  # render_pictures.py's section starts here
 
 
 def readme(tasks: list[Task]) -> str:
@@ -1917,6 +1932,14 @@ def readme(tasks: list[Task]) -> str:
         f"{len(tasks) - n_single} multi-stage.\n"
     )
     return README_HEAD + "\n".join(rows) + "\n" + tail
+
+
+def write_readme(tasks: list[Task], out: Path) -> None:
+    """`readme(tasks)` into `out`, keeping the key-frame pictures' section that
+    render_pictures.py wrote there (it was dropped whenever a task was made again)."""
+    old = out.read_text() if out.exists() else ""
+    kept = old[old.index(PICTURES):] if PICTURES in old else ""
+    out.write_text(readme(tasks) + ("\n" + kept if kept else ""))
 
 
 def main(argv=None) -> int:
@@ -1969,7 +1992,7 @@ def main(argv=None) -> int:
 
         tasks = [load_task(p) for p in list_tasks(ROOT)]
         tasks.sort(key=lambda t: (CATEGORIES.index(t.category), t.name))
-        (ROOT.parent / "README.md").write_text(readme(tasks))
+        write_readme(tasks, ROOT.parent / "README.md")
     return 1 if failed else 0
 
 

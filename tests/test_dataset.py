@@ -90,6 +90,24 @@ def test_readme_lists_every_task():
         assert f"| {p.name} |" in text, p.name
 
 
+def test_readme_is_the_generator_s_and_keeps_its_pictures(tasks, mt, tmp_path):
+    """The committed README is what make_tasks.py writes for the committed tasks, the
+    pictures' section (render_pictures.py) after it; writing it again keeps that section
+    as it is (`make_tasks.py --only X` used to drop it)."""
+    order = sorted(tasks.values(), key=lambda t: (mt.CATEGORIES.index(t.category), t.name))
+    text = (ROOT / "README.md").read_text()
+    assert mt.PICTURES in text
+    head, pictures = text.split(mt.PICTURES, 1)
+    assert head == mt.readme(order) + "\n"
+    out = tmp_path / "README.md"
+    out.write_text("stale text\n\n" + mt.PICTURES + pictures)
+    mt.write_readme(order, out)
+    assert out.read_text() == text
+    fresh = tmp_path / "fresh.md"  # no pictures yet: the table alone
+    mt.write_readme(order, fresh)
+    assert fresh.read_text() == mt.readme(order)
+
+
 @pytest.mark.slow
 def test_generator_reproduces_one_task(tasks, mt):
     """Regenerate the smallest single-stage task and compare it with the committed one."""

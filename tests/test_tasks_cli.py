@@ -180,6 +180,61 @@ def test_validate_warns_where_a_program_contradicts_its_goal(tmp_path, capsys):
     assert "'post'" in post and post.endswith("scores 0.609 for a threshold of 0.62")
 
 
+def test_validate_warns_where_a_moved_object_has_no_goal_in_the_program(tmp_path, capsys):
+    """multi_snowman's push named the base alone until 2026-12-25, and at 500 iterations
+    the loss put the base on its key frame and the ball 0.11 off (0.596 for 0.61). With
+    that program back, validate warns that the goal moves the ball and the program gives
+    it no goal, with the ball's centre displacement and the scene's IoU with the ball
+    left where the stage starts it (both recomputed here with NumPy and the metric); as
+    shipped, no line for that stage. others_goals("base") names the ball too. The shipped
+    set's other such stages are listed, so a program change that adds or removes one is
+    seen."""
+    import dataclasses
+    from pathlib import Path
+
+    from jaxvl.cli.tasks import check_goalless_objects, kept_in_place_ceiling
+    from jaxvl.eval.metrics import scene_iou
+    from jaxvl.tasks import load_task
+
+    tasks = Path(__file__).resolve().parents[1] / "dataset" / "tasks"
+    snow = load_task(tasks / "multi_snowman")
+    assert check_goalless_objects(snow) == []
+    st = snow.stages[2]
+    ask = 'require(similar(get("ball"), goal("ball"))),'
+    assert ask in st.program
+    snow.stages[2] = dataclasses.replace(st, program=st.program.replace(ask, ""))
+    (line,) = check_goalless_objects(snow)
+    start, goal = snow.keyframes[2], snow.keyframes[3]
+    ball = start.object_ids() == [o.name for o in start.objects].index("ball")
+    d = np.linalg.norm(goal.positions()[ball].mean(0) - start.positions()[ball].mean(0))
+    y = goal.positions().copy()
+    y[ball] = start.positions()[ball]
+    left = scene_iou(y, goal.positions(), snow.sim_config().n_grid)
+    assert kept_in_place_ceiling(snow, 2, ball) == pytest.approx(left)
+    assert line.startswith(f"stage 2: its goal moves 'ball' by {d:.3f} (tolerance 0.02), "
+                           "but the program gives it no goal")
+    assert line.endswith(f"left where the stage starts it, the scene scores {left:.3f} for "
+                         "a threshold of 0.61")
+    # a goal for every object but the base names the ball
+    others = 'require(similar(others("base"), others_goals("base"))),'
+    snow.stages[2] = dataclasses.replace(st, program=st.program.replace(ask, others))
+    assert check_goalless_objects(snow) == []
+    save_task(dataclasses.replace(snow, stages=[*snow.stages[:2], dataclasses.replace(
+        st, program=st.program.replace(ask, ""))]), tmp_path / "snow")
+    assert main(["tasks", "validate", str(tmp_path / "snow")]) == 0  # a warning, no failure
+    assert "warn" in capsys.readouterr().out
+    # the shipped set: objects the demonstration moves by 0.02-0.08 that the program aims
+    # nowhere (the filling in the folded dough, a cube nudged by a push, the rope inside
+    # the mat that is pressed and cut); warnings to weigh, left as they are for now
+    found = set()
+    for p in sorted(tasks.iterdir()):
+        for w in check_goalless_objects(load_task(p)):
+            found.add((p.name, w.split(":")[0], w.split("'")[1]))
+    assert found == {("multi_dumpling", "stage 2", "filling"), ("multi_sort", "stage 1", "red"),
+                     ("multi_sort", "stage 2", "blue"), ("multi_wrap_press_cut", "stage 1", "rope"),
+                     ("multi_wrap_press_cut", "stage 2", "rope")}
+
+
 def test_show_describes_a_shipped_task_and_its_stored_results(tmp_path, capsys):
     """`tasks show cut_half` prints its object, stage, instruction and program, the IoU of
     doing nothing, and one row per stored results directory. The figures are checked
@@ -285,7 +340,7 @@ def test_validate_warns_where_a_stage_succeeds_doing_nothing(root, tmp_path, cap
     out = capsys.readouterr().out
     assert (f"warn {tmp_path / 'idle'}: stage 0 succeeds without doing anything: its start "
             f"has IoU {iou0:.3f} with its goal, threshold {t.stages[0].threshold}") in out
-    assert "stage 1" not in out
+    assert "stage 1 succeeds" not in out  # (its program gives the dough no goal: warned)
 
 
 def test_validate_warns_where_the_task_leaves_its_simulator_to_defaults(root, tmp_path, capsys):

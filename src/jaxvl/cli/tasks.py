@@ -13,7 +13,9 @@ checks each stage's reference program with the DSL against the stage's key frame
 fails. It warns (without failing) where a stage's program keeps an object in place
 (`fix_place`) that the stage's own goal has moved (with how far a solution that keeps it
 there can get: the goal with that object put back, scored against the goal; below the
-stage's threshold no such solution can pass), and where two objects of a key frame
+stage's threshold no such solution can pass), where a stage's goal moves an object that
+its program gives no goal (no `goal`, `others_goals` or `fix_place` names it: the loss
+cannot see where it ends, while the stage's IoU scores it), and where two objects of a key frame
 overlap (in the last key frame, which is only ever a goal, objects pressed together in the
 demonstration may come that close). Exit status 1 if any task fails, 2 if a path given holds no task.
 
@@ -174,68 +176,128 @@ def check_idle_success(task) -> list[str]:
     return out
 
 
+def _program_calls(program: str):
+    """A program's variables bound to `get("...")` (name -> description) and every call in
+    it, nested ones included, in order. Raises DSLError where it does not parse."""
+    from jaxvl import dsl
+    from jaxvl.dsl import nodes as N
+
+    env, calls = {}, []
+    for st in dsl.parse(program).statements:
+        e = st.value if isinstance(st, N.Assign) else st.expr
+        if isinstance(st, N.Assign) and isinstance(e, N.Call) and e.func == "get" and \
+                e.args and isinstance(e.args[0], N.String):
+            env[st.name] = e.args[0].value
+        calls += list(_calls(e))
+    return env, calls
+
+
+def _objects_of(arg, env: dict, scene) -> tuple[int, ...]:
+    """The objects of `scene` an Obj argument names: a description string, a variable
+    bound to `get("...")`, `get("...")` or `others("...")`; () for any other form (a part,
+    an expression) or a description that names nothing (the checker reports that)."""
+    from jaxvl import dsl
+    from jaxvl.dsl import nodes as N
+    from jaxvl.dsl.resolve import resolve
+
+    try:
+        if isinstance(arg, N.String):
+            return resolve(arg.value, scene)
+        if isinstance(arg, N.Name) and arg.id in env:
+            return resolve(env[arg.id], scene)
+        if isinstance(arg, N.Call) and arg.func in ("get", "others") and arg.args and \
+                isinstance(arg.args[0], N.String):
+            idx = resolve(arg.args[0].value, scene)
+            if arg.func == "others":
+                idx = tuple(i for i in range(len(scene.objects)) if i not in idx)
+            return idx
+    except dsl.DSLError:
+        pass
+    return ()
+
+
+def check_goalless_objects(task, tol: float = FIXED_TOL) -> list[str]:
+    """Stages whose goal key frame moves an object (its centre by more than `tol`) that the
+    program gives no goal: no `goal("...")` or `others_goals("...")` names it, and no
+    `fix_place` keeps it. The stage's IoU scores the whole scene, and its loss cannot see
+    where that object ends, so more iterations can carry it away: `multi_snowman`'s push
+    named the base alone and, at 500 iterations, put the base on its key frame and the
+    ball 0.11 off (0.596 for 0.61). One line per such object, with the IoU the scene
+    scores with that object left where the stage starts it. Programs that do not parse are
+    left to `check_programs`, descriptions that name nothing to the checker."""
+    from jaxvl import dsl
+
+    out = []
+    for k, stage in enumerate(task.stages):
+        try:
+            env, calls = _program_calls(stage.program)
+        except dsl.DSLError:
+            continue
+        start, goal = task.keyframes[k], task.keyframes[k + 1]
+        every = set(range(len(start.objects)))
+        named: set[int] = set()
+        for c in calls:
+            if c.args and c.func in ("goal", "fix_place"):
+                named |= set(_objects_of(c.args[0], env, start))
+            elif c.args and c.func == "others_goals":
+                # others_goals("x") aims at every object but x (x itself is left open)
+                x = set(_objects_of(c.args[0], env, start))
+                named |= every - x if x else set()
+        oid = start.object_ids()
+        for i, obj in enumerate(start.objects):
+            if i in named:
+                continue
+            m = oid == i
+            d = float(np.linalg.norm(goal.positions()[m].mean(0) - start.positions()[m].mean(0)))
+            if d > tol:
+                left = kept_in_place_ceiling(task, k, m)
+                out.append(f"stage {k}: its goal moves {obj.name!r} by {d:.3f} (tolerance "
+                           f"{tol}), but the program gives it no goal (no goal(...), "
+                           f"others_goals(...) or fix_place(...) names it): the loss does not "
+                           f"see where it ends, while the stage's IoU scores the whole "
+                           f"scene; left where the stage starts it, the scene scores "
+                           f"{left:.3f} for a threshold of {stage.threshold}")
+    return out
+
+
 def check_fixed_objects(task, tol: float = FIXED_TOL) -> list[str]:
     """Stages whose program keeps an object in place (`fix_place`) while the stage's own
     goal key frame has it moved: one line per such object. Objects are named in the
     program as `get("...")`, a variable bound to one, or `others("...")`; other forms are
     skipped. Programs that do not parse are left to `check_programs`."""
     from jaxvl import dsl
-    from jaxvl.dsl import nodes as N
-    from jaxvl.dsl.resolve import resolve
 
     out = []
     for k, stage in enumerate(task.stages):
         try:
-            prog = dsl.parse(stage.program)
+            env, calls = _program_calls(stage.program)
         except dsl.DSLError:
             continue
         start, goal = task.keyframes[k], task.keyframes[k + 1]
-        names = {o.name for o in start.objects}
-        env, exprs = {}, []
-        for st in prog.statements:
-            e = st.value if isinstance(st, N.Assign) else st.expr
-            if isinstance(st, N.Assign) and isinstance(e, N.Call) and e.func == "get" and \
-                    e.args and isinstance(e.args[0], N.String):
-                env[st.name] = e.args[0].value
-            exprs.append(e)
-        for e in exprs:
-            for c in _calls(e):
-                if c.func != "fix_place" or not c.args:
-                    continue
-                a = c.args[0]
-                try:
-                    if isinstance(a, N.Name) and a.id in env:
-                        idx = resolve(env[a.id], start)
-                    elif isinstance(a, N.Call) and a.func in ("get", "others") and a.args \
-                            and isinstance(a.args[0], N.String):
-                        idx = resolve(a.args[0].value, start)
-                        if a.func == "others":
-                            idx = tuple(i for i in range(len(names)) if i not in idx)
+        oid = start.object_ids()
+        for c in calls:
+            if c.func != "fix_place" or not c.args:
+                continue
+            for i in _objects_of(c.args[0], env, start):
+                m = oid == i
+                d = float(np.linalg.norm(goal.positions()[m].mean(0)
+                                         - start.positions()[m].mean(0)))
+                if d > tol:
+                    line = (f"stage {k}: the program keeps {start.objects[i].name!r} "
+                            f"in place (fix_place), but its goal has it moved {d:.3f} "
+                            f"(tolerance {tol})")
+                    ceiling = kept_in_place_ceiling(task, k, m)
+                    if ceiling < stage.threshold:
+                        line += (f"; no solution that keeps it there can pass: with "
+                                 f"every other particle where the goal has it, the scene "
+                                 f"scores {ceiling:.3f} for a threshold of "
+                                 f"{stage.threshold}")
                     else:
-                        continue
-                except dsl.DSLError:
-                    continue
-                oid = start.object_ids()
-                for i in idx:
-                    m = oid == i
-                    d = float(np.linalg.norm(goal.positions()[m].mean(0)
-                                             - start.positions()[m].mean(0)))
-                    if d > tol:
-                        line = (f"stage {k}: the program keeps {start.objects[i].name!r} "
-                                f"in place (fix_place), but its goal has it moved {d:.3f} "
-                                f"(tolerance {tol})")
-                        ceiling = kept_in_place_ceiling(task, k, m)
-                        if ceiling < stage.threshold:
-                            line += (f"; no solution that keeps it there can pass: with "
-                                     f"every other particle where the goal has it, the scene "
-                                     f"scores {ceiling:.3f} for a threshold of "
-                                     f"{stage.threshold}")
-                        else:
-                            line += (f"; a solution that keeps it there can still pass: "
-                                     f"with every other particle where the goal has it, "
-                                     f"the scene scores {ceiling:.3f} for a threshold of "
-                                     f"{stage.threshold}")
-                        out.append(line)
+                        line += (f"; a solution that keeps it there can still pass: "
+                                 f"with every other particle where the goal has it, "
+                                 f"the scene scores {ceiling:.3f} for a threshold of "
+                                 f"{stage.threshold}")
+                    out.append(line)
     return out
 
 
@@ -304,7 +366,8 @@ def _cmd_validate(args) -> int:
             n = len(t.stages)
             print(f"ok   {p} ({t.category}, {n} stage{'' if n == 1 else 's'}, "
                   f"{t.n_particles} particles)")
-        for w in (check_sim_recorded(t) + check_fixed_objects(t) + check_idle_success(t)
+        for w in (check_sim_recorded(t) + check_fixed_objects(t) + check_goalless_objects(t)
+                  + check_idle_success(t)
                   + check_overlaps(t) + ([] if args.no_programs else lint_programs(t))):
             print(f"warn {p}: {w}")
     return 2 if missing else 1 if failed else 0
