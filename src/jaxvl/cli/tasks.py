@@ -192,6 +192,19 @@ def _program_calls(program: str):
     return env, calls
 
 
+def _stage_calls(task):
+    """(k, stage, variables, calls) of each stage whose program parses (`_program_calls`);
+    the others are left to `check_programs`."""
+    from jaxvl import dsl
+
+    for k, stage in enumerate(task.stages):
+        try:
+            env, calls = _program_calls(stage.program)
+        except dsl.DSLError:
+            continue
+        yield k, stage, env, calls
+
+
 def _objects_of(arg, env: dict, scene) -> tuple[int, ...]:
     """The objects of `scene` an Obj argument names: a description string, a variable
     bound to `get("...")`, `get("...")` or `others("...")`; () for any other form (a part,
@@ -225,14 +238,8 @@ def check_goalless_objects(task, tol: float = FIXED_TOL) -> list[str]:
     ball 0.11 off (0.596 for 0.61). One line per such object, with the IoU the scene
     scores with that object left where the stage starts it. Programs that do not parse are
     left to `check_programs`, descriptions that name nothing to the checker."""
-    from jaxvl import dsl
-
     out = []
-    for k, stage in enumerate(task.stages):
-        try:
-            env, calls = _program_calls(stage.program)
-        except dsl.DSLError:
-            continue
+    for k, stage, env, calls in _stage_calls(task):
         start, goal = task.keyframes[k], task.keyframes[k + 1]
         every = set(range(len(start.objects)))
         named: set[int] = set()
@@ -265,14 +272,8 @@ def check_fixed_objects(task, tol: float = FIXED_TOL) -> list[str]:
     goal key frame has it moved: one line per such object. Objects are named in the
     program as `get("...")`, a variable bound to one, or `others("...")`; other forms are
     skipped. Programs that do not parse are left to `check_programs`."""
-    from jaxvl import dsl
-
     out = []
-    for k, stage in enumerate(task.stages):
-        try:
-            env, calls = _program_calls(stage.program)
-        except dsl.DSLError:
-            continue
+    for k, stage, env, calls in _stage_calls(task):
         start, goal = task.keyframes[k], task.keyframes[k + 1]
         oid = start.object_ids()
         for c in calls:
