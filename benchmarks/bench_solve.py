@@ -53,6 +53,8 @@ from jaxvl.solve.io import (
     atomic_write_json,
     held_by,
     read_json,
+    result_processor,
+    stage_processors,
 )
 from jaxvl.solve.optimize import OptimConfig
 from jaxvl.solve.stage import GRASP_ON_MISS, INIT_CHOICES, RANDOM_POSE_VERSION, SolveConfig
@@ -444,8 +446,9 @@ def collect(tasks, methods) -> list[dict]:
                                    if s.get("stages") and all("iters_run" in st
                                                               for st in s["stages"]) else None),
                      "seconds": s["final"]["seconds"],
-                     # the processor it was solved on (None: stored before it was recorded)
-                     "cpu": s.get("machine", {}).get("cpu"),
+                     # the processor it was solved on, or each stage's where they differ
+                     # (None: stored before it was recorded)
+                     "cpu": result_processor(s),
                      # the code that solved it (None: stored before it was recorded)
                      "commit": (s.get("code") or {}).get("commit"),
                      # "- Sample"'s random-pose version (1: stored before it was recorded)
@@ -614,7 +617,7 @@ def replay_results(tasks, names=None, out: Path | None = None, again: bool = Fal
         entry = {"summary_sha": digest, "replayed_on": cpu}
         try:
             s = read_summary(f)
-            entry["solved_on"] = s.get("machine", {}).get("cpu")
+            entry["solved_on"] = result_processor(s)
             task = by_name.get(s["task"])
             if task is None:
                 raise ReplayError(f"task {s['task']!r} is not in the task set")
@@ -669,6 +672,16 @@ def replay_summary(done: dict, fresh: set | None = None, others: dict | None = N
     ({processor: section}, read_replay_log's but this processor's), one line for each
     other processor's replays of the same results."""
     lines = [_replay_counts(done)]
+    # Solved on this processor at every stage (`solved_on` names each stage's processor
+    # where they differ): a forward rollout of the stored actions should give them bit for
+    # bit, and one that does not is named
+    same = {k: e for k, e in done.items()
+            if e["state"] == "replayed" and e.get("solved_on") == e.get("replayed_on")}
+    if same:
+        off = sorted(k for k, e in same.items() if not e["bit_for_bit"])
+        lines.append(f"  {len(same)} of the replayed were solved on this processor at every "
+                     f"stage: {len(same) - len(off)} of them bit for bit"
+                     + (f"; not: {', '.join(off)}" if off else ""))
     if fresh is not None:
         lines.append(f"  {len(fresh)} of the {len(done)} simulated in this run"
                      + (f"; the other {len(done) - len(fresh)} as the log records them "
@@ -741,7 +754,7 @@ def cell_progress(d: Path, n_stages: int, method: str, iters: int,
             got = {"state": "done", "iou": float(s["final"]["iou"]),
                    "success": bool(s["final"]["success"]),
                    "seconds": float(s["final"]["seconds"]),
-                   "cpu": (s.get("machine") or {}).get("cpu")}
+                   "cpu": result_processor(s), "stage_cpus": stage_processors(s)}
             why, reused = None, 0
             if record is not None:
                 why = record_changes(s["config"]["solve"], record)
@@ -761,6 +774,7 @@ def cell_progress(d: Path, n_stages: int, method: str, iters: int,
                         since = float("inf")
                     return {"state": "running", "holder": holder, "again": why,
                             "seconds": got["seconds"], "cpu": got["cpu"],  # the old solve's
+                            "stage_cpus": got["stage_cpus"],
                             "stage_seconds": got["stage_seconds"],
                             **_how_far(progress(d, since, reused=reused), n_stages, method,
                                        iters)}
@@ -783,9 +797,43 @@ def _how_far(p: dict, n_stages: int, method: str, iters: int) -> dict:
     full = max(1, (iters // rounds) * rounds)
     if "retry" in p:  # the stage's second attempt (grasp-on-miss), as long as the first
         return {"stages_done": min(p["stages_done"], n_stages), "retry": True,
-                "stage_frac": min(1.0, p["retry"] / full), "iterations": p["retry"]}
+                "stage_frac": min(1.0, p["retry"] / full), "iterations": p["retry"],
+                "stage_full": full, "ck_seconds": p.get("retry_seconds")}
     return {"stages_done": min(p["stages_done"], n_stages),
-            "stage_frac": min(1.0, p["iterations"] / full), "iterations": p["iterations"]}
+            "stage_frac": min(1.0, p["iterations"] / full), "iterations": p["iterations"],
+            "stage_full": full, "ck_seconds": p.get("seconds")}
+
+
+# A stage's own pace counts from this many iterations on (the first periodic checkpoint):
+# its first iteration's seconds hold the compile (a checkpoint that SIGTERM left after one
+# iteration of multi_tower's last stage read 17 s an iteration, and 2.4 h for the stage)
+LIVE_PACE_MIN_ITERS = 25
+
+
+def runs_of(method: str, n_stages: int) -> int:
+    """How many optimisations a method runs on a chain of `n_stages`: "single" one, over
+    the whole horizon with the last key frame as its goal; every other method one a stage."""
+    return 1 if method == "single" else n_stages
+
+
+def stage_weights(task_dir: Path, n_stages: int) -> list[float] | None:
+    """How long each stage of a task's chain takes per iteration against the others, from
+    its stored results (every method, budget and processor: the ratios carry over where the
+    seconds do not): the median over them of each stage's optimisation seconds per
+    iteration, over the whole's. None where none of them records its iterations."""
+    per: list[list[float]] = [[] for _ in range(n_stages)]
+    for f in sorted(Path(task_dir).glob("*/summary.json")):
+        try:
+            stages = read_summary(f).get("stages") or []
+            rates = [float(st["seconds"]) / sum(st["iters_run"]) for st in stages]
+        except (UnreadableFileError, KeyError, TypeError, ValueError, ZeroDivisionError):
+            continue
+        if len(rates) == n_stages and all(np.isfinite(rates)) and sum(rates) > 0:
+            for j, r in enumerate(rates):
+                per[j].append(r / sum(rates))
+    if not all(per):
+        return None
+    return [float(np.median(v)) for v in per]
 
 
 def _duration(seconds: float) -> str:
@@ -845,18 +893,41 @@ def status_report(cells: list[tuple[str, str, int, Path, int]], iters: int,
 
     every = of_all[True] + of_all[False]
     left = 0.0
+    n_live = n_unknown = 0
     for t, m, k, d, n, p in prog:
-        if p["state"] == "done" or not every:
+        if p["state"] == "done":
             continue
         i, frac = p.get("stages_done", 0), p.get("stage_frac", 0.0)
         own = p.get("stage_seconds") or []
-        if len(own) == n and i < n and p.get("cpu") == here_cpu and np.isfinite(own).all():
-            # a stored result solved again from stage i, on this processor: its own
+        on_here = p.get("stage_cpus") or []
+        live = p.get("ck_seconds") if p.get("iterations", 0) >= LIVE_PACE_MIN_ITERS else None
+        if (len(own) == n and i < n and len(on_here) == n
+                and all(c == here_cpu for c in on_here[i:]) and np.isfinite(own).all()):
+            # a stored result solved again from stage i, its stages from i on solved on this
+            # processor (the ones before may have been solved elsewhere): their own
             # stages' times (a push after a roll and a place takes a third of their time,
             # where the median stage would count it as long as they are)
             left += sum(own[i:]) - frac * own[i]
+        elif live and i < runs_of(m, n) and p["state"] in ("running", "stopped"):
+            # a stage under way: its own pace so far (its checkpoints' seconds per
+            # iteration, on whatever this machine is doing beside it), and the stages after
+            # it at that pace weighed by the task's stored ratio between stages (the first
+            # 50 iterations of a tower's first stage took 13 s each at 500, where the median
+            # stage gave the whole chain 77 min; its third stage takes 0.4 of its first's
+            # time per iteration)
+            rate = live / p["iterations"]
+            w = stage_weights(d.parent, n) if runs_of(m, n) > 1 else None
+            w = [1.0] * n if w is None or w[i] <= 0 else w
+            left += rate * (max(0, p["stage_full"] - p["iterations"])
+                            + p["stage_full"] * sum(w[j] / w[i]
+                                                    for j in range(i + 1, runs_of(m, n))))
+            n_live += 1
+        elif every:
+            # (the pace per stage is a stored solve's seconds over the task's stages, for
+            # "single" too, whose one optimisation spans them all)
+            left += float(np.median(per_stage(m))) * n * (1.0 - (i + frac) / runs_of(m, n))
         else:
-            left += float(np.median(per_stage(m))) * n * (1.0 - (i + frac) / n)
+            n_unknown += 1
     counts = ", ".join(f"{len(by_state[s])} {s}" for s in
                        ("done", "outdated", "running", "stopped", "missing", "unreadable")
                        if by_state[s])
@@ -865,10 +936,12 @@ def status_report(cells: list[tuple[str, str, int, Path, int]], iters: int,
     def where(state, t, m, k, p, n):
         seed = f" seed {k}" if k else ""
         beyond = max_iters is not None and p.get("iterations", 0) > iters
-        at = (f"stage {p['stages_done'] + 1} of {n}, " if n > 1 else "") + \
+        at = (f"stage {p['stages_done'] + 1} of {n}, " if runs_of(m, n) > 1 else "") + \
             ("its retry with the grasp script, " if p.get("retry") else "") + \
             (f"{p['iterations']} of up to {max_iters} iterations (not at its key frame "
              f"after {iters})" if beyond else f"{100 * p['stage_frac']:.0f} % of its iterations")
+        if p.get("ck_seconds") and p.get("iterations", 0) >= LIVE_PACE_MIN_ITERS:  # its pace
+            at += f" at {p['ck_seconds'] / p['iterations']:.1f} s an iteration"
         if p.get("again"):
             at = f"being solved again ({p['again']}): {at}"
         return f"  {state:8s} {t:24s} {m:12s}{seed} {at}"
@@ -893,17 +966,30 @@ def status_report(cells: list[tuple[str, str, int, Path, int]], iters: int,
     for m, ts in missing.items():
         lines.append(f"  not started, {m} ({len(ts)}): {', '.join(ts)}")
     if len(by_state["done"]) < len(prog):
-        lines.append(
-            f"about {_duration(left)} of solve time left (one solve after another) at "
-            + (f"the pace of the {n_here} of the {len(stored)} {_ones(len(stored))} solved "
-               "on this processor" if n_here else
-               f"the pace of the {len(stored)} {_ones(len(stored))}, none solved on this "
-               "processor")
-            + (f" (none of the selection is stored: {elsewhere})" if elsewhere else "")
-            + ": the same method's median time per stage, or every method's where it has "
-            "none" + (f"; a stage running on past its {iters} iterations (up to "
-                      f"{max_iters}) counts as done" if on_past else "") if every else
-            "no stored solve at this budget to estimate the time left from")
+        live_what = (f"{n_live} under way at {'its' if n_live == 1 else 'their'} own pace "
+                     f"so far (seconds per iteration from {'its' if n_live == 1 else 'their'} "
+                     "checkpoints, the stages after weighed by the task's stored stage "
+                     "times)")
+        n_rest = len(prog) - len(by_state["done"]) - n_live
+        if every and n_rest:
+            lines.append(
+                f"about {_duration(left)} of solve time left (one solve after another) at "
+                + (f"{live_what}, the rest at " if n_live else "")
+                + (f"the pace of the {n_here} of the {len(stored)} {_ones(len(stored))} "
+                   "solved on this processor" if n_here else
+                   f"the pace of the {len(stored)} {_ones(len(stored))}, none solved on "
+                   "this processor")
+                + (f" (none of the selection is stored: {elsewhere})" if elsewhere else "")
+                + ": the same method's median time per stage, or every method's where it "
+                "has none" + (f"; a stage running on past its {iters} iterations (up to "
+                              f"{max_iters}) counts as done" if on_past else ""))
+        elif n_live:
+            lines.append(f"about {_duration(left)} of solve time left (one solve after "
+                         f"another) at {live_what}" + (
+                             f"; {n_unknown} more with no stored solve at this budget to "
+                             "estimate from" if n_unknown else ""))
+        else:
+            lines.append("no stored solve at this budget to estimate the time left from")
     return "\n".join(lines)
 
 

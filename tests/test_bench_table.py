@@ -75,6 +75,20 @@ def test_collect_labels_warm_started_runs(bench, tmp_path, monkeypatch):
     assert bench.solved_on(rows) == "AMD EPYC (avx2) (1); a processor not recorded (1)"
     # and each row the commit that solved it (None where it was not recorded)
     assert sorted(str(r["commit"]) for r in rows) == ["None", "abc123"]
+    # A chain whose first stages a later run read back from another processor's solve
+    # counts as of both (its summary names the later one), and a stage that says it was
+    # solved before processors were recorded is not one of the summary's.
+    def stage(cpu):
+        return {"machine": {"cpu": cpu}, "metrics": {"success": True}}
+
+    _summary(tmp_path, "t1", "ours_100it", "ours", {"iters": 100},
+             machine={"cpu": "B"}, stages=[stage("A"), stage("A"), stage("B")])
+    _summary(tmp_path, "t1", "ours-grasp_100it", "ours", {"iters": 100, "init": "grasp",
+                                                           "init_version": 2},
+             machine={"cpu": "B"}, stages=[stage(None)])
+    rows = bench.collect([T("t1")], {"ours"})
+    assert bench.solved_on(rows) == ("A for stages 1-2; B for stage 3 (1); "
+                                     "a processor not recorded (1)")
 
 
 def test_budgets_and_warm_starts_never_share_a_directory(bench):
@@ -622,6 +636,67 @@ def test_status_says_what_is_done_running_stopped_and_left(bench, tmp_path, monk
     assert line.split(")): ")[-1].startswith("stage 2 of 3, 30 % of its iterations")
 
 
+def test_a_stage_under_way_is_timed_at_its_own_pace(bench, tmp_path, monkeypatch, capsys):
+    """A stage with checkpoints that record their seconds is timed at its own pace, and
+    the stages after it at that pace weighed by the task's stored stage times (any budget:
+    the ratios between stages carry over where the seconds do not). multi_tower's first
+    stage at 500 once took 13 s an iteration (its first 50), where the median stored stage
+    gave the chain 77 min. A stopped solve whose checkpoints lack seconds, with nothing stored at its
+    budget, is said to have no estimate."""
+    import numpy as np
+
+    res = tmp_path / "solve" / "multi_rope_u"
+    old = res / "ours"  # 60 iterations: the last stage half as slow an iteration
+    old.mkdir(parents=True)
+    (old / "summary.json").write_text(json.dumps({
+        "task": "multi_rope_u", "method": "ours", "config": {"solve": {"iters": 60}},
+        "final": {"success": True, "iou": 0.9, "seconds": 150.0},
+        "stages": [{"seconds": s, "iters_run": [60]} for s in (60.0, 60.0, 30.0)]}))
+    assert bench.stage_weights(res, 3) == pytest.approx([0.4, 0.4, 0.2])
+    assert bench.stage_weights(res, 2) is None  # no chain of two stored
+    d = res / "ours_500it"
+    (d / "stage_01").mkdir(parents=True)
+    (d / "stage_00").mkdir()
+    (d / "stage_00" / "result.json").write_text("{}")
+    # 100 of 500 iterations of stage 2 in 200 s: 400 more at 2 s, and stage 3's 500 at 1 s
+    np.savez(d / "stage_01" / "checkpoint_0.npz", iteration=np.int64(100),
+             seconds=np.float64(200.0))
+    monkeypatch.setattr(bench, "RESULTS", tmp_path)
+    argv = ["--full", "--stages", "multi", "--iters", "500", "--tasks", "multi_rope_u",
+            "--status"]
+    assert bench.main([*argv, "--methods", "ours"]) == 0
+    last = capsys.readouterr().out.splitlines()[-1]
+    assert last == ("about 22 min of solve time left (one solve after another) at 1 under "
+                    "way at its own pace so far (seconds per iteration from its checkpoints, "
+                    "the stages after weighed by the task's stored stage times)")
+    # without seconds in its checkpoint, and no solve stored at 500, nothing to go by
+    e = res / "final-only_500it" / "stage_00"
+    e.mkdir(parents=True)
+    np.savez(e / "checkpoint_0.npz", iteration=np.int64(25))
+    assert bench.main([*argv, "--methods", "ours,final-only"]) == 0
+    last = capsys.readouterr().out.splitlines()[-1]
+    assert last.startswith("about 22 min of solve time left (one solve after another) at 1 ")
+    assert last.endswith("; 1 more with no stored solve at this budget to estimate from")
+    assert bench.main([*argv, "--methods", "final-only"]) == 0
+    assert capsys.readouterr().out.splitlines()[-1] == (
+        "no stored solve at this budget to estimate the time left from")
+    # "single" runs one optimisation over the whole chain: no stage of three, none after
+    g = res / "single_500it" / "stage_00"
+    g.mkdir(parents=True)
+    np.savez(g / "checkpoint_0.npz", iteration=np.int64(50), seconds=np.float64(300.0))
+    assert bench.main([*argv, "--methods", "single"]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert out[1] == (f"  stopped  {'multi_rope_u':24s} {'single':12s} 10 % of its "
+                      "iterations at 6.0 s an iteration; the next run resumes it")
+    assert out[-1].startswith("about 45 min of solve time left")  # 450 more at 6 s
+    # one iteration's seconds are mostly its compile: no pace from them
+    np.savez(g / "checkpoint_0.npz", iteration=np.int64(1), seconds=np.float64(17.0))
+    assert bench.main([*argv, "--methods", "single"]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert "s an iteration" not in out[1] and out[-1] == (
+        "no stored solve at this budget to estimate the time left from")
+
+
 def test_a_result_stale_from_a_later_stage_counts_only_the_stages_left(
         bench, tmp_path, monkeypatch, capsys):
     """A stored 3-stage result whose last stage's program was edited is solved again from
@@ -662,6 +737,13 @@ def test_a_result_stale_from_a_later_stage_counts_only_the_stages_left(
     # on another processor its stored times say less than the pace per stage (here its
     # own, 1020 s over three stages), counted once, for the one stage left: 340 s
     lines = status("another processor")
+    assert lines[-1].startswith("about 6 min of solve time left")
+    # on the processor of its first two stages, which did not solve the third (this
+    # chain's record: the third was solved on the AVX-512 EPYC), its time does not count
+    # either: the third's own 120 s are another processor's pace
+    cpus = [st["machine"]["cpu"] for st in s["stages"]]
+    assert cpus[0] == cpus[1] != cpus[2] == s["machine"]["cpu"]
+    lines = status(cpus[0])
     assert lines[-1].startswith("about 6 min of solve time left")
     with exclusive(d):
         np.savez(d / "stage_02" / "checkpoint_0.npz", iteration=np.int64(30))
@@ -1011,3 +1093,67 @@ def test_an_opt_in_run_s_time_left_is_at_the_pace_of_the_same_task_without_it(
     assert ("about 10 min of solve time left (one solve after another) at the pace of the 1 "
             "stored one, none solved on this processor (none of the selection is stored: the "
             "same tasks' and methods' solves at this budget without --starts 4)") in out
+
+
+def test_the_backfill_gives_each_stored_stage_the_machine_that_solved_it(tmp_path):
+    """benchmarks/backfill_stage_machine.py reads the results' git history: a stage takes
+    the machine of the first commit whose summary holds it as stored now, so a chain whose
+    first stage a later run read back is of two processors; a stage first stored without a
+    processor says so, where the summary names a later run's, unless the replay log has it
+    bit for bit on that processor (a replay elsewhere never is). The replay log follows the
+    summaries' new digests, and a second run changes nothing."""
+    import hashlib
+    import subprocess
+
+    spec = importlib.util.spec_from_file_location(
+        "backfill", REPO / "benchmarks" / "backfill_stage_machine.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+
+    def git(*a):
+        subprocess.run(["git", "-c", "user.name=t", "-c", "user.email=t@t", *a], cwd=tmp_path,
+                       check=True, capture_output=True)
+
+    def st(k, iou, sec):
+        return {"stage": k, "metrics": {"iou": iou, "success": True}, "seconds": sec}
+
+    def write(sub, machine, stages):
+        d = tmp_path / "benchmarks" / "results" / "solve" / "t" / sub
+        for s in stages:
+            (d / f"stage_{s['stage']:02d}").mkdir(parents=True, exist_ok=True)
+            (d / f"stage_{s['stage']:02d}" / "result.json").write_text(json.dumps(s))
+        (d / "summary.json").write_text(json.dumps({"machine": machine, "stages": stages}))
+        return d
+
+    git("init", "-q")
+    write("chain", {"cpu": "A"}, [st(0, 0.5, 10.0), st(1, 0.6, 11.0)])
+    write("old", {}, [st(0, 0.7, 12.0)])
+    write("hand", {}, [st(0, 0.75, 14.0)])
+    git("add", "-A"), git("commit", "-qm", "1")
+    # a later run reads stage 0 back and solves stage 1 again, elsewhere; another run
+    # reads the old result back and writes its processor over the summary's
+    write("chain", {"cpu": "B"}, [st(0, 0.5, 10.0), st(1, 0.8, 13.0)])
+    d_old = write("old", {"cpu": "B"}, [st(0, 0.7, 12.0)])
+    # given its processor by hand, which the replay log bears out (bit for bit there)
+    d_hand = write("hand", {"cpu": "B"}, [st(0, 0.75, 14.0)])
+    git("add", "-A"), git("commit", "-qm", "2")
+    d = d_old.parent / "chain"
+    sha = hashlib.sha256((d / "summary.json").read_bytes()).hexdigest()[:16]
+    log = tmp_path / "benchmarks" / "results" / "replay.json"
+    log.write_text(json.dumps({"format": 2, "processors": {"B": {"results": {
+        "t/chain": {"summary_sha": sha, "solved_on": "B"},
+        "t/old": {"bit_for_bit": False}, "t/hand": {"bit_for_bit": True}}}}}))
+    assert mod.main([], root=tmp_path) == 0
+    s = json.loads((d / "summary.json").read_text())
+    assert [x["machine"]["cpu"] for x in s["stages"]] == ["A", "B"]
+    assert json.loads((d / "stage_00" / "result.json").read_text())["machine"] == {"cpu": "A"}
+    assert json.loads((d_old / "stage_00" / "result.json").read_text())["machine"] == {
+        "cpu": None}
+    assert json.loads((d_hand / "stage_00" / "result.json").read_text())["machine"] == {
+        "cpu": "B"}
+    e = json.loads(log.read_text())["processors"]["B"]["results"]["t/chain"]
+    assert e == {"summary_sha": hashlib.sha256((d / "summary.json").read_bytes()).hexdigest()[:16],
+                 "solved_on": "A for stage 1; B for stage 2"}
+    before = {p: p.read_bytes() for p in tmp_path.rglob("*.json")}
+    assert mod.main([], root=tmp_path) == 0
+    assert {p: p.read_bytes() for p in tmp_path.rglob("*.json")} == before

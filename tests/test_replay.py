@@ -149,6 +149,13 @@ def test_bench_replay_goes_through_the_stored_results_and_resumes(two_stage, sol
     assert done[f"{two_stage.name}/ours"]["bit_for_bit"] is True
     assert done[f"{two_stage.name}/old"]["state"] == "not replayable"
     assert "1 replayed, 1 of them bit for bit" in bench.replay_summary(done)
+    # solved here, so bit for bit is what a replay here must give, and the summary says so
+    assert ("  1 of the replayed were solved on this processor at every stage: 1 of them "
+            "bit for bit") in bench.replay_summary(done).splitlines()
+    stale = {k: {**e, "bit_for_bit": False} if e["state"] == "replayed" else e
+             for k, e in done.items()}
+    assert (f"solved on this processor at every stage: 0 of them bit for bit; not: "
+            f"{two_stage.name}/ours") in bench.replay_summary(stale)
     cpu = bench.machine_info()["cpu"]
 
     def section(name=cpu):

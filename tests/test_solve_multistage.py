@@ -1,5 +1,6 @@
 """Multi-stage solving: stages chain through their final states; the 'single' baseline."""
 
+import json
 import shutil
 
 import numpy as np
@@ -8,6 +9,7 @@ from conftest import NO_BREAK_PROGRAM
 from conftest import PRESS_PROGRAM as PRESS
 
 from jaxvl.eval.run import run_task
+from jaxvl.solve.io import result_processor, stage_processors
 from jaxvl.solve.stage import SolveConfig
 from jaxvl.tasks import load_task
 
@@ -132,9 +134,16 @@ def test_an_edited_program_re_solves_its_stage_and_every_later_one(task, solved,
     solved.clear()
     press2 = PRESS.replace("keep(touch(c)), ", "")
     assert press2 != PRESS
+    # stage 0 as if solved on another processor: the chain is then of two, and says so
+    r0 = tmp_path / "stage_00" / "result.json"
+    rec = json.loads(r0.read_text())
+    here = rec["machine"]["cpu"]
+    r0.write_text(json.dumps({**rec, "machine": {**rec["machine"], "cpu": "another cpu"}}))
     s2 = run_task(edit(edit(task, 0, push2), 1, press2), "ours", tmp_path, SCFG)
     assert solved == ["push_press stage 1"]
     assert s2["stages"][0]["stage_key"] == keys[0] and s2["stages"][1]["stage_key"] != keys[1]
+    assert stage_processors(s2) == ["another cpu", here] and s2["machine"]["cpu"] == here
+    assert result_processor(s2) == f"another cpu for stage 1; {here} for stage 2"
 
 
 @pytest.mark.slow

@@ -93,6 +93,9 @@ def test_summary_and_files(solved, tiny_push):
     on_disk = json.loads((out / "summary.json").read_text())
     assert on_disk["task"] == "tiny_push" and on_disk["machine"]["platform"] == "cpu"
     assert on_disk["machine"]["cpu"]  # the processor, whose XLA code sets the rounding
+    # and each stage its own (a later run may read it back and solve the next elsewhere)
+    stage_json = json.loads((out / "stage_00" / "result.json").read_text())
+    assert stage_json["machine"] == on_disk["stages"][0]["machine"] == on_disk["machine"]
     code = on_disk["code"]
     assert code["version"] == __import__("jaxvl").__version__
     assert code == run_mod.CODE  # the code this process imported, not HEAD at the call

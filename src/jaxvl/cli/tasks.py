@@ -386,7 +386,7 @@ def stored_results(task_name: str, root: Path | None = None, task=None) -> list[
     also says whether today's code reads the result back whole (`stale`: None, or why not;
     `jaxvl.eval.run.check_stored`)."""
     from jaxvl.eval.run import progress
-    from jaxvl.solve.io import LOCK_NAME, held_by
+    from jaxvl.solve.io import LOCK_NAME, held_by, result_processor
 
     def how_far(p: dict) -> str:
         n = p["stages_done"]
@@ -423,7 +423,7 @@ def stored_results(task_name: str, root: Path | None = None, task=None) -> list[
                 "iou": float(s["final"]["iou"]), "success": bool(s["final"]["success"]),
                 "passed": sum(bool(st["metrics"]["success"]) for st in stages),
                 "stages": len(stages), "seconds": float(s["final"].get("seconds", 0.0)),
-                "cpu": s.get("machine", {}).get("cpu", "-"),
+                "cpu": result_processor(s) or "-",
             })
             if task is not None:
                 from jaxvl.eval.run import check_stored

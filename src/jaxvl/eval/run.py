@@ -4,7 +4,7 @@ Results layout (every file written atomically):
 
     OUT/summary.json           task, method, config, machine, code (version, git commit),
                                per-stage + final metrics
-    OUT/stage_K/result.json    the stage's metrics, losses, timing, tool poses
+    OUT/stage_K/result.json    the stage's metrics, losses, timing, tool poses, machine
     OUT/stage_K/solution.npz   best actions, per-term loss curves, final positions
     OUT/stage_K/checkpoint_R.npz  the optimiser's checkpoint while it runs
 
@@ -743,6 +743,9 @@ def _run_stages(task, method: str, out: Path | None, scfg: SolveConfig, cfg: Sim
             "instruction": st.instruction,
             "program": st.program,
             "code": summary["code"],
+            # the machine this stage was solved on: a later run that reads it back and
+            # solves the stages after it may run elsewhere (the summary names that one)
+            "machine": summary["machine"],
         }
         if attempts is not None:  # SolveConfig(init="grasp-on-miss"): what each attempt got
             result.update(attempts=attempts, attempt=chosen)
@@ -858,8 +861,10 @@ def progress(results_dir: Path, since: float | None = None, reused: int = 0) -> 
     Returns {"stages_done": the leading stages with a result.json, "iterations": the
     iterations the next stage's checkpoints have reached (CPDeform's rounds and --max-iters'
     extensions summed; 0 when none has been written), "held_by": the process that holds
-    the directory now, or None}, and "retry": the iterations reached by the retry of that
-    stage (grasp-on-miss's second attempt, in `stage_K/retry1/`) once it has begun. A checkpoint that cannot be read counts nothing; one left
+    the directory now, or None, "seconds": the optimisation seconds those checkpoints
+    record, None without any}, and "retry" and "retry_seconds": the same of the retry of
+    that stage (grasp-on-miss's second attempt, in `stage_K/retry1/`) once it has begun. A
+    checkpoint that cannot be read counts nothing; one left
     by an edited program counts although the solve will drop it. With `since` (a time
     stamp: when a solve of a stored result's directory began) only the result.json files
     written since count, so that a result being solved again is not taken for done, but
@@ -875,20 +880,24 @@ def progress(results_dir: Path, since: float | None = None, reused: int = 0) -> 
         done += 1
     sdir = results_dir / f"stage_{done:02d}"
 
-    def reached(d: Path) -> int:
-        n = 0
+    def reached(d: Path) -> tuple[int, float | None]:
+        n, secs = 0, 0.0
         for ck in sorted(d.glob("checkpoint_*.npz")) + sorted(d.glob("sub*/checkpoint_*.npz")):
             try:
                 with np.load(ck) as z:
                     n += int(z["iteration"])
+                    # the optimisation's seconds up to it (None: a checkpoint without them)
+                    secs = None if secs is None or "seconds" not in z.files else (
+                        secs + float(z["seconds"]))
             except (OSError, KeyError, ValueError, EOFError):  # torn or foreign
                 pass
-        return n
+        return n, (secs if n and secs and np.isfinite(secs) else None)
 
-    got = {"stages_done": done, "iterations": reached(sdir),
+    n, secs = reached(sdir)
+    got = {"stages_done": done, "iterations": n, "seconds": secs,
            "held_by": held_by(results_dir) if results_dir.is_dir() else None}
     if (sdir / "retry1").is_dir():
-        got["retry"] = reached(sdir / "retry1")
+        got["retry"], got["retry_seconds"] = reached(sdir / "retry1")
     return got
 
 

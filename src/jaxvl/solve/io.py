@@ -177,3 +177,41 @@ def held_by(directory: Path) -> str | None:
     except OSError:
         return None
     return None
+
+
+def stage_processors(summary: dict) -> list[str | None]:
+    """The processor each stage of a stored summary was solved on (None: not recorded).
+    A stage records its own since 2026-12-25; one stored before falls back to the
+    summary's, which names the processor of the last run that solved a stage, so it is
+    right for a chain solved in one run and may be wrong for one whose earlier stages a
+    later run read back."""
+    whole = (summary.get("machine") or {}).get("cpu")
+    return [(st["machine"] or {}).get("cpu") if isinstance(st.get("machine"), dict)
+            else whole for st in summary.get("stages") or []]
+
+
+def _stage_span(ks: list[int]) -> str:
+    """Stage numbers (0-based) in words, counted from 1: "stage 2", "stages 1-2", "stages
+    1 and 3"."""
+    ks = [k + 1 for k in ks]
+    if len(ks) == 1:
+        return f"stage {ks[0]}"
+    if ks == list(range(ks[0], ks[-1] + 1)):
+        return f"stages {ks[0]}-{ks[-1]}"
+    return "stages " + ", ".join(map(str, ks[:-1])) + f" and {ks[-1]}"
+
+
+def result_processor(summary: dict) -> str | None:
+    """The processor a stored result was solved on, or, for a chain whose stages were
+    solved on different ones, each with its stages ("A for stages 1-2; B for stage 3"):
+    XLA's CPU code, and with it a long solve's trajectory, differs between processors, so a
+    replay is bit for bit only on the processor of every stage. None: not recorded."""
+    cpus = stage_processors(summary)
+    if not cpus:
+        return (summary.get("machine") or {}).get("cpu")
+    if len(set(cpus)) == 1:
+        return cpus[0]
+    order = list(dict.fromkeys(cpus))
+    return "; ".join(f"{c or 'a processor not recorded'} for "
+                     f"{_stage_span([k for k, x in enumerate(cpus) if x == c])}"
+                     for c in order)
