@@ -8,7 +8,9 @@
 Every (task, method) run writes its own results directory under
 benchmarks/results/solve/<task>/<method>/ (atomic files, resumable: a run killed midway
 continues where it stopped), so shards run on different machines merge by copying the
-directories together; `--table-only` rebuilds the table from whatever results exist.
+directories together; `--table-only` rebuilds the table from whatever results exist,
+and `--all-tables` every stored table, each at its own settings (`--check`: only say which
+the stored results no longer give).
 The table (success rate / mean IoU per category and method) goes to
 benchmarks/results/solve_table.{json,md}, with the machine, scale and config recorded.
 
@@ -28,6 +30,7 @@ import threading
 import time
 from collections import defaultdict
 from pathlib import Path
+from typing import NamedTuple
 
 import jax
 import numpy as np
@@ -52,6 +55,7 @@ from jaxvl.solve.io import (
     UnreadableFileError,
     atomic_write_json,
     held_by,
+    json_text,
     read_json,
     result_processor,
     stage_processors,
@@ -1078,6 +1082,188 @@ def _run_job(job) -> str:
             f"success {s['final']['success']!s:5s} {time.perf_counter() - t0:6.0f} s")
 
 
+class TableSettings(NamedTuple):
+    """What a solve table is of: the mode's task set and the solver settings its rows were
+    solved at (a table holds the stored results at exactly these)."""
+
+    full: bool
+    iters: int
+    max_iters: int | None = None
+    patience: int | None = None
+    starts: int = 1
+    hinge_width: float = 0.0
+    lr_schedule: str = "constant"
+    seeds: tuple = (0,)
+
+    @classmethod
+    def of_table(cls, info: dict) -> TableSettings:
+        """The settings a stored solve_table_*.json records."""
+        return cls(info["mode"] == "full", info["iters"], info["max_iters"],
+                   info["patience"], info["starts"], info["hinge_width"],
+                   info["lr_schedule"], tuple(info.get("seeds", [0])))
+
+    @property
+    def tag(self) -> str:
+        """The tables' file tag: the mode, then each setting that differs from its
+        default, so a reduced or opt-in run never overwrites (or is mistaken for) the
+        full-budget one."""
+        default_budget = (self.iters == (500 if self.full else 60)
+                          and self.max_iters is None and self.patience is None
+                          and self.starts == 1 and not self.hinge_width
+                          and self.lr_schedule == "constant")
+        tag = "full" if self.full else "quick"
+        if not default_budget:
+            tag += f"_{budget_tag(self.iters, self.max_iters)}"
+        if self.patience is not None:
+            tag += f"_p{self.patience}"
+        if self.starts != 1:
+            tag += f"_k{self.starts}"
+        if self.hinge_width:
+            tag += f"_h{self.hinge_width:g}"
+        if self.lr_schedule != "constant":
+            tag += f"_{self.lr_schedule}"
+        if list(self.seeds) != [0]:  # several draws (or another one): their own files
+            tag += "_seeds" + "-".join(str(k) for k in self.seeds)
+        return tag
+
+    def budget(self) -> str:
+        """The budget in words, for the tables' headers."""
+        text = (f"{self.iters} Adam iterations per stage" if self.max_iters is None else
+                f"{self.iters} to {self.max_iters} Adam iterations per stage, stopping at "
+                f"the key frame")
+        if self.patience is not None:
+            text += (f", back to the best with half the step after {self.patience} "
+                     f"iterations without a new best")
+        if self.starts != 1:
+            text += (f", solved from the best of {self.starts} sampled poses after "
+                     f"{SolveConfig().probe_iters} probe iterations each")
+        if self.hinge_width:
+            text += f", comparisons' hinges rounded over {self.hinge_width:g}"
+        if self.lr_schedule != "constant":
+            text += (f", a {self.lr_schedule} step from {SolveConfig().lr:g} down to "
+                     f"{OptimConfig().min_lr:g}")
+        return text
+
+
+# Fields of a table's JSON that name the machine that built it, not what it holds.
+BUILT_ON = ("machine", "jax_devices")
+
+
+def build_tables(all_rows: list[dict], tasks, names: set, st: TableSettings,
+                 built_on: dict | None = None) -> dict:
+    """The solve table's files at settings `st` over the tasks `names`, from `all_rows`
+    (collect's rows of every stored result): {file name: JSON object or Markdown text}.
+    A table is a function of the stored results and of the machine that builds it
+    (`built_on`: its BUILT_ON fields; this one's by default), no run time in it, so
+    building it again from the same results on the same machine gives the same bytes."""
+    built_on = built_on or {"machine": machine_info(), "jax_devices": str(jax.devices())}
+    seeds = list(st.seeds)
+    rows = [r for r in all_rows
+            if r["task"] in names and r["iters"] == st.iters and r["max_iters"] == st.max_iters
+            and r["patience"] == st.patience and r["starts"] == st.starts
+            and r["hinge_width"] == st.hinge_width and r["lr_schedule"] == st.lr_schedule
+            and r["seed"] in seeds]
+    table, md = build_table(rows)
+    info = {"machine": built_on["machine"], "mode": "full" if st.full else "quick",
+            "iters": st.iters, "max_iters": st.max_iters, "patience": st.patience,
+            "starts": st.starts, "hinge_width": st.hinge_width,
+            "lr_schedule": st.lr_schedule, "seeds": seeds,
+            "tasks": sorted(names), "rows": rows, "table": table,
+            "jax_devices": built_on["jax_devices"]}
+    tag, budget = st.tag, st.budget()
+    header = (f"Solve quality ({tag}: {len(names)} tasks, {budget}, "
+              f"task-set CPU scale) on {info['machine']['device']} "
+              f"({info['machine']['cpu_count']} cores); solved on {solved_on(rows)}; "
+              f"cells: success rate / mean final IoU (runs)"
+              + (f", pooled over seeds {', '.join(map(str, seeds))}, ± the standard "
+                 f"deviation of the cell's mean IoU across seeds" if len(seeds) > 1 else "")
+              + "\n\n")
+    paired, pmd = build_paired_table(rows)
+    info["paired"] = paired
+    if pmd:
+        md += ("\n\nOurs against each baseline on the single-stage tasks both were solved "
+               "on (the cells above average over different tasks):\n\n" + pmd)
+    info["per_task"], tmd = build_task_table(rows, tasks)
+    files = {f"solve_table_{tag}.json": info}
+    if tmd:
+        md += ("\n\nEvery single-stage task: final IoU (lowest seed; best in bold, "
+               "\"(miss)\" below the task's threshold or torn where it must stay whole, "
+               "\"-\" not run):\n\n" + tmd)
+    if len(seeds) > 1:
+        md += "\n\nEvery seed's final IoU:\n\n" + build_seed_table(rows)
+    if any(old_draw(r) for r in rows):
+        md += "\n\n" + OLD_DRAW_NOTE
+    if any(no_states(r) for r in rows):
+        md += "\n\n" + NO_STATES_NOTE
+    files[f"solve_table_{tag}.md"] = header + md + "\n"
+    if any(r["stages"] > 1 for r in rows):
+        # one draw per cell: the multi-stage table shows the lowest seed's runs
+        rows_multi = [r for r in rows if r["seed"] == seeds[0]]
+        mtable, mmd = build_multi_table(rows_multi, tasks)
+        mpaired, ppmd = build_multi_paired(rows)
+        files[f"solve_multi_{tag}.json"] = {**info, "table": mtable, "multi_paired": mpaired}
+        mheader = (f"Multi-stage tasks ({tag}: {budget}, task-set CPU scale) on "
+                   f"{info['machine']['device']}; solved on "
+                   f"{solved_on([r for r in rows_multi if r['stages'] > 1])}; "
+                   + (f"seed {seeds[0]}; " if len(seeds) > 1 else "") +
+                   "cells: final IoU against the last key frame "
+                   "(best in bold); no action: the first key frame against the last\n\n")
+        if ppmd:
+            mmd += ("\n\nOurs against each other method on the draws (task, seed) both "
+                    "were solved on" + (f" (seeds {', '.join(map(str, seeds))})"
+                                        if len(seeds) > 1 else "")
+                    + "; a multi-stage cell is one draw of a chain, and the counts "
+                    "weigh a lead:\n\n" + ppmd)
+        if any(old_draw(r) for r in rows_multi if r["stages"] > 1):
+            mmd += "\n\n" + OLD_DRAW_NOTE
+        if any(no_states(r) for r in rows_multi):
+            mmd += "\n\n" + NO_STATES_NOTE
+        files[f"solve_multi_{tag}.md"] = mheader + mmd + "\n"
+    return files
+
+
+def write_tables(files: dict) -> None:
+    """Write build_tables' files into RESULTS, each atomically."""
+    for name, content in files.items():
+        if name.endswith(".json"):
+            atomic_write_json(RESULTS / name, content)
+        else:
+            atomic.write_text(RESULTS / name, content)
+
+
+def table_names(tasks, settings: TableSettings, stored: list | None = None) -> set:
+    """The tasks a table at `settings` covers: its mode's task set (every task for
+    --full, one per category for --quick), with any other tasks a stored table named."""
+    mode = tasks if settings.full else pick_quick(tasks)
+    known = {t.name for t in tasks}
+    return {t.name for t in mode} | (set(stored or ()) & known)
+
+
+def stale_tables(tasks, rewrite: bool = False) -> list[str]:
+    """Every stored solve table (solve_table_*.json and the solve_multi_* beside it)
+    built again from the stored results at the settings it records, as the machine it
+    records would build it; the names of the files that would change, and with `rewrite`
+    those tables written anew on this machine. A table goes stale when a result it holds
+    is solved again by a run at other settings (a seed-0 cell re-solved at 60 iterations
+    is in the three-seed table at 60 too), or when the code that builds it changes."""
+    all_rows = collect(tasks, set(ALL_METHODS))
+    stale = []
+    for path in sorted(RESULTS.glob("solve_table_*.json")):
+        stored = read_json(path)
+        settings = TableSettings.of_table(stored)
+        names = table_names(tasks, settings, stored.get("tasks"))
+        files = build_tables(all_rows, tasks, names, settings,
+                             {k: stored.get(k) for k in BUILT_ON})
+        changed = [name for name, content in files.items()
+                   if not (RESULTS / name).exists()
+                   or (RESULTS / name).read_text() != (
+                       json_text(content) if name.endswith(".json") else content)]
+        stale += changed
+        if rewrite and changed:
+            write_tables(build_tables(all_rows, tasks, names, settings))
+    return stale
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     mode = ap.add_mutually_exclusive_group()
@@ -1104,6 +1290,12 @@ def main(argv=None) -> int:
                          "'constant': the original's); own results/table")
     ap.add_argument("--shard", default="1/1", help="i/n: run every n-th (task, method) from i")
     ap.add_argument("--table-only", action="store_true")
+    ap.add_argument("--all-tables", action="store_true",
+                    help="rebuild every stored solve table from the stored results, each "
+                         "at the settings it records (its own --iters, --seeds, ...)")
+    ap.add_argument("--check", action="store_true",
+                    help="with --all-tables: write nothing; list the tables that would "
+                         "change and exit 1 if any would")
     ap.add_argument("--verify", action="store_true",
                     help="solve nothing: list the stored results that today's tasks and code "
                          "would solve again (exit 1 if any)")
@@ -1149,6 +1341,8 @@ def main(argv=None) -> int:
         ap.error(f"--starts must be >= 1; got {args.starts}")
     if args.again and not args.replay:
         ap.error("--again goes with --replay")
+    if args.check and not args.all_tables:
+        ap.error("--check goes with --all-tables")
     if not args.hinge_width >= 0:
         ap.error(f"--hinge-width must be >= 0; got {args.hinge_width}")
     try:
@@ -1165,6 +1359,15 @@ def main(argv=None) -> int:
         n = len(list((RESULTS / "solve").glob("*/*/summary.json")))
         print(f"{n - len(stale)} of {n} stored results are current")
         return 1 if stale else 0
+    if args.all_tables:
+        stale = stale_tables(tasks, rewrite=not args.check)
+        n = len(list(RESULTS.glob("solve_table_*.json")))
+        for name in stale:
+            print(("stale: " if args.check else "rebuilt: ") + name)
+        print(f"{n} stored tables: {len(stale)} file(s) "
+              + ("stale" if args.check else "rebuilt") + (", the rest current" if stale
+                                                          else ", all current"))
+        return 1 if stale and args.check else 0
     if args.replay:
         names = None if args.tasks is None else set(args.tasks.split(","))
         fresh: set = set()
@@ -1274,105 +1477,17 @@ def main(argv=None) -> int:
                     print(f.result(), flush=True)
     # Like --tasks, --methods picks what to solve now, not what the table shows: the table
     # keeps every method's stored results, so re-solving one method updates its row only.
-    names = {t.name for t in table_tasks}
-    rows = [r for r in collect(tasks, set(ALL_METHODS))
-            if r["task"] in names and r["iters"] == iters and r["max_iters"] == args.max_iters
-            and r["patience"] == args.patience and r["starts"] == args.starts
-            and r["hinge_width"] == args.hinge_width and r["lr_schedule"] == args.lr_schedule
-            and r["seed"] in seeds]
-    table, md = build_table(rows)
-    info = {"machine": machine_info(), "mode": "full" if full else "quick", "iters": iters,
-            "max_iters": args.max_iters, "patience": args.patience, "starts": args.starts,
-            "hinge_width": args.hinge_width, "lr_schedule": args.lr_schedule,
-            "seeds": seeds,
-            "tasks": sorted(names), "rows": rows, "table": table,
-            "jax_devices": str(jax.devices())}
-    # No run time in the table: it is built from the stored results alone (their own
-    # seconds are in its rows), so --table-only rebuilds the same file byte for byte.
+    settings = TableSettings(full, iters, args.max_iters, args.patience, args.starts,
+                             args.hinge_width, args.lr_schedule, tuple(seeds))
     print(f"this run: {time.perf_counter() - t0:.0f} s", flush=True)
-    # A run at another budget than its mode's default gets its own table, so a reduced
-    # full-set run never overwrites (or is mistaken for) the full-budget one.
-    default_budget = (args.iters in (None, 500 if full else 60) and args.max_iters is None
-                      and args.patience is None and args.starts == 1 and not args.hinge_width
-                      and args.lr_schedule == "constant")
-    tag = ("full" if full else "quick") + ("" if default_budget
-                                           else f"_{budget_tag(iters, args.max_iters)}")
-    if args.patience is not None:
-        tag += f"_p{args.patience}"
-    if args.starts != 1:
-        tag += f"_k{args.starts}"
-    if args.hinge_width:
-        tag += f"_h{args.hinge_width:g}"
-    if args.lr_schedule != "constant":
-        tag += f"_{args.lr_schedule}"
-    if seeds != [0]:  # several draws (or another one): never the one-draw table's files
-        tag += "_seeds" + "-".join(str(k) for k in seeds)
-    budget = (f"{iters} Adam iterations per stage" if args.max_iters is None else
-              f"{iters} to {args.max_iters} Adam iterations per stage, stopping at the key frame")
-    if args.patience is not None:
-        budget += (f", back to the best with half the step after {args.patience} "
-                   f"iterations without a new best")
-    if args.starts != 1:
-        budget += (f", solved from the best of {args.starts} sampled poses after "
-                   f"{SolveConfig().probe_iters} probe iterations each")
-    if args.hinge_width:
-        budget += f", comparisons' hinges rounded over {args.hinge_width:g}"
-    if args.lr_schedule != "constant":
-        budget += (f", a {args.lr_schedule} step from {SolveConfig().lr:g} down to "
-                   f"{OptimConfig().min_lr:g}")
-    header = (f"Solve quality ({tag}: {len(names)} tasks, {budget}, "
-              f"task-set CPU scale) on {info['machine']['device']} "
-              f"({info['machine']['cpu_count']} cores); solved on {solved_on(rows)}; "
-              f"cells: success rate / mean final IoU (runs)"
-              + (f", pooled over seeds {', '.join(map(str, seeds))}, ± the standard "
-                 f"deviation of the cell's mean IoU across seeds" if len(seeds) > 1 else "")
-              + "\n\n")
-    paired, pmd = build_paired_table(rows)
-    info["paired"] = paired
-    if pmd:
-        md += ("\n\nOurs against each baseline on the single-stage tasks both were solved "
-               "on (the cells above average over different tasks):\n\n" + pmd)
-    info["per_task"], tmd = build_task_table(rows, tasks)
-    atomic_write_json(RESULTS / f"solve_table_{tag}.json", info)
-    if tmd:
-        md += ("\n\nEvery single-stage task: final IoU (lowest seed; best in bold, "
-               "\"(miss)\" below the task's threshold or torn where it must stay whole, "
-               "\"-\" not run):\n\n" + tmd)
-    if len(seeds) > 1:
-        md += "\n\nEvery seed's final IoU:\n\n" + build_seed_table(rows)
-    if any(old_draw(r) for r in rows):
-        md += "\n\n" + OLD_DRAW_NOTE
-    if any(no_states(r) for r in rows):
-        md += "\n\n" + NO_STATES_NOTE
-    atomic.write_text(RESULTS / f"solve_table_{tag}.md", header + md + "\n")
-    print(header + md)
-    if any(r["stages"] > 1 for r in rows):
-        # one draw per cell: the multi-stage table shows the lowest seed's runs
-        rows_multi = [r for r in rows if r["seed"] == seeds[0]]
-        mtable, mmd = build_multi_table(rows_multi, tasks)
-        mpaired, ppmd = build_multi_paired(rows)
-        atomic_write_json(RESULTS / f"solve_multi_{tag}.json",
-                          {**info, "table": mtable, "multi_paired": mpaired})
-        mheader = (f"Multi-stage tasks ({tag}: {budget}, task-set CPU scale) on "
-                   f"{info['machine']['device']}; solved on "
-                   f"{solved_on([r for r in rows_multi if r['stages'] > 1])}; "
-                   + (f"seed {seeds[0]}; " if len(seeds) > 1 else "") +
-                   "cells: final IoU against the last key frame "
-                   "(best in bold); no action: the first key frame against the last\n\n")
-        if ppmd:
-            mmd += ("\n\nOurs against each other method on the draws (task, seed) both "
-                    "were solved on" + (f" (seeds {', '.join(map(str, seeds))})"
-                                        if len(seeds) > 1 else "")
-                    + "; a multi-stage cell is one draw of a chain, and the counts "
-                    "weigh a lead:\n\n" + ppmd)
-        if any(old_draw(r) for r in rows_multi if r["stages"] > 1):
-            mmd += "\n\n" + OLD_DRAW_NOTE
-        if any(no_states(r) for r in rows_multi):
-            mmd += "\n\n" + NO_STATES_NOTE
-        atomic.write_text(RESULTS / f"solve_multi_{tag}.md", mheader + mmd + "\n")
-        print("\n" + mheader + mmd)
+    files = build_tables(collect(tasks, set(ALL_METHODS)), tasks,
+                         {t.name for t in table_tasks}, settings)
+    write_tables(files)
+    print(files[f"solve_table_{settings.tag}.md"], end="")
+    multi_md = files.get(f"solve_multi_{settings.tag}.md")
+    if multi_md is not None:
+        print("\n" + multi_md, end="")
     return 0
-
 
 if __name__ == "__main__":
     try:

@@ -192,6 +192,58 @@ def test_a_table_is_rebuilt_byte_for_byte(bench, tmp_path, monkeypatch):
     assert [f.read_bytes() for f in files] == first
 
 
+
+def test_stored_tables_are_current_with_the_stored_results(bench, capsys):
+    """Every committed solve table holds what the committed results give at its own
+    settings: a result re-solved by a run at other settings (a seed-0 cell at 60
+    iterations is in the three-seed table at 60 too) must rebuild it, or the README's
+    blocks, which readme_tables checks against these tables, quote stale figures."""
+    code = bench.main(["--all-tables", "--check"])
+    out = capsys.readouterr().out
+    assert code == 0, f"run benchmarks/bench_solve.py --all-tables:\n{out}"
+    assert "all current" in out
+
+
+def test_all_tables_finds_and_rebuilds_the_tables_a_re_solve_left_stale(
+        bench, tmp_path, monkeypatch, capsys):
+    """--all-tables --check names the tables whose stored results changed since they were
+    built, as the machine each records would build it (a table built elsewhere is not
+    stale for that), and writes nothing; --all-tables rebuilds them."""
+    _two_summaries(bench, tmp_path, monkeypatch)
+    other = {**bench.machine_info(), "device": "NVIDIA H100", "cpu_count": 16}
+    with monkeypatch.context() as m:  # both tables built on another machine
+        m.setattr(bench, "machine_info", lambda: other)
+        for seeds in ("0", "0,1"):
+            assert bench.main(["--full", "--iters", "100", "--stages", "single",
+                               "--seeds", seeds, "--table-only"]) == 0
+    pooled = tmp_path / "solve_table_full_100it_seeds0-1.json"
+    assert "NVIDIA H100 (16 cores)" in pooled.with_suffix(".md").read_text()
+    assert bench.main(["--all-tables", "--check"]) == 0
+    assert "2 stored tables: 0 file(s) stale, all current" in capsys.readouterr().out
+    # ours re-solved at seed 0, and only the seed-0 table built again
+    summary = tmp_path / "solve" / "move_push" / "ours_100it" / "summary.json"
+    s = json.loads(summary.read_text())
+    s["final"]["iou"] = 0.7
+    summary.write_text(json.dumps(s))
+    assert bench.main(["--full", "--iters", "100", "--stages", "single",
+                       "--table-only"]) == 0
+    capsys.readouterr()
+    before = {f: f.read_bytes() for f in tmp_path.glob("solve_table_*")}
+    assert bench.main(["--all-tables", "--check"]) == 1
+    out = capsys.readouterr().out
+    assert "stale: solve_table_full_100it_seeds0-1.json" in out
+    assert "stale: solve_table_full_100it_seeds0-1.md" in out
+    assert "stale: solve_table_full_100it.json" not in out
+    assert {f: f.read_bytes() for f in tmp_path.glob("solve_table_*")} == before
+    assert bench.main(["--all-tables"]) == 0
+    assert "rebuilt: solve_table_full_100it_seeds0-1.json" in capsys.readouterr().out
+    assert json.loads(pooled.read_text())["table"]["ours"]["Move"]["iou"] == 0.7
+    assert "NVIDIA H100" not in pooled.with_suffix(".md").read_text()  # built here now
+    assert bench.main(["--all-tables", "--check"]) == 0
+    with pytest.raises(SystemExit):
+        bench.main(["--full", "--check"])
+    assert "--check goes with --all-tables" in capsys.readouterr().err
+
 def test_multi_stage_table_counts_stages_and_bolds_the_best(bench, tmp_path, monkeypatch):
     """The multi-stage table comes from stored summaries: final IoU per method (best in
     bold), the stages each passed (single left out: it has one), and the no-action IoU. A

@@ -58,10 +58,15 @@ def _jsonable(obj: Any) -> Any:
     return obj
 
 
+def json_text(obj: Any) -> str:
+    """obj as the indented, key-sorted JSON that atomic_write_json writes (non-finite
+    floats become null), so what a writer would write can be compared with a file."""
+    return json.dumps(_jsonable(obj), indent=2, sort_keys=True) + "\n"
+
+
 def atomic_write_json(path: Path, obj: Any) -> None:
     """Write obj as indented JSON (non-finite floats become null) atomically."""
-    text = json.dumps(_jsonable(obj), indent=2, sort_keys=True)
-    _atomic_bytes(Path(path), (text + "\n").encode())
+    _atomic_bytes(Path(path), json_text(obj).encode())
 
 
 def atomic_write_npz(path: Path, **arrays: Any) -> None:
