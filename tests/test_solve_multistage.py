@@ -40,6 +40,13 @@ def test_stages_chain_through_final_states(task, solved, tmp_path):
     shutil.copytree(solved_dir, tmp_path, dirs_exist_ok=True)
     assert len(starts) == 2
     assert [st["tool"] for st in s["stages"]] == [["pusher"], ["board"]]
+    # the board's approach comes down from above its own sampled pose, not from where the
+    # pusher was: a pose of another tool is not this one's (checked there, the board met
+    # the particles the pusher had touched, and the approach was reported as colliding)
+    board = s["stages"][1]
+    assert len(board["approach"][0]) == 2
+    np.testing.assert_array_equal(board["approach"][0][-1], board["tool_q0"][0])
+    assert board["approach"][0][0][1] > board["tool_q0"][0][1]  # from above it
     np.testing.assert_array_equal(starts[0], task.keyframes[0].positions())
     final0 = np.load(tmp_path / "stage_00" / "solution.npz")["x_final"]
     np.testing.assert_array_equal(starts[1], final0)  # stage 1 starts where stage 0 ended
@@ -142,6 +149,10 @@ def test_an_edited_program_re_solves_its_stage_and_every_later_one(task, solved,
     s2 = run_task(edit(edit(task, 0, push2), 1, press2), "ours", tmp_path, SCFG)
     assert solved == ["push_press stage 1"]
     assert s2["stages"][0]["stage_key"] == keys[0] and s2["stages"][1]["stage_key"] != keys[1]
+    # stage 0 read back still tells the stage after it which tool it left (the pusher),
+    # so the board's approach starts above its own pose here too
+    board = s2["stages"][1]
+    assert len(board["approach"][0]) == 2
     assert stage_processors(s2) == ["another cpu", here] and s2["machine"]["cpu"] == here
     assert result_processor(s2) == f"another cpu for stage 1; {here} for stage 2"
 

@@ -114,6 +114,23 @@ def test_approach_path_lifts_over_the_object():
     assert len(way) == 4 and way[1][1] > X[:, 1].max() + 0.06  # lifted above the cube
 
 
+def test_without_a_previous_pose_the_tool_comes_down_from_above_its_target():
+    """The first stage's tool, or one that takes over from another tool, has no pose of
+    its own to start from: it descends from a safe height onto its target, and a descent
+    through the cube is reported."""
+    spec = get_tool("pusher")
+    q_to = np.array([0.75, 0.1, 0.5, 0, 0, 0], np.float32)
+    way, ok = approach_path(spec, None, q_to, X)
+    assert ok and len(way) == 2
+    np.testing.assert_array_equal(way[1], q_to)
+    assert way[0][1] > X[:, 1].max() + 0.06 and np.array_equal(way[0][[0, 2, 3, 4, 5]],
+                                                                 q_to[[0, 2, 3, 4, 5]])
+    below = np.array([0.5, X[:, 1].min() + 0.01, 0.5, 0, 0, 0], np.float32)  # in the cube
+    assert not approach_path(spec, None, below, X)[1]
+    # another tool's 12-entry pose is not a start either
+    assert len(approach_path(spec, np.zeros(12, np.float32), q_to, X)[0]) == 2
+
+
 def test_refinement_never_worsens_the_score():
     spec = get_tool("gripper")
     sspec = Spec("gripper", (Constraint("grasp", ALL),))

@@ -484,16 +484,18 @@ def _check_owner(out: Path, task_name: str, method: str) -> None:
 
 
 def _solve_attempt(ctx: dict, acfg: SolveConfig, base: Path | None, required: bool,
-                   x_in, q_in, kept) -> tuple[list, np.ndarray, np.ndarray, str | None]:
-    """A stage's (sub-)stages solved once with settings `acfg` from state `x_in` (the tool's
-    last pose `q_in`; `kept`: "no-actuator-sample"'s kept tool or None), checkpoints under
+                   x_in, q_in, kept,
+                   t_in: str | None = None) -> tuple[list, np.ndarray, np.ndarray, str | None]:
+    """A stage's (sub-)stages solved once with settings `acfg` from state `x_in` (the last
+    tool `t_in` and its last pose `q_in`; `kept`: "no-actuator-sample"'s kept tool or None),
+    checkpoints under
     `base`: (their solutions, the final state, the tool's last pose, the kept tool).
     `required`: `InitNotUsed` where acfg's warm start would not apply. `ctx`: what every
     attempt at the stage shares (`_run_stages`)."""
     task, k, method, program = ctx["task"], ctx["k"], ctx["method"], ctx["program"]
     compiled, goal_frame, goal_x = ctx["compiled"], ctx["goal_frame"], ctx["goal_x"]
     scfg, frame = ctx["scfg"], task.keyframes[ctx["k"]]
-    xa, qa, sols = x_in, q_in, []
+    xa, qa, ta, sols = x_in, q_in, t_in, []
     for j, cs in enumerate(compiled):
         stream = f"{task.name}/stage {k}" + (f".{j}" if len(compiled) > 1 else "")
         if method == "no-sample-tool":
@@ -511,7 +513,13 @@ def _solve_attempt(ctx: dict, acfg: SolveConfig, base: Path | None, required: bo
         # Only the last sub-stage ends where the key frame is judged; earlier ones run
         # their `iters` as before.
         sol = solve_stage(
-            ctx["cfg"], ctx["mat"], xa, cs, goal_x, ctx["horizon"], acfg, prev_tool_q=qa,
+            ctx["cfg"], ctx["mat"], xa, cs, goal_x, ctx["horizon"], acfg,
+            # the approach starts from the previous pose of the same tool only: another
+            # tool's pose (the board's, pressing the roll) is not where this one is, and a
+            # knife or pusher checked there met the particles the board touched, so the
+            # approach of a stage that changes tools was reported as colliding (86 of the
+            # stored stages say approach_ok false, most of them after a change of tool)
+            prev_tool_q=qa if ta == cs.tool else None,
             checkpoint_dir=base if j == 0 or base is None else base / f"sub{j}",
             label=f"{task.name} stage {k}" + (f".{j}" if len(compiled) > 1 else "")
             + (f" (again, init {acfg.init})" if acfg.init != scfg.init else ""),
@@ -520,7 +528,7 @@ def _solve_attempt(ctx: dict, acfg: SolveConfig, base: Path | None, required: bo
             start_q=keep_q,
             init_required=required,
         )
-        xa, qa = sol.x_final, sol.tool_q_final
+        xa, qa, ta = sol.x_final, sol.tool_q_final, sol.tool
         if method == "no-actuator-sample" and kept is None:
             kept = sol.tool
         sols.append(sol)
@@ -588,7 +596,7 @@ def _run_stages(task, method: str, out: Path | None, scfg: SolveConfig, cfg: Sim
     object_ids = frames[0].object_ids()
     mat = frames[0].materials()
     x_cur = frames[todo[0]].positions()
-    prev_q = None
+    prev_q, prev_tool = None, None  # the last tool's last pose, and which tool it was
     solved_now = False  # whether this call solved any stage (or only read stored ones back)
     # "no-actuator-sample": the tool of the run's first (sub-)stage, which every later one
     # keeps (None until that stage is solved or read back)
@@ -633,6 +641,7 @@ def _run_stages(task, method: str, out: Path | None, scfg: SolveConfig, cfg: Sim
             if prev.get("config_hash") == chash and same_key and not ranking:
                 if sol is not None:
                     x_cur, prev_q = sol["x_final"], sol["tool_q_final"]
+                    prev_tool = (prev.get("tool") or [None])[-1]
                 else:
                     x_cur = None  # not kept; no later stage needs it
                 if method == "no-actuator-sample" and kept_tool is None:
@@ -684,8 +693,8 @@ def _run_stages(task, method: str, out: Path | None, scfg: SolveConfig, cfg: Sim
                "horizon": horizon, "cfg": cfg, "mat": mat, "scfg": scfg, "reached": reached}
 
         def attempt(acfg, base, required=False, ctx=ctx, x_in=x_cur, q_in=prev_q,
-                    tool_in=kept_tool):
-            return _solve_attempt(ctx, acfg, base, required, x_in, q_in, tool_in)
+                    tool_in=kept_tool, t_in=prev_tool):
+            return _solve_attempt(ctx, acfg, base, required, x_in, q_in, tool_in, t_in)
 
         def judged(x, x_stage0=x_stage0, goal=stage_goal, st=metric_stage):
             return stage_metrics(x_stage0, x, goal, object_ids, st, n_grid=cfg.n_grid)
@@ -717,7 +726,7 @@ def _run_stages(task, method: str, out: Path | None, scfg: SolveConfig, cfg: Sim
                         sols, x_end, q_end, kept_end, m, chosen = sols1, x1, q1, kept1, m1, 1
                     else:
                         other_seconds = sum(s.seconds for s in sols1)
-        x_cur, prev_q, kept_tool = x_end, q_end, kept_end
+        x_cur, prev_q, kept_tool, prev_tool = x_end, q_end, kept_end, sols[-1].tool
         result = {
             "stage": k, "config_hash": chash, "stage_key": skey, "metrics": m.as_dict(),
             "tool": [s.tool for s in sols], "tool_q0": [s.tool_q0 for s in sols],

@@ -355,29 +355,35 @@ def approach_path(
     """A collision-free approach: lift, move over, descend; checked against the particles.
 
     Returns the waypoints (including both ends) and whether every checked pose along
-    the path is collision-free. With no previous pose, the tool starts straight above
-    its target at a safe height.
+    the path is collision-free. `q_from` is this tool's previous pose; with none (the
+    first stage, or a stage that takes another tool, whose pose is not this one's), the
+    tool comes straight down from a safe height above its target: two waypoints.
     """
     x = jnp.asarray(x, jnp.float32)
     safe_y = float(min(np.max(np.asarray(x)[:, 1]) + tool_half_extent(spec)[1] + 0.03, 0.92))
     q_to = np.asarray(q_to, np.float32)
-    q_from = q_to.copy() if q_from is None else np.asarray(q_from, np.float32)
-    if q_from.shape != q_to.shape:  # a different tool: start above the target
-        q_from = q_to.copy()
+    if q_from is not None and np.shape(q_from) != q_to.shape:
+        q_from = None  # a tool of another pose layout: not this one's pose either
     ys = [1, 7] if spec.layout == "pair" else [1]
-    up_from, up_to = q_from.copy(), q_to.copy()
+    up_to = q_to.copy()
     for i in ys:
-        up_from[i] = max(safe_y, q_from[i])
         up_to[i] = max(safe_y, q_to[i])
-    if spec.layout != "pair":
-        up_from[3:] = q_to[3:]  # rotate (and open) while lifted
-    waypoints = [q_from, up_from, up_to, q_to]
+    if q_from is None:
+        waypoints = [up_to, q_to]
+    else:
+        q_from = np.asarray(q_from, np.float32)
+        up_from = q_from.copy()
+        for i in ys:
+            up_from[i] = max(safe_y, q_from[i])
+        if spec.layout != "pair":
+            up_from[3:] = q_to[3:]  # rotate (and open) while lifted
+        waypoints = [q_from, up_from, up_to, q_to]
     t = np.linspace(0.0, 1.0, n_check, dtype=np.float32)[:, None]
     poses = np.concatenate([a[None] * (1 - t) + b[None] * t for a, b in itertools.pairwise(waypoints)])
-    # The lift out of the previous pose starts in contact by design (it was manipulating);
-    # only the travel and the descent are checked.
-    d = jax.vmap(lambda q: jnp.min(tool_sdf(spec, q, x)))(jnp.asarray(poses))
-    ok = bool(np.all(np.asarray(d)[1:] >= clearance))
+    # The lift out of the previous pose starts in contact by design (it was manipulating),
+    # so its first pose is not checked; a descent from a safe height starts in free air.
+    d = np.asarray(jax.vmap(lambda q: jnp.min(tool_sdf(spec, q, x)))(jnp.asarray(poses)))
+    ok = bool(np.all((d if q_from is None else d[1:]) >= clearance))
     return waypoints, ok
 
 
