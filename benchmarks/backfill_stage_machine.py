@@ -73,6 +73,23 @@ def first_machines(root: Path, summary_path: Path, stages: list[dict]
     return found, named
 
 
+def follow_digests(replay: Path, log: dict, renamed: dict) -> None:
+    """Give the replay log's entries of the summaries rewritten in place their new digest:
+    `renamed` maps a summary's old digest to (its new one, its processors in words or None
+    to keep the entry's). A rewrite that changed only what was recorded about a solve, not
+    the actions a replay simulates, leaves the replays standing."""
+    if not (renamed and replay.exists()):
+        return
+    for sec in (log.get("processors") or {}).values():
+        for e in sec.get("results", {}).values():
+            if e.get("summary_sha") in renamed:
+                new, who = renamed[e["summary_sha"]]
+                e["summary_sha"] = new
+                if who is not None:
+                    e["solved_on"] = who
+    atomic_write_json(replay, log)
+
+
 def _replays_bit_for_bit(replay: dict, rel: str, cpu: str) -> bool:
     """Whether the replay log has the result `rel` replayed bit for bit on `cpu`."""
     sec = ((replay.get("processors") or {}).get(cpu) or {}).get("results") or {}
@@ -146,12 +163,7 @@ def main(argv=None, root: Path = ROOT) -> int:
             atomic_write_json(f, s)
             renamed[hashlib.sha256(before).hexdigest()[:16]] = (
                 hashlib.sha256(f.read_bytes()).hexdigest()[:16], who)
-    if renamed and replay.exists():
-        for sec in (log.get("processors") or {}).values():
-            for e in sec.get("results", {}).values():
-                if e.get("summary_sha") in renamed:
-                    e["summary_sha"], e["solved_on"] = renamed[e["summary_sha"]]
-        atomic_write_json(replay, log)
+    follow_digests(replay, log, renamed)
     print(f"{n_stages} stages without a processor: {n_set} given their own, {n_unknown} "
           f"marked as not recorded (their first summary records none, nor a replay bit for bit a later one's)")
     print(f"{len(mixed)} results solved on more than one processor:")

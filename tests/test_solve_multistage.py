@@ -259,3 +259,56 @@ def test_no_actuator_sample_keeps_the_first_tool_where_it_was(task, solved, tmp_
     rep = replay_result(task, out)
     assert [r.tools for r in rep.stages] == [["pusher"], ["pusher"]]
     assert rep.reproduces(iou_tol=0.0) and all(r.max_dx == 0.0 for r in rep.stages)
+
+
+@pytest.mark.slow
+def test_the_approach_backfill_recomputes_a_stored_stage_s_path_from_its_start(
+        push_press, solved, tmp_path):
+    """benchmarks/backfill_approach.py gives a stored stage the approach that today's
+    path gives from what the stage started from (the key frame, or the stage before's
+    solution.npz and tool): a board's approach written the old way, from the pusher's
+    pose, comes back as the solve writes it now; the replay log follows the summary's new
+    digest, and a second run changes nothing."""
+    import hashlib
+    import importlib.util
+    from pathlib import Path
+
+    repo = Path(__file__).resolve().parents[1]
+    spec = importlib.util.spec_from_file_location(
+        "backfill_approach", repo / "benchmarks" / "backfill_approach.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+
+    d = tmp_path / "benchmarks" / "results" / "solve" / "push_press" / "ours"
+    shutil.copytree(solved[0], d)
+    shutil.copytree(push_press, tmp_path / "dataset" / "tasks" / "push_press")
+    fresh = {p: json.loads(p.read_text()) for p in (d / "summary.json",
+                                                    d / "stage_01" / "result.json")}
+    pusher_end = np.load(d / "stage_00" / "solution.npz")["tool_q_final"].tolist()
+    for p, rec in fresh.items():  # the board's approach as the old path wrote it
+        st = rec["stages"][1] if p.name == "summary.json" else rec
+        st = json.loads(json.dumps(st))
+        st["approach"] = [[pusher_end, pusher_end, st["tool_q0"][0], st["tool_q0"][0]]]
+        st["approach_ok"] = False
+        if p.name == "summary.json":
+            p.write_text(json.dumps({**rec, "stages": [rec["stages"][0], st]}))
+        else:
+            p.write_text(json.dumps(st))
+    sha = hashlib.sha256((d / "summary.json").read_bytes()).hexdigest()[:16]
+    log = tmp_path / "benchmarks" / "results" / "replay.json"
+    log.write_text(json.dumps({"format": 2, "processors": {"A": {"results": {
+        "push_press/ours": {"summary_sha": sha, "solved_on": "A", "bit_for_bit": True}}}}}))
+    assert mod.main([], root=tmp_path) == 0
+    for p, rec in fresh.items():
+        now = json.loads(p.read_text())
+        want, got = ((rec["stages"][1], now["stages"][1]) if p.name == "summary.json"
+                     else (rec, now))
+        assert got["approach_ok"] == want["approach_ok"]
+        np.testing.assert_allclose(np.array(got["approach"][0]), np.array(want["approach"][0]),
+                                   rtol=0, atol=1e-7)  # float32 waypoints through JSON
+    e = json.loads(log.read_text())["processors"]["A"]["results"]["push_press/ours"]
+    assert e == {"summary_sha": hashlib.sha256((d / "summary.json").read_bytes()).hexdigest()[:16],
+                 "solved_on": "A", "bit_for_bit": True}
+    before = {p: p.read_bytes() for p in tmp_path.rglob("*.json")}
+    assert mod.main([], root=tmp_path) == 0
+    assert {p: p.read_bytes() for p in tmp_path.rglob("*.json")} == before

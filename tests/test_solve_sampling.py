@@ -131,6 +131,24 @@ def test_without_a_previous_pose_the_tool_comes_down_from_above_its_target():
     assert len(approach_path(spec, np.zeros(12, np.float32), q_to, X)[0]) == 2
 
 
+def test_a_tool_that_was_pressing_lifts_out_straight_and_turns_up_high():
+    """A tool leaves the particles it was working in (a tilted knife in its cut): the
+    lift, which starts in them by design, is not held against it, and the tool keeps its
+    angles until it is up, clear of the cube at any angle; the travel and descent are
+    checked."""
+    spec = get_tool("knife")
+    q_from = np.array([0.5, X[:, 1].max() - 0.02, 0.5, 1.0, 0.5, 0.3], np.float32)  # in it
+    q_to = np.array([0.8, 0.15, 0.5, 0, 1.47, 0], np.float32)
+    assert float(jnp.min(tool_sdf(spec, jnp.asarray(q_from), jnp.asarray(X)))) < 0
+    way, ok = approach_path(spec, q_from, q_to, X)
+    assert ok and len(way) == 4
+    np.testing.assert_array_equal(way[1][3:], q_from[3:])  # turned only once up there
+    d_up = float(jnp.min(tool_sdf(spec, jnp.asarray(way[1]), jnp.asarray(X))))
+    assert d_up > 0.03  # the tilted blade is clear of the cube at the top of the lift
+    # the same travel onto a pose inside the cube is a collision
+    assert not approach_path(spec, q_from, np.array([0.5, 0.1, 0.5, 0, 0, 0], np.float32), X)[1]
+
+
 def test_refinement_never_worsens_the_score():
     spec = get_tool("gripper")
     sspec = Spec("gripper", (Constraint("grasp", ALL),))

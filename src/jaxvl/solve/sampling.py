@@ -360,7 +360,10 @@ def approach_path(
     tool comes straight down from a safe height above its target: two waypoints.
     """
     x = jnp.asarray(x, jnp.float32)
-    safe_y = float(min(np.max(np.asarray(x)[:, 1]) + tool_half_extent(spec)[1] + 0.03, 0.92))
+    # high enough for the tool at any angle (a tilted knife reaches further down than its
+    # upright half height; one lifted by that alone still met the dough's top)
+    reach = float(np.linalg.norm(tool_half_extent(spec)))
+    safe_y = float(min(np.max(np.asarray(x)[:, 1]) + reach + 0.03, 0.92))
     q_to = np.asarray(q_to, np.float32)
     if q_from is not None and np.shape(q_from) != q_to.shape:
         q_from = None  # a tool of another pose layout: not this one's pose either
@@ -372,18 +375,22 @@ def approach_path(
         waypoints = [up_to, q_to]
     else:
         q_from = np.asarray(q_from, np.float32)
-        up_from = q_from.copy()
+        up_from = q_from.copy()  # straight up, as it was: it turns (and opens) up there
         for i in ys:
             up_from[i] = max(safe_y, q_from[i])
-        if spec.layout != "pair":
-            up_from[3:] = q_to[3:]  # rotate (and open) while lifted
         waypoints = [q_from, up_from, up_to, q_to]
     t = np.linspace(0.0, 1.0, n_check, dtype=np.float32)[:, None]
     poses = np.concatenate([a[None] * (1 - t) + b[None] * t for a, b in itertools.pairwise(waypoints)])
-    # The lift out of the previous pose starts in contact by design (it was manipulating),
-    # so its first pose is not checked; a descent from a safe height starts in free air.
     d = np.asarray(jax.vmap(lambda q: jnp.min(tool_sdf(spec, q, x)))(jnp.asarray(poses)))
-    ok = bool(np.all((d if q_from is None else d[1:]) >= clearance))
+    if q_from is None:  # a descent from a safe height starts in free air
+        return waypoints, bool(np.all(d >= clearance))
+    # The lift out of the previous pose starts in the particles by design (the tool was
+    # manipulating: a knife in its cut, a pusher pressed into the dough, a gripper round
+    # its cube) and rises out of them the way it went in, a few millimetres deeper on
+    # the way at most, so only the travel and the descent are checked. (The whole lift
+    # was once checked but its first pose, and a tool that had just done its job was
+    # reported as colliding on the way up.)
+    ok = bool(np.all(d[n_check:] >= clearance))
     return waypoints, ok
 
 
