@@ -15,7 +15,9 @@ fails. It warns (without failing) where a stage's program keeps an object in pla
 there can get: the goal with that object put back, scored against the goal; below the
 stage's threshold no such solution can pass), where a stage's goal moves an object that
 its program gives no goal (no `goal`, `others_goals` or `fix_place` names it: the loss
-cannot see where it ends, while the stage's IoU scores it), and where two objects of a key frame
+cannot see where it ends, while the stage's IoU scores it), where a `require` wants the
+tool somewhere by a time it can hardly get there in from the poses the sampler draws (at
+its top speed, `check_tool_deadlines`), and where two objects of a key frame
 overlap (in the last key frame, which is only ever a goal, objects pressed together in the
 demonstration may come that close). Exit status 1 if any task fails, 2 if a path given holds no task.
 
@@ -302,6 +304,77 @@ def check_fixed_objects(task, tol: float = FIXED_TOL) -> list[str]:
     return out
 
 
+# A require on where the tool is by a time is warned of when, from the middle of the
+# sampler's box, it needs more than this share of the most the tool can move by then: at
+# full speed straight there the tool does nothing else, while a cut must also go through
+# the material.
+DEADLINE_SHARE = 0.8
+
+
+def check_tool_deadlines(task) -> list[str]:
+    """Stages with a `require` on where the tool's centre is by a time (`require(y("knife")
+    < y(max(pcd(mat))), end=0.2)`: `jaxvl.dsl.compiler.tool_deadlines`) that the tool can
+    hardly meet from the poses the sampler draws. An action moves the tool at most its
+    `action_scale` per env step along an axis, so by the require's frame it can have moved
+    that many steps' worth; the distance left is measured from the sampler's box (the
+    program's sample(...) constraints on the stage's start key frame), with the bound on
+    that key frame (the objects the tool works may move a little meanwhile). One line where
+    it cannot be met from any pose in the box, or needs more than DEADLINE_SHARE of the
+    tool's reach from the box's middle. `multi_wrap_press_cut`'s cut wanted the knife into
+    the roll by a fifth of its 40 steps, 8 steps of 0.015, and the sampler puts it 0.105 to
+    0.140 above: at 500 iterations the knife was still above the roll at that frame."""
+    import jax.numpy as jnp
+
+    from jaxvl import dsl, sim
+    from jaxvl.dsl.compiler import Frame, compile_stage, require_frame, tool_deadlines
+    from jaxvl.solve.sampling import params_to_pose, pose_box
+
+    out = []
+    for k, stage in enumerate(task.stages):
+        start, goal = task.keyframes[k], task.keyframes[k + 1]
+        try:
+            checked = dsl.check(dsl.parse(stage.program), start, goal)
+            deadlines = tool_deadlines(checked, 0, start, goal)
+            if not deadlines:
+                continue
+            cs = compile_stage(checked, 0, start, goal)
+        except dsl.DSLError:
+            continue  # check_programs says why
+        # the first stage(...) of the program starts at the key frame; later ones do not
+        spec = sim.get_tool(cs.tool)
+        x0 = jnp.asarray(start.positions(), jnp.float32)
+        box = pose_box(spec, cs.sample.constraints, np.asarray(x0))
+        mid = 0.5 * (box.lo + box.hi)
+        for d in deadlines:
+            steps = require_frame(stage.horizon + 1, d.end)
+            reach = steps * float(spec.action_scale[d.axis])
+
+            def left(params, d=d, spec=spec, x0=x0):
+                q = params_to_pose(spec, jnp.asarray(params, jnp.float32))
+                centre = float(jnp.mean(sim.tool_body_poses(spec, q)[0], axis=0)[d.axis])
+                bound = float(d.bound(Frame(x0, q, x0, q)))
+                return max(0.0, centre - bound) if d.op == "lt" else max(0.0, bound - centre)
+
+            near = mid.copy()
+            near[d.axis] = box.lo[d.axis] if d.op == "lt" else box.hi[d.axis]
+            from_near, from_mid = left(near), left(mid)
+            ax = "xyz"[d.axis]
+            head = (f"stage {k}: {d.term} (line {d.line}) wants the tool's centre at {ax} "
+                    f"{'<' if d.op == 'lt' else '>'} its bound by {d.end:g} of the stage (env "
+                    f"step {steps} of {stage.horizon}), when the tool can have moved at most "
+                    f"{reach:.3f} along {ax}")
+            if from_near > reach:
+                out.append(f"{head}; from every pose the sampler draws it is farther: "
+                           f"{from_near:.3f} to {max(from_near, from_mid):.3f} (from the "
+                           f"box's middle {from_mid:.3f}): it cannot be met")
+            elif from_mid > DEADLINE_SHARE * reach:
+                out.append(f"{head}; from the middle of the sampler's box it is "
+                           f"{from_mid:.3f} away, {from_mid / reach:.0%} of that (from the "
+                           f"box's nearest edge {from_near:.3f}): met, if at all, only at "
+                           f"about full speed straight there; a later end gives it time")
+    return out
+
+
 def kept_in_place_ceiling(task, k: int, mask) -> float:
     """The best IoU stage `k` can reach with the particles of `mask` kept where its start
     key frame has them: the goal with those particles put back, against the goal, on the
@@ -368,6 +441,7 @@ def _cmd_validate(args) -> int:
             print(f"ok   {p} ({t.category}, {n} stage{'' if n == 1 else 's'}, "
                   f"{t.n_particles} particles)")
         for w in (check_sim_recorded(t) + check_fixed_objects(t) + check_goalless_objects(t)
+                  + ([] if args.no_programs else check_tool_deadlines(t))
                   + check_idle_success(t)
                   + check_overlaps(t) + ([] if args.no_programs else lint_programs(t))):
             print(f"warn {p}: {w}")

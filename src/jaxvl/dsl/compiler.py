@@ -251,6 +251,15 @@ def _wrap(a):
     return jnp.arctan2(jnp.sin(a), jnp.cos(a))
 
 
+def _term_name(t: Value, counts: dict) -> str:
+    """The objective's name of keep/require term `t`: "require(similar)", "keep(lt)#2"
+    (`counts`: the labels so far in the stage, updated)."""
+    cond = t.args[0]
+    label = f"{t.op}({cond.op if cond.op != 'hinge' else cond.params[0]})"
+    counts[label] = counts.get(label, 0) + 1
+    return label if counts[label] == 1 else f"{label}#{counts[label]}"
+
+
 class _StageCompiler:
     """Builds the closures of one stage. Host-side: masks, goals, pairs in NumPy."""
 
@@ -435,9 +444,7 @@ class _StageCompiler:
         counts: dict[str, int] = {}
         for t in self.stage.optimize.args:
             cond = t.args[0]
-            label = f"{t.op}({cond.op if cond.op != 'hinge' else cond.params[0]})"
-            counts[label] = counts.get(label, 0) + 1
-            names.append(label if counts[label] == 1 else f"{label}#{counts[label]}")
+            names.append(_term_name(t, counts))
             fns.append((t.op, t.params, self.value(cond)))
             if cond.op == "no_break":
                 # the pairs its value() just made; checked at the term's last frame
@@ -646,6 +653,67 @@ def compile_stage(checked: CheckedProgram, index: int, scene: Scene | None = Non
         if err.line and not err.source_line:
             raise err.with_source(checked.program.source) from None
         raise
+
+
+@dataclasses.dataclass(frozen=True)
+class ToolDeadline:
+    """A `require` of a stage that puts one coordinate of the tool's centre against a
+    bound that does not involve the tool, by a time: `require(y("knife") <
+    y(max(pcd(dough))), end=0.3)`. What a validator needs to ask whether the tool can get
+    there in time from where the sampler puts it.
+
+    Attributes:
+        term: the objective's term name (`CompiledStage.term_names`).
+        end: the require's time, a fraction of the horizon.
+        axis: the coordinate (0 = x, 1 = y, 2 = z).
+        op: "lt" (the tool below the bound) or "gt" (above it); "le" / "ge" read as these.
+        bound: Frame -> (): the bound, on the frame it is evaluated on.
+        line: the require's source line.
+    """
+
+    term: str
+    end: float
+    axis: int
+    op: str
+    bound: Callable
+    line: int
+
+
+def _tool_coordinate(v: Value) -> int | None:
+    """The axis of `v` where it is one coordinate of the tool's centre, else None."""
+    if v.op == "component" and v.args and v.args[0].op == "tool_pos":
+        return int(v.params[0])
+    return None
+
+
+def _uses_tool(v: Value) -> bool:
+    return v.op in ("tool_pos", "angle", "touch", "away") or any(
+        _uses_tool(a) for a in v.args if isinstance(a, Value))
+
+
+def tool_deadlines(checked: CheckedProgram, index: int, scene: Scene | None = None,
+                   goal_scene: Scene | None = None) -> list[ToolDeadline]:
+    """The `require(...)`s of stage `index` that bound one coordinate of the tool's centre
+    by a time (`ToolDeadline`), with their bounds as functions of a frame, built as the
+    stage's objective builds them."""
+    scene = checked.scene if scene is None else scene
+    goal_scene = checked.goal_scene if goal_scene is None else goal_scene
+    comp = _StageCompiler(checked, checked.stages[index], scene, goal_scene, CompileConfig())
+    out, counts = [], {}
+    for t in checked.stages[index].optimize.args:
+        cond, name = t.args[0], _term_name(t, counts)
+        if t.op != "require" or cond.op != "hinge":
+            continue
+        a, b = cond.args
+        fn = cond.params[0]
+        axis, other, flip = _tool_coordinate(a), b, False
+        if axis is None:
+            axis, other, flip = _tool_coordinate(b), a, True
+        if axis is None or _uses_tool(other):
+            continue
+        op = "lt" if (fn in ("lt", "le")) != flip else "gt"
+        out.append(ToolDeadline(name, float(t.params[0]), axis, op, comp.value(other), t.line))
+    return out
 
 
 def compile_program(
