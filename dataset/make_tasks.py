@@ -46,8 +46,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxvl import scene as S
+from jaxvl.cli.tasks import DEADLINE_SHARE
 from jaxvl.scene import Scene, SceneObject
 from jaxvl.sim import SimConfig, check_state, get_tool, init_state, rollout, tool_sdf
+from jaxvl.solve.sampling import ABOVE_BAND, tool_half_extent
 from jaxvl.tasks import CATEGORIES, Stage, Task, load_task, save_task, sim_dict, tasks_equal
 from jaxvl.tasks.rest import REST_STEPS, REST_TOL, rest_motion
 
@@ -1283,7 +1285,15 @@ def _cut_at_stage(name, frac, instruction, axis="x", split=2, lift=True, part_de
                    else f'{c}("knife") {op} {c}(com({part}({name})))')
 
         def program(horizon: int) -> str:
+            # by when the demonstration's knife is down, and no sooner than the knife can
+            # come down from where the sampler puts it (the middle of above()'s band) at
+            # DEADLINE_SHARE of its top speed, what `jaxvl tasks validate` asks:
+            # multi_wrap_press_cut's cut once gave it 8 steps for 0.1225, past its reach
             f = min(0.9, float(np.ceil((n_down + 1) / horizon * 20) / 20))
+            knife = get_tool("knife")
+            need = tool_half_extent(knife)[1] + 0.5 * sum(ABOVE_BAND)
+            steps = int(np.ceil(need / (DEADLINE_SHARE * knife.action_scale[1])))
+            f = max(f, min(0.9, float(np.ceil(steps / horizon * 20) / 20)))
             return prog(f"""
                 {name} = get("{name}")
                 stage(

@@ -67,6 +67,11 @@ class SampleResult:
     grasp_axis: str | None = None  # the world axis the fingers close along (a grasp only)
 
 
+# How far above its object's top `above(...)` puts the tool's lowest point (the tool's
+# centre: that plus its half height), the least and the most.
+ABOVE_BAND = (0.005, 0.04)
+
+
 def _extent(x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     lo, hi = x.min(0), x.max(0)
     return lo, hi, 0.5 * (lo + hi)
@@ -204,7 +209,7 @@ def pose_box(spec: ToolSpec, constraints, x0: np.ndarray, grasp_axis: str | None
         elif kind == "above":
             for i in (0, 2):
                 box.set_range(i, ccen[i] - 0.3 * size[i], ccen[i] + 0.3 * size[i])
-            box.set_range(1, chi[1] + th[1] + 0.005, chi[1] + th[1] + 0.04)
+            box.set_range(1, chi[1] + th[1] + ABOVE_BAND[0], chi[1] + th[1] + ABOVE_BAND[1])
         elif kind == "set_center":
             axes = (0, 1, 2) if c.axis is None else (int(c.axis),)
             for i in axes:
