@@ -1906,7 +1906,12 @@ The format is described in `jaxvl/tasks/format.py` (`task.json` + one `.npz` per
   the middle) and `multi_press_carve_cut`'s groove (in, across, out, in time), and on
   2026-12-24 `wind_post` and `multi_rope_u`'s push (an object the demonstration moves,
   which the program kept in place; above), and on 2026-12-25 `multi_snowman`'s push (an
-  object the demonstration moves, which the program gave no goal; above).
+  object the demonstration moves, which the program gave no goal; above) and
+  `multi_wrap_press_cut`'s cut (the knife into the roll by 0.3 of the stage, not 0.2:
+  eight steps of at most 0.015 each could not bring it down 0.1225 from the middle of
+  where the sampler puts it; `jaxvl tasks validate` warns of such a deadline, and the
+  generator now gives a knife stage at least the time to come down at 80 % of its top
+  speed).
 - Scale: particles at 2.5e5 per unit volume (`jaxvl.scene.DENSITY["cpu"]`); pass
   `scale="paper"` to the builders for the original's 1.25e6 (10k per 0.2^3).
 

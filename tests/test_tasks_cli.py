@@ -236,14 +236,16 @@ def test_validate_warns_where_a_moved_object_has_no_goal_in_the_program(tmp_path
 
 
 
-def test_validate_warns_where_the_tool_cannot_be_where_a_require_wants_it_in_time(capsys):
-    """multi_wrap_press_cut's cut wants the knife's centre below the mat's top by a fifth
-    of its 40 env steps: 8 steps of at most 0.015, 0.120, while `above(mat)` puts the
-    knife's centre 0.005 to 0.040 above the mat's top plus its own half height (0.1), so
-    0.105 from the box's nearest edge and 0.1225 from its middle (the numbers recomputed
-    here from the sampler's rule and the tool preset). At 500 iterations the knife was
-    still above the roll at that frame. Given half the stage, no line; given a twentieth
-    (2 steps), it cannot be met from any pose. In the shipped set it is the only one."""
+def test_validate_warns_where_the_tool_cannot_be_where_a_require_wants_it_in_time(tmp_path,
+                                                                                  capsys):
+    """multi_wrap_press_cut's cut wanted the knife's centre below the mat's top by a fifth
+    of its 40 env steps until 2026-12-25: 8 steps of at most 0.015, 0.120, while
+    `above(mat)` puts the knife's centre 0.005 to 0.040 above the mat's top plus its own
+    half height (0.1), so 0.105 from the box's nearest edge and 0.1225 from its middle
+    (the numbers recomputed here from the sampler's rule and the tool preset). At 500
+    iterations the knife was still above the roll at that frame. With that program back
+    it is warned of; as shipped (0.3) and given half the stage, no line; given a
+    twentieth (2 steps), it cannot be met from any pose. No shipped stage is warned of."""
     import dataclasses
     from pathlib import Path
 
@@ -257,23 +259,27 @@ def test_validate_warns_where_the_tool_cannot_be_where_a_require_wants_it_in_tim
     half_y = max(float(np.asarray(b.size)[1]) for b in knife.bodies)
     reach = 8 * knife.action_scale[1]
     near, mid = half_y + 0.005, half_y + 0.5 * (0.005 + 0.04)
+    assert check_tool_deadlines(wrap) == []
+    st = wrap.stages[2]
+    assert "end=0.3)," in st.program
+    wrap.stages[2] = dataclasses.replace(st, program=st.program.replace("end=0.3),", "end=0.2),"))
     (line,) = check_tool_deadlines(wrap)
     assert line.startswith("stage 2: require(lt) (line 7) wants the tool's centre at y < its "
                            f"bound by 0.2 of the stage (env step 8 of 40), when the tool can "
                            f"have moved at most {reach:.3f} along y; from the middle of the "
                            f"sampler's box it is {mid:.3f} away, {mid / reach:.0%} of that "
                            f"(from the box's nearest edge {near:.3f})")
-    st = wrap.stages[2]
-    assert "end=0.2)," in st.program
     for end, expect in (("0.5", None), ("0.05", "it cannot be met")):
         wrap.stages[2] = dataclasses.replace(st, program=st.program.replace(
-            "end=0.2),", f"end={end}),", 1))
+            "end=0.3),", f"end={end}),", 1))
         got = check_tool_deadlines(wrap)
         assert (got == []) if expect is None else (expect in got[0] and len(got) == 1), got
     found = [(p.name, w.split(":")[0]) for p in sorted(tasks.iterdir())
              for w in check_tool_deadlines(load_task(p))]
-    assert found == [("multi_wrap_press_cut", "stage 2")]
-    assert main(["tasks", "validate", str(tasks / "multi_wrap_press_cut")]) == 0  # a warning
+    assert found == []
+    wrap.stages[2] = dataclasses.replace(st, program=st.program.replace("end=0.3),", "end=0.2),"))
+    save_task(wrap, tmp_path / "wrap")
+    assert main(["tasks", "validate", str(tmp_path / "wrap")]) == 0  # a warning, no failure
     assert "wants the tool's centre at y < its bound" in capsys.readouterr().out
 
 def test_show_describes_a_shipped_task_and_its_stored_results(tmp_path, capsys):
