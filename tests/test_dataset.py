@@ -196,7 +196,10 @@ def test_rest_check_padding_leaves_the_scene_as_it_was(tasks):
 def test_generator_reproduces_a_task_whose_program_follows_its_horizon(tasks, mt):
     """The knife stages' programs say when the knife must be down as a fraction of the
     horizon, which is known only after the demonstration has run: the generator must still
-    reproduce the committed task, and the fraction must come after the knife's descent."""
+    reproduce the committed task, and the fraction must come after the knife's descent and
+    leave the knife the time to come down from the middle of above()'s band at 80 % of its
+    top speed (multi_wrap_press_cut's once did not: 8 steps for 0.1225), the first step of
+    0.05 that does both."""
     import re
 
     name = "multi_wrap_press_cut"
@@ -207,4 +210,16 @@ def test_generator_reproduces_a_task_whose_program_follows_its_horizon(tasks, mt
     end = float(re.search(r'require\(y\("knife"\) < .*end=([0-9.]+)\)', st.program).group(1))
     sp = mt.PLANS[name].stages[2](fresh.keyframes[2].replace(tool=None, tool_q=None))
     n_down = sp.segments[0][0]
-    assert n_down / st.horizon <= end <= (n_down + 0.05 * st.horizon + 1) / st.horizon
+    from jaxvl.cli.tasks import DEADLINE_SHARE
+    from jaxvl.sim import get_tool
+    from jaxvl.solve.sampling import ABOVE_BAND
+
+    knife = get_tool("knife")
+    need = max(float(np.asarray(b.size)[1]) for b in knife.bodies) + 0.5 * sum(ABOVE_BAND)
+
+    def enough(f):  # after the demonstration's descent, and within reach from the band
+        steps = int(np.floor(f * st.horizon + 1e-9))
+        return (f >= (n_down + 1) / st.horizon - 1e-9
+                and steps * knife.action_scale[1] * DEADLINE_SHARE >= need)
+
+    assert enough(end) and not enough(round(end - 0.05, 2)), (end, n_down)
